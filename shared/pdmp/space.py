@@ -1,0 +1,102 @@
+"""The planning joint space: a box of joint limits, some joints continuous (angles wrapped to [-pi, pi]).
+
+Distances and interpolation take the short way round on continuous joints, so a straight
+joint-space segment is well defined for every robot.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ConfigurationError
+
+TWO_PI = 2.0 * np.pi
+
+
+def wrap_angle(x: np.ndarray) -> np.ndarray:
+    """Wrap angles to [-pi, pi)."""
+    return (np.asarray(x) + np.pi) % TWO_PI - np.pi
+
+
+@dataclass(frozen=True)
+class JointSpace:
+    """``lower``/``upper`` are ``(dof,)``; ``continuous`` marks joints planned as angles in [-pi, pi]."""
+
+    names: tuple[str, ...]
+    lower: np.ndarray
+    upper: np.ndarray
+    continuous: np.ndarray
+
+    @property
+    def dof(self) -> int:
+        return len(self.names)
+
+    @property
+    def extent(self) -> np.ndarray:
+        return self.upper - self.lower
+
+    def sample_uniform(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """``n`` samples of the uniform prior over the box: ``(n, dof)``."""
+        return rng.uniform(self.lower, self.upper, size=(n, self.dof))
+
+    def difference(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """``b - a`` with continuous joints taking the short way round. Broadcasts over leading dims."""
+        d = np.asarray(b, dtype=float) - np.asarray(a, dtype=float)
+        if self.continuous.any():
+            d = np.where(self.continuous, wrap_angle(d), d)
+        return d
+
+    def distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Euclidean joint-space distance (wrapped on continuous joints); broadcasts, reduces the last axis."""
+        return np.linalg.norm(self.difference(a, b), axis=-1)
+
+    def interpolate(self, a: np.ndarray, b: np.ndarray, t: np.ndarray | float) -> np.ndarray:
+        """Points ``a + t (b - a)`` along the short way; ``t`` of shape ``(K,)`` gives ``(K, dof)``."""
+        t = np.asarray(t, dtype=float)
+        q = np.asarray(a, dtype=float) + np.multiply.outer(t, self.difference(a, b))
+        return self.normalize(q)
+
+    def normalize(self, q: np.ndarray) -> np.ndarray:
+        """Wrap continuous joints into [-pi, pi)."""
+        if not self.continuous.any():
+            return q
+        return np.where(self.continuous, wrap_angle(q), q)
+
+    def clip(self, q: np.ndarray) -> np.ndarray:
+        """Clamp bounded joints to their limits and wrap continuous ones."""
+        return self.normalize(np.clip(q, self.lower, self.upper))
+
+    def check(self, q: object, what: str = "configuration") -> np.ndarray:
+        """Validate a ``(dof,)`` configuration: length, finiteness, limits. Returns it as float64.
+
+        Raises ConfigurationError naming the offending joint.
+        """
+        try:
+            arr = np.asarray(q, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ConfigurationError(f"{what}: not a numeric vector ({exc})") from None
+        if arr.ndim != 1 or arr.shape[0] != self.dof:
+            raise ConfigurationError(
+                f"{what}: expected {self.dof} joint values ({', '.join(self.names)}), got shape {arr.shape}"
+            )
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            j = int(np.flatnonzero(bad)[0])
+            raise ConfigurationError(f"{what}: joint {self.names[j]!r} is {arr[j]} (not finite)")
+        arr = self.normalize(arr)
+        tol = 1e-9
+        out = (arr < self.lower - tol) | (arr > self.upper + tol)
+        if out.any():
+            j = int(np.flatnonzero(out)[0])
+            raise ConfigurationError(
+                f"{what}: joint {self.names[j]!r} = {arr[j]:.6g} outside its limits "
+                f"[{self.lower[j]:.6g}, {self.upper[j]:.6g}]"
+            )
+        return arr
+
+    def within_limits(self, Q: np.ndarray) -> np.ndarray:
+        """``(B, dof)`` -> ``(B,)`` bool: finite and inside the box."""
+        Q = np.asarray(Q, dtype=float)
+        return np.isfinite(Q).all(-1) & (Q >= self.lower - 1e-9).all(-1) & (Q <= self.upper + 1e-9).all(-1)

@@ -1,0 +1,114 @@
+"""Typed results and the Protocols at the seams of the library (Sampler, StateValidator, Planner).
+
+Shapes: a configuration is a ``(dof,)`` float64 array of *planning* joint values (continuous joints
+as angles in [-pi, pi]); a batch is ``(B, dof)``.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import asdict, dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+
+class SampleSource(enum.IntEnum):
+    """Where a configuration sample came from."""
+
+    PRIOR = 0  # uniform prior over the joint box (the bucket was empty, or epsilon-mixture)
+    MORPHED = 1  # prior sample pushed through the diffeomorphism (paper eq. 5)
+
+
+class PlanStatus(str, enum.Enum):
+    """Outcome of a planning query."""
+
+    SOLVED = "solved"
+    TIMEOUT = "timeout"
+    INVALID_START = "invalid_start"
+    INVALID_GOAL = "invalid_goal"
+    ERROR = "error"
+
+
+@dataclass
+class PlanResult:
+    """Result of one planning query. ``path`` is ``(N, dof)`` (empty ``(0, dof)`` unless solved)."""
+
+    status: PlanStatus
+    path: np.ndarray
+    planner: str = ""
+    sampler: str = ""
+    time_to_solution: float = float("nan")  # seconds to the first solution (nan when unsolved)
+    planning_time: float = 0.0  # seconds spent in total (anytime planners run the budget)
+    cost: float = float("inf")  # joint-space path length of the returned path
+    iterations: int = 0
+    checks: int = 0  # state validity checks (edge checks count their states)
+    samples_morphed: int = 0
+    samples_prior: int = 0
+    samples_morphed_valid: int = 0
+    samples_prior_valid: int = 0
+    message: str = ""
+    cost_history: list[tuple[float, float]] = field(default_factory=list)  # (t, best cost)
+    sample_trace: list[tuple[float, int, int]] = field(default_factory=list)  # (t, morphed, prior)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def solved(self) -> bool:
+        return self.status is PlanStatus.SOLVED
+
+    @property
+    def morphed_share(self) -> float:
+        n = self.samples_morphed + self.samples_prior
+        return self.samples_morphed / n if n else 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly dict (``path`` as nested lists, ``status`` as its value)."""
+        d = asdict(self)
+        d["status"] = self.status.value
+        d["path"] = np.asarray(self.path, dtype=float).tolist()
+        d["cost_history"] = [list(map(float, c)) for c in self.cost_history]
+        d["sample_trace"] = [[float(t), int(m), int(p)] for t, m, p in self.sample_trace]
+        d["morphed_share"] = self.morphed_share
+        for k in ("time_to_solution", "cost"):
+            v = d[k]
+            d[k] = None if not np.isfinite(v) else float(v)
+        return d
+
+    @classmethod
+    def failure(cls, status: PlanStatus, dof: int, message: str, **kw: Any) -> PlanResult:
+        return cls(status=status, path=np.zeros((0, dof)), message=message, **kw)
+
+
+@runtime_checkable
+class Sampler(Protocol):
+    """A source of configuration samples. ``sample()`` never blocks."""
+
+    dof: int
+
+    def sample(self) -> tuple[np.ndarray, SampleSource]:
+        """Return one ``(dof,)`` configuration and where it came from."""
+        ...
+
+
+@runtime_checkable
+class StateValidator(Protocol):
+    """Exact validity of configurations and straight joint-space motions."""
+
+    dof: int
+
+    def is_valid(self, q: np.ndarray) -> bool: ...
+
+    def is_valid_batch(self, Q: np.ndarray) -> np.ndarray:
+        """``(B, dof)`` -> ``(B,)`` bool."""
+        ...
+
+    def motion_valid(self, q1: np.ndarray, q2: np.ndarray, resolution: float | None = None) -> bool: ...
+
+
+@runtime_checkable
+class Planner(Protocol):
+    """A motion planner answering one query within a time budget."""
+
+    name: str
+
+    def plan(self, start: np.ndarray, goal: np.ndarray, budget_s: float) -> PlanResult: ...
