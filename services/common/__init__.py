@@ -1,1 +1,274 @@
-"""(package)"""
+"""Shared plumbing of the pdmp services: zenoh session from the common flags, counters and the periodic
+stats publisher, the liveliness token, and a run loop with graceful SIGINT/SIGTERM shutdown.
+
+Zenoh rules learned the hard way (eclipse-zenoh 1.10 Python): every subscriber/queryable/token is
+undeclared and the session closed in ``finally`` (a callback subscriber still declared at exit hangs
+the process); never ``fork`` after opening a session; use ``RingChannel`` handlers (a full FIFO
+stalls the whole session); large payloads need ``CongestionControl.BLOCK``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import signal
+import socket
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+from pdmp.protocol import Keys, ProtocolError, Stats, encode, sanitize_id, validate_id
+
+log = logging.getLogger("pdmp_services")
+
+MODES = ("peer", "client", "router")
+
+
+def add_zenoh_args(parser: argparse.ArgumentParser, connect_timeout: float = -1.0) -> argparse.ArgumentParser:
+    """Add the zenoh examples' flags (and ``--namespace``, ``--connect-timeout``) to ``parser``; every
+    serve/request command uses it. ``connect_timeout``: default seconds to wait for ``--connect``
+    endpoints at start (-1: keep retrying, so a service may start before its router)."""
+    g = parser.add_argument_group("zenoh")
+    g.add_argument("--mode", "-m", choices=MODES, default=os.environ.get("PDMP_ZENOH_MODE") or None,
+                   help="zenoh session mode (default: peer; env PDMP_ZENOH_MODE)")
+    g.add_argument("--connect", "-e", action="append", default=None, metavar="ENDPOINT",
+                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable; env PDMP_ZENOH_CONNECT, comma separated)")
+    g.add_argument("--listen", "-l", action="append", default=None, metavar="ENDPOINT",
+                   help="endpoint to listen on (repeatable; env PDMP_ZENOH_LISTEN, comma separated)")
+    g.add_argument("--no-multicast-scouting", action="store_true",
+                   default=os.environ.get("PDMP_NO_MULTICAST_SCOUTING", "") not in ("", "0", "false"),
+                   help="disable multicast scouting (env PDMP_NO_MULTICAST_SCOUTING=1)")
+    g.add_argument("--config", "-c", default=os.environ.get("PDMP_ZENOH_CONFIG") or None, metavar="FILE",
+                   help="zenoh JSON5 configuration file (flags override it; env PDMP_ZENOH_CONFIG)")
+    g.add_argument("--namespace", "--ns", default=os.environ.get("PDMP_NAMESPACE", "default"),
+                   help="deployment namespace: keys live under pdmp/<ns>/ (default 'default'; env PDMP_NAMESPACE)")
+    g.add_argument("--connect-timeout", type=float, default=connect_timeout, metavar="S",
+                   help=f"seconds to wait for the --connect endpoints at start, -1 = retry forever (default {connect_timeout:g})")
+    return parser
+
+
+def _env_list(name: str) -> list[str] | None:
+    v = os.environ.get(name, "").strip()
+    return [x.strip() for x in v.split(",") if x.strip()] or None
+
+
+def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
+    """A ``zenoh.Config`` from the common flags (file first, then flags override)."""
+    conf = zenoh.Config.from_file(args.config) if getattr(args, "config", None) else zenoh.Config()
+    mode = getattr(args, "mode", None)
+    if mode:
+        conf.insert_json5("mode", json.dumps(mode))
+    connect = getattr(args, "connect", None) or _env_list("PDMP_ZENOH_CONNECT")
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+        t = getattr(args, "connect_timeout", -1.0)
+        ms = -1 if t is None or t < 0 else int(t * 1000)
+        conf.insert_json5("connect/timeout_ms", json.dumps({"router": ms, "peer": ms, "client": ms}))
+        # keep trying (and reconnecting after a router restart) instead of exiting
+        conf.insert_json5("connect/exit_on_failure", json.dumps({"router": False, "peer": False, "client": False}))
+    listen = getattr(args, "listen", None) or _env_list("PDMP_ZENOH_LISTEN")
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if getattr(args, "no_multicast_scouting", False):
+        conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+def open_session(args: argparse.Namespace) -> zenoh.Session:
+    """Open a zenoh session from the common flags (logs the mode and endpoints)."""
+    conf = zenoh_config(args)
+    log.info("opening zenoh session mode=%s connect=%s listen=%s", getattr(args, "mode", None) or "peer",
+             getattr(args, "connect", None), getattr(args, "listen", None))
+    return zenoh.open(conf)
+
+
+def default_instance(service: str) -> str:
+    """``<service>-<host>-<pid>``, a valid id unique per process."""
+    return sanitize_id(f"{service}-{socket.gethostname()}-{os.getpid()}")
+
+
+def payload_bytes(x: Any) -> bytes:
+    """Bytes of a zenoh sample/query payload (``b''`` when absent)."""
+    p = getattr(x, "payload", None)
+    return p.to_bytes() if p is not None else b""
+
+
+class Counters:
+    """Thread-safe counters, rejection counts by reason, and gauges (for :class:`Stats`)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.counts: Counter[str] = Counter()
+        self.rejected: Counter[str] = Counter()
+        self.gauges: dict[str, float] = {}
+        self.info: dict[str, str] = {}
+
+    def inc(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self.counts[name] += n
+
+    def reject(self, reason: str, where: str, detail: str = "") -> None:
+        """Count a dropped message under ``reason`` (also per key kind ``where``) and log one line."""
+        with self._lock:
+            self.rejected[reason] += 1
+            self.rejected[f"on_{where}"] += 1
+            total = sum(v for k, v in self.rejected.items() if not k.startswith("on_"))
+        # log the first few then every 1000th, so a flood cannot fill the disk
+        if total <= 20 or total % 1000 == 0:
+            log.warning("rejected message on %s (%s): %s [total rejected %d]", where, reason, detail[:200], total)
+
+    def set(self, name: str, value: float) -> None:
+        with self._lock:
+            self.gauges[name] = float(value)
+
+    def set_info(self, name: str, value: str) -> None:
+        with self._lock:
+            self.info[name] = str(value)
+
+    def snapshot(self) -> tuple[dict[str, int], dict[str, int], dict[str, float], dict[str, str]]:
+        with self._lock:
+            return dict(self.counts), dict(self.rejected), dict(self.gauges), dict(self.info)
+
+
+class Service:
+    """Base of a service process: session, liveliness token, stats publisher, shutdown event.
+
+    Subclasses declare their zenoh entities through :meth:`declare` (so they are undeclared in
+    reverse order at shutdown), implement :meth:`setup` and optionally :meth:`step` (called in the
+    main loop until shutdown) and :meth:`teardown`. :meth:`run` installs SIGINT/SIGTERM handlers that
+    only set the stop event; all cleanup runs in ``finally``.
+    """
+
+    service = "service"
+
+    def __init__(self, args: argparse.Namespace, session: zenoh.Session | None = None) -> None:
+        self.args = args
+        self.keys = Keys(getattr(args, "namespace", "default") or "default")
+        self.instance = validate_id(getattr(args, "instance", None) or default_instance(self.service), "instance")
+        self.counters = Counters()
+        self.stop = threading.Event()
+        self.stats_period = float(getattr(args, "stats_period", 1.0) or 1.0)
+        self._own_session = session is None
+        self.session: zenoh.Session | None = session
+        self._entities: list[Any] = []
+        self._threads: list[threading.Thread] = []
+        self._t0 = time.monotonic()
+
+    # -- wiring helpers
+    def declare(self, entity: Any) -> Any:
+        self._entities.append(entity)
+        return entity
+
+    def start_thread(self, target: Callable[[], None], name: str) -> threading.Thread:
+        def _guard() -> None:
+            try:
+                target()
+            except Exception:  # a worker must never die silently
+                log.exception("%s thread %s crashed", self.instance, name)
+                self.counters.inc("thread_crashes")
+
+        t = threading.Thread(target=_guard, name=f"{self.instance}-{name}", daemon=True)
+        t.start()
+        self._threads.append(t)
+        return t
+
+    def decode_or_reject(self, data: bytes, cls: type, where: str) -> Any:
+        """Decode a message of type ``cls``; on failure count + log the rejection and return ``None``."""
+        from pdmp.protocol import decode
+
+        try:
+            return decode(data, cls)
+        except ProtocolError as exc:
+            self.counters.reject(exc.reason, where, str(exc))
+            return None
+
+    # -- stats
+    def stats_message(self) -> Stats:
+        counts, rejected, gauges, info = self.counters.snapshot()
+        return Stats(service=self.service, instance=self.instance, counters=counts, rejected=rejected,
+                     gauges=gauges, info=info, uptime_s=time.monotonic() - self._t0, stamp=time.time())
+
+    def _stats_loop(self) -> None:
+        pub = self.declare(self.session.declare_publisher(self.keys.stats(self.service, self.instance)))
+        while not self.stop.wait(self.stats_period):
+            self.update_gauges()
+            try:
+                pub.put(encode(self.stats_message()))
+            except Exception as exc:  # session closing
+                log.debug("stats publish failed: %s", exc)
+
+    def update_gauges(self) -> None:
+        """Hook: refresh gauges before each stats publication."""
+
+    # -- lifecycle
+    def setup(self) -> None:  # pragma: no cover - overridden
+        pass
+
+    def step(self) -> None:
+        self.stop.wait(0.2)
+
+    def teardown(self) -> None:
+        pass
+
+    def request_stop(self, *_: Any) -> None:
+        self.stop.set()
+
+    def run(self, install_signals: bool = True) -> int:
+        """Serve until SIGINT/SIGTERM (or :meth:`request_stop`); returns the exit code."""
+        if install_signals and threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, self.request_stop)
+            signal.signal(signal.SIGTERM, self.request_stop)
+        try:
+            if self.session is None:
+                self.session = open_session(self.args)
+            self.setup()
+            self.declare(self.session.liveliness().declare_token(self.keys.alive(self.service, self.instance)))
+            self.start_thread(self._stats_loop, "stats")
+            log.warning("%s %s serving in namespace %r", self.service, self.instance, self.keys.namespace)
+            while not self.stop.is_set():
+                self.step()
+            return 0
+        finally:
+            self.stop.set()
+            self.close()
+
+    def close(self) -> None:
+        self.stop.set()
+        try:
+            self.teardown()
+        except Exception:
+            log.exception("teardown of %s failed", self.instance)
+        for t in self._threads:
+            t.join(timeout=5.0)
+        for e in reversed(self._entities):
+            try:
+                e.undeclare()
+            except Exception as exc:
+                log.debug("undeclare failed: %s", exc)
+        self._entities.clear()
+        if self._own_session and self.session is not None:
+            try:
+                self.session.close()
+            except Exception as exc:
+                log.debug("session close failed: %s", exc)
+            self.session = None
+        log.warning("%s %s stopped", self.service, self.instance)
+
+
+def add_service_args(parser: argparse.ArgumentParser, service: str) -> argparse.ArgumentParser:
+    """Flags every service takes besides the zenoh ones."""
+    parser.add_argument("--instance", default=os.environ.get("PDMP_INSTANCE") or None,
+                        help=f"instance id (default {service}-<host>-<pid>; env PDMP_INSTANCE)")
+    parser.add_argument("--stats-period", type=float, default=float(os.environ.get("PDMP_STATS_PERIOD", "1.0")),
+                        help="seconds between stats publications (default 1)")
+    return add_zenoh_args(parser)
+
+
+def env_list(name: str, default: list[str]) -> list[str]:
+    """A comma-separated list from the environment, else ``default`` (compose configures by env)."""
+    return _env_list(name) or list(default)

@@ -1,1 +1,226 @@
-"""(package)"""
+"""Map-trainer service (``pdmp serve map-trainer``): learns the occupancy map of each map id from the
+point batches on ``points/<map_id>`` and publishes versioned :class:`~pdmp.protocol.MapWeights` on
+``maps/<map_id>`` (BLOCK congestion control: weights are few and large and must not be dropped).
+
+Per map it keeps a bounded training set (the newest ``--max-points`` points, FIFO), retrains with a
+warm start from the current net once new data has been quiet for ``--debounce`` seconds (or
+``--max-wait`` has passed), and answers the queryable ``maps/*`` with the latest weights for late
+joiners. The latest weights and version of every map are persisted under ``--state-dir``
+(``<map_id>.map`` written atomically + ``<map_id>.json``) so a restarted trainer resumes and publishes
+a strictly newer version.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+from pdmp.errors import MapError
+from pdmp.protocol import MapWeights, PointBatch, encode, validate_id
+
+from ..common import Service, add_service_args, payload_bytes
+
+log = logging.getLogger("pdmp_services.map_trainer")
+
+
+@dataclass
+class _MapData:
+    xyz: list[np.ndarray] = field(default_factory=list)
+    lab: list[np.ndarray] = field(default_factory=list)
+    n: int = 0
+    new: int = 0
+    first_new_t: float = 0.0
+    last_new_t: float = 0.0
+    version: int = 0
+    net: Any = None
+    blob: bytes = b""  # encoded MapWeights of the latest version
+
+
+class MapTrainerService(Service):
+    service = "map-trainer"
+
+    def setup(self) -> None:
+        from pdmp.occupancy import OccupancyConfig
+
+        a = self.args
+        self.cfg = OccupancyConfig(epochs=a.epochs, hidden=tuple(a.hidden), device=a.device, seed=a.seed or 0)
+        self.maps: dict[str, _MapData] = {}
+        self.lock = threading.Lock()
+        self.state_dir = Path(a.state_dir) if a.state_dir else None
+        if self.state_dir:
+            self.state_dir.mkdir(parents=True, exist_ok=True)
+            self._load_state()
+        self.pubs: dict[str, Any] = {}
+        self.sub = self.declare(self.session.declare_subscriber(self.keys.points_all, zenoh.handlers.RingChannel(256)))
+        self.queryable = self.declare(self.session.declare_queryable(self.keys.maps_all, self._on_query))
+        # announce restored maps so running samplers see the (resumed) current version
+        for map_id, md in self.maps.items():
+            if md.blob:
+                self._publish(map_id, md.blob)
+
+    # -- persistence
+    def _load_state(self) -> None:
+        from pdmp.occupancy import map_from_bytes
+        from pdmp.protocol import decode
+
+        for meta_path in sorted(self.state_dir.glob("*.json")):
+            map_id = meta_path.stem
+            try:
+                validate_id(map_id, "map_id")
+                meta = json.loads(meta_path.read_text())
+                blob = (self.state_dir / f"{map_id}.map").read_bytes()
+                msg = decode(blob, MapWeights)
+                if msg.map_id != map_id or msg.version != int(meta["version"]):
+                    raise MapError(f"state of map {map_id}: version/id mismatch")
+                net, _ = map_from_bytes(msg.weights, what=f"persisted map {map_id}")
+            except Exception as exc:  # a corrupt state file must not stop the service
+                log.warning("ignoring persisted state %s: %s", meta_path, exc)
+                continue
+            self.maps[map_id] = _MapData(version=msg.version, net=net, blob=blob)
+            log.warning("map-trainer: resumed map %s at version %d", map_id, msg.version)
+
+    def _persist(self, map_id: str, md: _MapData) -> None:
+        if not self.state_dir:
+            return
+        tmp = self.state_dir / f".{map_id}.map.tmp"
+        tmp.write_bytes(md.blob)
+        os.replace(tmp, self.state_dir / f"{map_id}.map")
+        tmpj = self.state_dir / f".{map_id}.json.tmp"
+        tmpj.write_text(json.dumps({"map_id": map_id, "version": md.version, "stamp": time.time()}))
+        os.replace(tmpj, self.state_dir / f"{map_id}.json")
+
+    # -- queryable: latest weights for late joiners
+    def _on_query(self, query: zenoh.Query) -> None:
+        try:
+            qkey = zenoh.KeyExpr(str(query.key_expr))
+            with self.lock:
+                items = [(m, md.blob) for m, md in self.maps.items() if md.blob]
+            for map_id, blob in items:
+                k = self.keys.maps(map_id)
+                if qkey.intersects(zenoh.KeyExpr(k)):
+                    query.reply(k, blob)
+            self.counters.inc("queries")
+        except Exception as exc:
+            log.warning("maps query failed: %s", exc)
+        finally:
+            query.drop()
+
+    def _publish(self, map_id: str, blob: bytes) -> None:
+        pub = self.pubs.get(map_id)
+        if pub is None:
+            pub = self.pubs[map_id] = self.declare(self.session.declare_publisher(
+                self.keys.maps(map_id), congestion_control=zenoh.CongestionControl.BLOCK))
+        pub.put(blob)
+
+    # -- data
+    def on_points(self, data: bytes) -> None:
+        msg = self.decode_or_reject(data, PointBatch, "points")
+        if msg is None:
+            return
+        if self.args.maps and msg.map_id not in self.args.maps:
+            self.counters.inc("points_other_maps")
+            return
+        now = time.monotonic()
+        md = self.maps.setdefault(msg.map_id, _MapData())
+        md.xyz.append(np.array(msg.xyz, dtype=np.float32))
+        md.lab.append(np.array(msg.labels, dtype=np.uint8))
+        md.n += len(msg.xyz)
+        if md.new == 0:
+            md.first_new_t = now
+        md.new += len(msg.xyz)
+        md.last_new_t = now
+        # bounded training set: drop the oldest chunks beyond --max-points
+        while md.n - len(md.xyz[0]) >= self.args.max_points and len(md.xyz) > 1:
+            md.n -= len(md.xyz.pop(0))
+            md.lab.pop(0)
+        self.counters.inc("points", len(msg.xyz))
+        self.counters.inc("point_batches")
+
+    def _due(self, md: _MapData, now: float) -> bool:
+        if md.new < self.args.min_new_points:
+            return False
+        return now - md.last_new_t >= self.args.debounce or now - md.first_new_t >= self.args.max_wait
+
+    def train(self, map_id: str, md: _MapData) -> None:
+        from pdmp.occupancy import map_to_bytes, train_occupancy
+        from pdmp.sensing import PointData
+
+        data = PointData(np.concatenate(md.xyz), np.concatenate(md.lab))
+        md.new = 0
+        t0 = time.monotonic()
+        try:
+            net, report = train_occupancy(data, self.cfg, net=md.net if self.args.warm_start else None, progress=False)
+        except MapError as exc:
+            self.counters.inc("train_failures")
+            log.warning("training map %s failed: %s", map_id, exc)
+            return
+        metrics = {"accuracy": report.accuracy, "occupied_recall": report.occupied_recall,
+                   "free_accuracy": report.free_accuracy, "holdout_loss": report.holdout_loss,
+                   "seconds": report.seconds, "epochs": float(report.epochs)}
+        msg = MapWeights(map_id=map_id, version=md.version + 1, weights=map_to_bytes(net.cpu(), report),
+                         metrics=metrics, trainer=self.instance, n_points=len(data), stamp=time.time())
+        blob = encode(msg)
+        with self.lock:
+            md.net, md.version, md.blob = net, msg.version, blob
+        self._persist(map_id, md)
+        self._publish(map_id, blob)
+        self.counters.inc("maps_published")
+        self.counters.set("last_train_s", time.monotonic() - t0)
+        self.counters.set_info(f"map_{map_id}", str(md.version))
+        log.warning("map-trainer: map %s version %d (%d points, accuracy %.3f, %.1f s)", map_id, md.version,
+                    len(data), report.accuracy, report.seconds)
+
+    def step(self) -> None:
+        got = False
+        while True:
+            s = self.sub.try_recv()
+            if s is None:
+                break
+            got = True
+            self.on_points(payload_bytes(s))
+        now = time.monotonic()
+        for map_id, md in list(self.maps.items()):
+            if self._due(md, now) and not self.stop.is_set():
+                self.train(map_id, md)
+        if not got:
+            self.stop.wait(0.05)
+
+    def update_gauges(self) -> None:
+        for map_id, md in list(self.maps.items()):
+            self.counters.set(f"points_{map_id}", md.n)
+            self.counters.set(f"version_{map_id}", md.version)
+
+
+def register_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--maps", nargs="*", default=None, help="map ids to learn (default: any that arrives)")
+    p.add_argument("--state-dir", default=os.environ.get("PDMP_STATE_DIR") or None,
+                   help="directory for the latest weights + version per map (env PDMP_STATE_DIR)")
+    p.add_argument("--max-points", type=int, default=200_000, help="training-set bound per map (newest kept)")
+    p.add_argument("--min-new-points", type=int, default=1000, help="new points needed before retraining")
+    p.add_argument("--debounce", type=float, default=1.0, help="seconds of quiet before retraining")
+    p.add_argument("--max-wait", type=float, default=10.0, help="retrain at least this often under a steady stream")
+    p.add_argument("--epochs", type=int, default=40, help="training epochs per run (early stopping applies)")
+    p.add_argument("--hidden", type=int, nargs="+", default=[64, 64, 64], help="hidden layer widths")
+    p.add_argument("--no-warm-start", dest="warm_start", action="store_false", help="retrain from scratch")
+    p.add_argument("--device", default="auto", help="torch device for training (auto = CUDA else CPU)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=int(os.environ.get("PDMP_THREADS", "0")),
+                   help="torch CPU threads (0 = torch default)")
+    add_service_args(p, "map-trainer")
+
+
+def main(args: argparse.Namespace) -> int:
+    import torch
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    return MapTrainerService(args).run()

@@ -1,1 +1,389 @@
-"""(package)"""
+"""Planner service (``pdmp serve planner``): answers :class:`~pdmp.protocol.PlanRequest` s on its own
+queryable ``plan/<instance>`` from local sample buckets fed by ``samples/<robot>/<map_id>``.
+
+Data path: one RingChannel subscriber (drop oldest) on ``samples/*/*``; a drain thread decodes each
+batch, checks it (key agrees with the fields, robot served, dof and joint limits) and pushes it into
+the bounded bucket of its (robot, map) stream (``pdmp.bucket.Bucket``: drop oldest, prior fallback
+when empty, so a planner with no sampler still plans from the prior).
+
+Requests: the queryable callback only decodes and enqueues (a bounded queue); ``--concurrency``
+worker threads, each with its own collision-checker clones, run the planners. A full queue is
+answered with a typed ``busy`` error, a malformed request with ``malformed``, an unknown robot /
+scene / planner or a bad start/goal with its kind: every query gets exactly one reply. Anything a
+peer sends is counted (``rejected`` by reason in the stats) and never kills the process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import queue
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import zenoh
+from pdmp.errors import ConfigurationError, PdmpError, PlanningError, SceneError
+from pdmp.protocol import (
+    ErrorKind,
+    PlanReply,
+    PlanRequest,
+    ProtocolError,
+    SampleBatch,
+    SamplerMode,
+    SampleTag,
+    encode,
+)
+from pdmp.types import SampleSource
+
+from ..common import Service, add_service_args, env_list, payload_bytes
+
+log = logging.getLogger("pdmp_services.planner")
+
+DEFAULT_ROBOTS = ("panda", "ur5", "jaco")
+DEFAULT_SCENES = ("divider", "cupboard", "lab")
+# planners a remote request may ask for (stomp needs a cost object, not expressible on the wire)
+SERVED_PLANNERS = ("rrtc", "rrtstar", "lazyprmstar", "prmstar", "ompl-rrtc", "ompl-rrtstar", "ompl-prmstar")
+MAX_STREAMS = 64  # bound on (robot, map) buckets a peer can make us create
+
+
+@dataclass
+class _StreamState:
+    bucket: Any
+    version: int = 0  # map version of the last morphed batch
+    batches: int = 0
+    configs: int = 0
+    last_t: float = 0.0
+
+
+@dataclass
+class _Job:
+    query: Any
+    request: PlanRequest
+    t_in: float
+
+
+def make_bucket(capacity: int, space: Any, rng: np.random.Generator) -> Any:
+    """Integration point with ``pdmp.bucket``: a bounded drop-oldest bucket with prior fallback."""
+    from pdmp.bucket import Bucket
+
+    return Bucket(capacity, space, rng)
+
+
+def make_bucket_sampler(bucket: Any) -> Any:
+    from pdmp.bucket import BucketSampler
+
+    return BucketSampler(bucket)
+
+
+def make_uniform_sampler(space: Any, rng: np.random.Generator) -> Any:
+    from pdmp.bucket import UniformSampler
+
+    return UniformSampler(space, rng)
+
+
+def push_batch(bucket: Any, Q: np.ndarray, source: SampleSource) -> None:
+    bucket.push_batch(np.asarray(Q, dtype=float), np.full(len(Q), int(source), dtype=np.uint8))
+
+
+class PlannerService(Service):
+    service = "planner"
+
+    def setup(self) -> None:
+        from pdmp.robots import load_robot
+        from pdmp.scenes.builtin import get_scene
+
+        a = self.args
+        self.robots = {}
+        for name in a.robots:
+            robot = load_robot(name)
+            self.robots[robot.name] = robot
+        # served scenes: id -> source (a built-in name or a file given on our own command line)
+        self.scene_sources: dict[str, str] = {}
+        for s in a.scenes:
+            sid = get_scene(s, next(iter(self.robots))).name
+            self.scene_sources[sid] = s
+        self._get_scene = get_scene
+        self.streams: dict[tuple[str, str], _StreamState] = {}
+        self.streams_lock = threading.Lock()
+        self.checkers: dict[tuple[str, str], Any] = {}
+        self.checkers_lock = threading.Lock()
+        self.jobs: queue.Queue[_Job] = queue.Queue(maxsize=max(1, a.queue))
+        self.in_flight = 0
+        self.in_flight_lock = threading.Lock()
+        self.recent_share: deque[float] = deque(maxlen=100)
+        self._rate_t0, self._rate_n = time.monotonic(), 0
+        self.sub = self.declare(self.session.declare_subscriber(
+            self.keys.samples_all, zenoh.handlers.RingChannel(max(1, a.ring))))
+        self.start_thread(self._drain_samples, "samples")
+        for i in range(max(1, a.concurrency)):
+            self.start_thread(self._worker, f"worker{i}")
+        if a.warm:
+            for rname in self.robots:
+                for sid in self.scene_sources:
+                    self._shared_checker(rname, sid)
+        self.queryable = self.declare(self.session.declare_queryable(self.keys.plan(self.instance), self._on_query))
+        self.counters.set_info("robots", ",".join(self.robots))
+        self.counters.set_info("scenes", ",".join(self.scene_sources))
+
+    # ------------------------------------------------------------------ samples
+    def _drain_samples(self) -> None:
+        while not self.stop.is_set():
+            s = self.sub.try_recv()
+            if s is None:
+                self.stop.wait(0.002)
+                continue
+            self.on_sample(str(s.key_expr), payload_bytes(s))
+
+    def on_sample(self, key: str, data: bytes) -> bool:
+        """Check one received batch and push it into its stream's bucket; False when rejected."""
+        msg = self.decode_or_reject(data, SampleBatch, "samples")
+        if msg is None:
+            return False
+        try:
+            robot_k, map_k = self.keys.parse_samples(key)
+        except ProtocolError as exc:
+            self.counters.reject(exc.reason, "samples", str(exc))
+            return False
+        if (robot_k, map_k) != (msg.robot, msg.map_id):
+            self.counters.reject("key_mismatch", "samples", f"{key} carries {msg.robot}/{msg.map_id}")
+            return False
+        robot = self.robots.get(msg.robot)
+        if robot is None:
+            self.counters.inc("samples_other_robots")
+            return False
+        if msg.configs.shape[1] != robot.dof:
+            self.counters.reject("bad_dof", "samples", f"{msg.robot} has {robot.dof} dof, batch has {msg.configs.shape[1]}")
+            return False
+        Q = np.asarray(msg.configs, dtype=float)
+        sp = robot.space
+        tol = 1e-4  # float32 rounding of a sample on the limit must not reject the batch
+        if not (np.all(Q >= sp.lower - tol) and np.all(Q <= sp.upper + tol)):
+            self.counters.reject("out_of_limits", "samples", f"batch {msg.seq} of {key} leaves the joint limits")
+            return False
+        Q = np.clip(Q, sp.lower, sp.upper)
+        st = self._stream(msg.robot, msg.map_id)
+        if st is None:
+            self.counters.reject("too_many_streams", "samples", key)
+            return False
+        src = SampleSource.MORPHED if msg.source is SampleTag.MORPHED else SampleSource.PRIOR
+        push_batch(st.bucket, Q, src)
+        if src is SampleSource.MORPHED:
+            st.version = msg.map_version
+        st.batches += 1
+        st.configs += len(Q)
+        st.last_t = time.monotonic()
+        self._rate_n += len(Q)
+        self.counters.inc("sample_batches")
+        self.counters.inc("sample_configs", len(Q))
+        return True
+
+    def _stream(self, robot: str, map_id: str, create: bool = True) -> _StreamState | None:
+        with self.streams_lock:
+            st = self.streams.get((robot, map_id))
+            if st is None and create:
+                if len(self.streams) >= MAX_STREAMS:
+                    return None
+                rng = np.random.default_rng(abs(hash((robot, map_id, self.instance))) % (2**32))
+                st = self.streams[(robot, map_id)] = _StreamState(make_bucket(self.args.bucket, self.robots[robot].space, rng))
+            return st
+
+    # ------------------------------------------------------------------ requests
+    def _reply(self, query: Any, reply: PlanReply) -> None:
+        try:
+            query.reply(query.key_expr, encode(reply))
+        except Exception as exc:  # the querier may be gone
+            log.warning("reply to %s failed: %s", reply.request_id, exc)
+        finally:
+            try:
+                query.drop()
+            except Exception:
+                pass
+        self.counters.inc("replies")
+        if reply.error_kind is not ErrorKind.NONE:
+            self.counters.inc(f"errors_{reply.error_kind.value}")
+
+    def _on_query(self, query: Any) -> None:
+        """Queryable callback (zenoh thread): decode, then enqueue or reply with a typed error at once."""
+        self.counters.inc("requests")
+        data = payload_bytes(query)
+        try:
+            from pdmp.protocol import decode
+
+            req = decode(data, PlanRequest)
+        except ProtocolError as exc:
+            self.counters.reject(exc.reason, "plan", str(exc))
+            self._reply(query, PlanReply.error(_raw_request_id(data), ErrorKind.MALFORMED, str(exc), instance=self.instance))
+            return
+        except Exception as exc:  # never let a peer kill the callback thread
+            self._reply(query, PlanReply.error("-", ErrorKind.INTERNAL, str(exc), instance=self.instance))
+            return
+        if self.stop.is_set():
+            self._reply(query, PlanReply.error(req.request_id, ErrorKind.SHUTTING_DOWN, "planner is stopping",
+                                               instance=self.instance))
+            return
+        try:
+            self.jobs.put_nowait(_Job(query, req, time.monotonic()))
+        except queue.Full:
+            self._reply(query, PlanReply.error(
+                req.request_id, ErrorKind.BUSY,
+                f"planner {self.instance} is busy: {self.args.concurrency} running, queue of {self.args.queue} full",
+                instance=self.instance))
+
+    def _worker(self) -> None:
+        local_checkers: dict[tuple[str, str], Any] = {}
+        while not self.stop.is_set():
+            try:
+                job = self.jobs.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            with self.in_flight_lock:
+                self.in_flight += 1
+            try:
+                reply = self.handle(job.request, local_checkers, queue_s=time.monotonic() - job.t_in)
+            except Exception as exc:
+                log.exception("request %s failed", job.request.request_id)
+                reply = PlanReply.error(job.request.request_id, ErrorKind.INTERNAL, f"{type(exc).__name__}: {exc}",
+                                        instance=self.instance)
+            finally:
+                with self.in_flight_lock:
+                    self.in_flight -= 1
+            self._reply(job.query, reply)
+        # answer what is still queued so no querier waits for its timeout
+        while True:
+            try:
+                job = self.jobs.get_nowait()
+            except queue.Empty:
+                break
+            self._reply(job.query, PlanReply.error(job.request.request_id, ErrorKind.SHUTTING_DOWN,
+                                                   "planner stopped before running the request", instance=self.instance))
+
+    def _shared_checker(self, robot: str, scene_id: str) -> Any:
+        from pdmp.collision import CheckerConfig, CollisionChecker
+
+        with self.checkers_lock:
+            c = self.checkers.get((robot, scene_id))
+            if c is None:
+                scene = self._get_scene(self.scene_sources[scene_id], robot)
+                c = self.checkers[(robot, scene_id)] = CollisionChecker(self.robots[robot], scene, CheckerConfig())
+            return c
+
+    def handle(self, req: PlanRequest, local_checkers: dict, queue_s: float = 0.0) -> PlanReply:
+        """Run one request (worker thread) and build its reply; typed errors for bad requests."""
+        from pdmp.collision import CheckerConfig, CollisionChecker
+        from pdmp.planners import default_config, make_planner
+
+        def err(kind: ErrorKind, msg: str) -> PlanReply:
+            return PlanReply.error(req.request_id, kind, msg, instance=self.instance, queue_s=queue_s)
+
+        robot = self.robots.get(req.robot)
+        if robot is None:
+            return err(ErrorKind.UNKNOWN_ROBOT, f"robot {req.robot!r} is not served here (serving {', '.join(self.robots)})")
+        if req.planner not in SERVED_PLANNERS:
+            return err(ErrorKind.UNKNOWN_PLANNER, f"planner {req.planner!r} unknown; one of {', '.join(SERVED_PLANNERS)}")
+        if req.start.shape != (robot.dof,):
+            return err(ErrorKind.BAD_CONFIGURATION, f"start/goal have {req.start.shape[0]} values, {robot.name} has {robot.dof} dof")
+        try:
+            robot.space.check(req.start)
+            robot.space.check(req.goal)
+        except ConfigurationError as exc:
+            return err(ErrorKind.BAD_CONFIGURATION, str(exc))
+        map_id = req.stream_map_id
+        if req.scene_inline is not None:
+            from pdmp.scenes.io import scene_from_dict
+
+            obstacles = req.scene_inline.get("obstacles") or []
+            if isinstance(obstacles, list) and any(isinstance(o, dict) and ("mesh" in o or o.get("shape") == "mesh")
+                                                   for o in obstacles):
+                return err(ErrorKind.UNKNOWN_SCENE, "inline scenes may not reference mesh files on the planner host")
+            try:
+                scene = scene_from_dict(req.scene_inline, where="inline scene", robot=robot.name)
+                checker = CollisionChecker(robot, scene, CheckerConfig())
+            except (SceneError, PdmpError, ValueError, TypeError) as exc:
+                return err(ErrorKind.UNKNOWN_SCENE, f"inline scene rejected: {exc}")
+        else:
+            if req.scene not in self.scene_sources:
+                return err(ErrorKind.UNKNOWN_SCENE,
+                           f"scene {req.scene!r} is not served here (serving {', '.join(self.scene_sources)})")
+            key = (robot.name, req.scene)
+            checker = local_checkers.get(key)
+            if checker is None:
+                checker = local_checkers[key] = self._shared_checker(*key).clone()
+        seed = req.seed if req.seed is not None else int.from_bytes(os.urandom(4), "little")
+        st = self._stream(robot.name, map_id, create=False) if map_id else None
+        use_bucket = req.sampler is SamplerMode.PDMP and st is not None
+        if use_bucket:
+            sampler = make_bucket_sampler(st.bucket)
+        else:
+            sampler = make_uniform_sampler(robot.space, np.random.default_rng(seed))
+        try:
+            cfg = default_config(req.planner, seed=seed, simplify=req.simplify)
+            planner = make_planner(req.planner, checker, sampler, cfg)
+        except (PlanningError, TypeError) as exc:
+            return err(ErrorKind.UNKNOWN_PLANNER, str(exc))
+        version = st.version if use_bucket else -1
+        result = planner.plan(req.start, req.goal, req.budget_s)
+        if not result.sampler:
+            result.sampler = "pdmp" if use_bucket else "uniform"
+        self.recent_share.append(result.morphed_share)
+        self.counters.inc(f"status_{result.status.value}")
+        return PlanReply.from_result(req.request_id, result, instance=self.instance, map_id=map_id,
+                                     map_version=version if result.samples_morphed else -1, queue_s=queue_s)
+
+    def update_gauges(self) -> None:
+        now = time.monotonic()
+        dt = now - self._rate_t0
+        self.counters.set("sample_configs_per_s", self._rate_n / dt if dt > 0 else 0.0)
+        self._rate_t0, self._rate_n = now, 0
+        self.counters.set("queue_depth", self.jobs.qsize())
+        self.counters.set("in_flight", self.in_flight)
+        self.counters.set("concurrency", self.args.concurrency)
+        if self.recent_share:
+            self.counters.set("morphed_share", float(np.mean(self.recent_share)))
+        with self.streams_lock:
+            items = list(self.streams.items())
+        for (r, m), st in items:
+            self.counters.set(f"version_{r}_{m}", st.version)
+            fill = getattr(st.bucket, "__len__", None)
+            if fill is not None:
+                self.counters.set(f"bucket_{r}_{m}", len(st.bucket))
+
+
+def _raw_request_id(data: bytes) -> str:
+    """Best-effort request id of an undecodable request, so the error reply can be matched."""
+    try:
+        import msgpack
+
+        d = msgpack.unpackb(data, raw=False, max_bin_len=len(data), max_str_len=1024, ext_hook=lambda c, b: None)
+        rid = d.get("request_id") if isinstance(d, dict) else None
+        if isinstance(rid, str) and 0 < len(rid) <= 128:
+            return rid
+    except Exception:
+        pass
+    return "-"
+
+
+def register_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robots", nargs="+", default=env_list("PDMP_ROBOTS", list(DEFAULT_ROBOTS)),
+                   help="robots served (default: the built-in ones; env PDMP_ROBOTS)")
+    p.add_argument("--scenes", nargs="+", default=env_list("PDMP_SCENES", list(DEFAULT_SCENES)),
+                   help="scenes served: built-in names or pdmp YAML files (default: built-ins; env PDMP_SCENES)")
+    p.add_argument("--concurrency", type=int, default=int(os.environ.get("PDMP_CONCURRENCY", "2")),
+                   help="requests planned at once (worker threads; default 2)")
+    p.add_argument("--queue", type=int, default=int(os.environ.get("PDMP_QUEUE", "32")),
+                   help="requests waiting beyond --concurrency; more get a typed busy reply (default 32)")
+    p.add_argument("--bucket", type=int, default=20000, help="capacity of each (robot, map) bucket in configurations")
+    p.add_argument("--ring", type=int, default=256, help="sample batches buffered by the subscriber (drop oldest)")
+    p.add_argument("--warm", action="store_true", help="build the collision checkers at start, not on first use")
+    add_service_args(p, "planner")
+
+
+def main(args: argparse.Namespace) -> int:
+    import torch
+
+    torch.set_num_threads(1)  # the planner is CPU collision checking; torch threads only contend
+    return PlannerService(args).run()

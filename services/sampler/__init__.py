@@ -1,1 +1,248 @@
-"""(package)"""
+"""Sampler service (``pdmp serve sampler``): morphs prior samples through the current map of each
+(robot, map) stream and publishes :class:`~pdmp.protocol.SampleBatch` es on ``samples/<robot>/<map_id>``.
+
+Each stream's map comes from ``maps/<map_id>``: the latest is queried at start (late joiner) and
+new versions arrive by subscription. Weights are validated (message schema, then
+``pdmp.occupancy.map_from_bytes``: schema version, shapes, finite values) *before* the hot swap; a bad
+or stale blob is counted and dropped and the last good map is kept. A stream without a map publishes
+nothing, or prior samples tagged ``prior`` with ``--publish-prior``; never unmorphed samples tagged
+morphed. Morphing runs on CUDA when present (``--device auto``), else CPU (paper eq. 5 via
+``pdmp.morph.Morpher``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import zenoh
+from pdmp.errors import MapError, PdmpError
+from pdmp.protocol import MapWeights, SampleBatch, SampleTag, encode, validate_id
+
+from ..common import Service, add_service_args, env_list, payload_bytes
+
+log = logging.getLogger("pdmp_services.sampler")
+
+DEFAULT_ROBOTS = ("panda",)
+DEFAULT_SCENES = ("divider", "cupboard", "lab")
+
+
+@dataclass
+class _MapState:
+    version: int
+    net: Any
+    metrics: dict[str, float]
+
+
+@dataclass
+class _Stream:
+    robot: str
+    map_id: str
+    publisher: Any
+    morpher: Any = None
+    version: int = 0
+    seq: int = 0
+    published: int = 0
+
+
+def build_morpher(robot: Any, net: Any, kinematics: Any, args: argparse.Namespace) -> Any:
+    """Integration point with ``pdmp.morph``: a ``Morpher`` of ``robot`` for occupancy ``net``."""
+    from pdmp.morph import MorphConfig, Morpher
+
+    kw = {}
+    if getattr(args, "steps", None):
+        kw["steps"] = int(args.steps)
+    if getattr(args, "eta", None):
+        kw["eta"] = float(args.eta)
+    return Morpher(robot, net, kinematics, MorphConfig(**kw))
+
+
+def morph_batch(morpher: Any, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` samples of the morpher's epsilon-mixture: ``(Q (n, dof) float32, morphed (n,) bool)``."""
+    from pdmp.types import SampleSource
+
+    Q, src = morpher.sample(n, rng)
+    return np.ascontiguousarray(Q, dtype=np.float32), np.asarray(src) == SampleSource.MORPHED
+
+
+class SamplerService(Service):
+    service = "sampler"
+
+    def setup(self) -> None:
+        from pdmp.device import resolve_device
+        from pdmp.kinematics import TorchKinematics
+        from pdmp.robots import load_robot
+
+        a = self.args
+        self.device = resolve_device(a.device)
+        self.rng = np.random.default_rng(a.seed)
+        self.batch = int(a.batch)
+        self.robots = {}
+        self.kin = {}
+        for name in a.robots:
+            robot = load_robot(name)
+            self.robots[validate_id(robot.name, "robot")] = robot
+            self.kin[robot.name] = TorchKinematics(robot, device=self.device)
+        self.maps: dict[str, _MapState] = {}
+        self.streams: list[_Stream] = []
+        for rname in self.robots:
+            for map_id in a.scenes:
+                pub = self.declare(self.session.declare_publisher(
+                    self.keys.samples(rname, validate_id(map_id, "map_id")),
+                    congestion_control=zenoh.CongestionControl.DROP))
+                self.streams.append(_Stream(rname, map_id, pub))
+        self.map_sub = self.declare(self.session.declare_subscriber(
+            self.keys.maps_all, zenoh.handlers.RingChannel(8)))
+        self._fetch_latest_maps()
+        self.counters.set_info("device", str(self.device))
+        self.counters.set_info("streams", ",".join(f"{s.robot}/{s.map_id}" for s in self.streams))
+        self._rate_t0 = time.monotonic()
+        self._rate_n = 0
+        self._next_t = time.monotonic()
+
+    def _fetch_latest_maps(self) -> None:
+        """Late joiner: ask the map-trainer(s) for the latest weights of every map we serve."""
+        try:
+            replies = self.session.get(self.keys.maps_all, timeout=float(self.args.map_query_timeout))
+            for r in replies:
+                if r.ok is not None:
+                    self.on_weights(payload_bytes(r.ok), "maps_query")
+        except Exception as exc:
+            log.warning("latest-map query failed: %s", exc)
+
+    def on_weights(self, data: bytes, where: str = "maps") -> bool:
+        """Validate and hot-swap one weights message; returns True when a new map was installed."""
+        from pdmp.occupancy import map_from_bytes
+
+        msg = self.decode_or_reject(data, MapWeights, where)
+        if msg is None:
+            return False
+        self.counters.inc("weights_received")
+        served = {s.map_id for s in self.streams}
+        if msg.map_id not in served:
+            return False
+        cur = self.maps.get(msg.map_id)
+        if cur is not None and msg.version <= cur.version:
+            self.counters.inc("weights_stale")
+            return False
+        try:
+            net, _meta = map_from_bytes(msg.weights, what=f"map {msg.map_id} v{msg.version}")
+            net = net.to(self.device).eval()
+            morphers = {}
+            for s in self.streams:
+                if s.map_id == msg.map_id:
+                    if s.morpher is not None:
+                        morphers[s.robot] = s.morpher
+                    else:
+                        morphers[s.robot] = build_morpher(self.robots[s.robot], None, self.kin[s.robot], self.args)
+            for m in morphers.values():
+                m.set_net(net)  # thread-safe swap; the previous net stays until this succeeds
+        except (MapError, PdmpError, ValueError, RuntimeError) as exc:
+            self.counters.reject("bad_weights", where, str(exc))
+            return False
+        self.maps[msg.map_id] = _MapState(msg.version, net, msg.metrics)
+        for s in self.streams:
+            if s.map_id == msg.map_id:
+                s.morpher, s.version = morphers[s.robot], msg.version
+        self.counters.inc("maps_swapped")
+        self.counters.set_info(f"map_{msg.map_id}", str(msg.version))
+        log.warning("sampler %s: map %s now version %d", self.instance, msg.map_id, msg.version)
+        return True
+
+    def _drain_maps(self) -> None:
+        while True:
+            s = self.map_sub.try_recv()
+            if s is None:
+                return
+            self.on_weights(payload_bytes(s), "maps")
+
+    def _publish(self, s: _Stream, Q: np.ndarray, tag: SampleTag) -> None:
+        s.seq += 1
+        msg = SampleBatch(robot=s.robot, map_id=s.map_id, map_version=s.version, source=tag, configs=Q,
+                          seq=s.seq, sampler=self.instance, stamp=time.time())
+        s.publisher.put(encode(msg))
+        s.published += len(Q)
+        self._rate_n += len(Q)
+        self.counters.inc(f"configs_{tag.value}", len(Q))
+        self.counters.inc("batches")
+
+    def step(self) -> None:
+        self._drain_maps()
+        published_any = False
+        for s in self.streams:
+            if self.stop.is_set():
+                return
+            if s.morpher is not None:
+                try:
+                    Q, morphed = morph_batch(s.morpher, self.batch, self.rng)
+                except Exception:
+                    log.exception("morph failed for %s/%s", s.robot, s.map_id)
+                    self.counters.inc("morph_errors")
+                    continue
+                ok = np.isfinite(Q).all(axis=1)  # never publish garbage
+                if not ok.all():
+                    self.counters.inc("morph_nonfinite", int((~ok).sum()))
+                # the epsilon share the morpher kept unmorphed travels in its own batch, tagged prior
+                for tag, rows in ((SampleTag.MORPHED, ok & morphed), (SampleTag.PRIOR, ok & ~morphed)):
+                    if rows.any():
+                        self._publish(s, Q[rows], tag)
+            elif self.args.publish_prior:
+                Q = self.robots[s.robot].space.sample_uniform(self.rng, self.batch).astype(np.float32)
+                self._publish(s, Q, SampleTag.PRIOR)
+            else:
+                continue
+            published_any = True
+            self._throttle(self.batch)
+        if not published_any:
+            self.stop.wait(0.1)
+
+    def _throttle(self, n: int) -> None:
+        rate = float(self.args.max_rate or 0)
+        if rate <= 0:
+            return
+        self._next_t = max(self._next_t + n / rate, time.monotonic() - 1.0)
+        delay = self._next_t - time.monotonic()
+        if delay > 0:
+            self.stop.wait(delay)
+
+    def update_gauges(self) -> None:
+        now = time.monotonic()
+        dt = now - self._rate_t0
+        if dt > 0:
+            self.counters.set("configs_per_s", self._rate_n / dt)
+        self._rate_t0, self._rate_n = now, 0
+        for s in self.streams:
+            self.counters.set(f"version_{s.robot}_{s.map_id}", s.version)
+
+
+def register_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robots", nargs="+", default=env_list("PDMP_ROBOTS", list(DEFAULT_ROBOTS)),
+                   help="robots to sample for (default panda; env PDMP_ROBOTS)")
+    p.add_argument("--scenes", "--maps", nargs="+", default=env_list("PDMP_SCENES", list(DEFAULT_SCENES)),
+                   help="map ids (scene ids) to sample for (default: the built-in scenes; env PDMP_SCENES)")
+    p.add_argument("--batch", type=int, default=400, help="configurations per batch (default 400, the authors')")
+    p.add_argument("--device", default="auto", help="torch device: auto (CUDA else CPU), cpu, cuda")
+    p.add_argument("--steps", type=int, default=None, help="morph Euler steps (default: MorphConfig's)")
+    p.add_argument("--eta", type=float, default=None, help="morph step size (default: MorphConfig's)")
+    p.add_argument("--max-rate", type=float, default=0.0,
+                   help="cap on configurations published per second over all streams (0 = unlimited)")
+    p.add_argument("--publish-prior", action="store_true",
+                   help="publish prior samples (tagged prior) for streams without a map yet")
+    p.add_argument("--map-query-timeout", type=float, default=2.0, help="seconds to wait for the latest maps at start")
+    p.add_argument("--seed", type=int, default=None, help="seed of the prior sampler")
+    p.add_argument("--threads", type=int, default=int(os.environ.get("PDMP_THREADS", "0")),
+                   help="torch CPU threads (0 = torch default; env PDMP_THREADS)")
+    add_service_args(p, "sampler")
+
+
+def main(args: argparse.Namespace) -> int:
+    import torch
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    return SamplerService(args).run()

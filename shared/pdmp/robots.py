@@ -166,11 +166,12 @@ def _build(
             raise RobotError(f"cannot read SRDF {srdf!r}: {exc}") from exc
     # Pairs on one joint never change distance, and links adjacent through a joint touch at it by
     # construction (MoveIt's "Adjacent" rule; the Jaco SRDF lists none): drop both.
-    for p in list(cmodel.collisionPairs):
-        j1 = cmodel.geometryObjects[p.first].parentJoint
-        j2 = cmodel.geometryObjects[p.second].parentJoint
+    # Copy the indices first: the Python pair objects alias the C++ vector, which shifts on removal.
+    for a, b in [(p.first, p.second) for p in cmodel.collisionPairs]:
+        j1 = cmodel.geometryObjects[a].parentJoint
+        j2 = cmodel.geometryObjects[b].parentJoint
         if j1 == j2 or model.parents[j1] == j2 or model.parents[j2] == j1:
-            cmodel.removeCollisionPair(p)
+            cmodel.removeCollisionPair(pin.CollisionPair(a, b))
 
     if ee_frame is None:
         ee_frame = model.frames[model.nframes - 1].name

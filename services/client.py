@@ -1,0 +1,258 @@
+"""``PlannerClient``: plan remotely through the pdmp planner services.
+
+Discovery: planners announce themselves with liveliness tokens ``pdmp/<ns>/alive/planner/<id>`` and
+publish stats on ``pdmp/<ns>/stats/planner/<id>``. Each request goes to exactly ONE live instance's
+queryable ``pdmp/<ns>/plan/<id>`` (least loaded by its last stats: ``queue_depth + in_flight`` minus
+what this client already has outstanding there, ties broken round-robin), so two planners never
+both answer. A request is resent to another instance only when it was provably not accepted: the
+query ended with no reply almost at once (no queryable matched), or the reply was a ``busy`` /
+``shutting_down`` error. A request that was sent and then got no reply within ``budget + grace``
+raises :class:`PlannerTimeoutError` (or :class:`PlannerLostError` when the instance's liveliness
+token vanished meanwhile) -- never a hang, never a silent duplicate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import logging
+import threading
+import time
+import uuid
+from typing import Any
+
+import numpy as np
+import zenoh
+from pdmp.errors import ConfigurationError, PdmpError
+from pdmp.protocol import (
+    ErrorKind,
+    Keys,
+    PlanReply,
+    PlanRequest,
+    ProtocolError,
+    SamplerMode,
+    Stats,
+    decode,
+    encode,
+)
+
+from .common import open_session, payload_bytes
+
+log = logging.getLogger("pdmp_services.client")
+
+RETRYABLE = (ErrorKind.BUSY, ErrorKind.SHUTTING_DOWN)
+
+
+class ClientError(PdmpError):
+    """Base of the client's errors."""
+
+
+class NoPlannerError(ClientError):
+    """No planner instance is alive (or none accepted the request)."""
+
+
+class PlannerTimeoutError(ClientError, TimeoutError):
+    """A planner accepted the request but gave no reply within budget + grace."""
+
+
+class PlannerLostError(PlannerTimeoutError):
+    """The planner handling the request disappeared (its liveliness token went away)."""
+
+
+class PlanRequestError(ClientError):
+    """The planner answered with a typed error (``kind``: :class:`ErrorKind`); ``reply`` is the reply."""
+
+    def __init__(self, reply: PlanReply) -> None:
+        super().__init__(f"{reply.error_kind.value}: {reply.error_message}")
+        self.kind = reply.error_kind
+        self.reply = reply
+
+
+class PlannerClient:
+    """Client of the planner services.
+
+    ``PlannerClient(session)`` uses an open zenoh session (not closed by :meth:`close`);
+    ``PlannerClient(args=ns)`` opens one from the common zenoh flags. ``grace`` seconds are added to
+    each request's budget for transport, queueing and reply (``timeout=`` overrides the total).
+    Use as a context manager or call :meth:`close`.
+    """
+
+    def __init__(self, session: zenoh.Session | None = None, *, args: argparse.Namespace | None = None,
+                 namespace: str | None = None, grace: float = 5.0, accept_window: float = 0.05) -> None:
+        self._session = session
+        self._own = session is None
+        self._args = args
+        ns = namespace or (getattr(args, "namespace", None) if args is not None else None) or "default"
+        self.keys = Keys(ns)
+        self.grace = float(grace)
+        self.accept_window = float(accept_window)
+        self._lock = threading.Lock()
+        self._alive: set[str] = set()
+        self._load: dict[str, float] = {}
+        self._outstanding: dict[str, int] = {}
+        self._rr = itertools.count()
+        self._entities: list[Any] = []
+
+    # -- lifecycle
+    def connect(self) -> PlannerClient:
+        if self._session is None:
+            if self._args is None:
+                raise ClientError("PlannerClient needs a zenoh session or args with the zenoh flags")
+            self._session = open_session(self._args)
+        s = self._session
+        self._entities.append(s.liveliness().declare_subscriber(self.keys.alive_all("planner"), self._on_alive,
+                                                                  history=True))
+        self._entities.append(s.declare_subscriber(self.keys.stats_all("planner"), self._on_stats))
+        return self
+
+    def close(self) -> None:
+        for e in reversed(self._entities):
+            try:
+                e.undeclare()
+            except Exception:
+                pass
+        self._entities.clear()
+        if self._own and self._session is not None:
+            self._session.close()
+            self._session = None
+
+    def __enter__(self) -> PlannerClient:
+        return self.connect() if not self._entities else self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    # -- discovery
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        try:
+            _, inst = self.keys.parse_alive(str(sample.key_expr))
+        except ProtocolError:
+            return
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                self._alive.discard(inst)
+                self._load.pop(inst, None)
+            else:
+                self._alive.add(inst)
+
+    def _on_stats(self, sample: zenoh.Sample) -> None:
+        try:
+            st = decode(payload_bytes(sample), Stats)
+        except ProtocolError:
+            return
+        with self._lock:
+            self._load[st.instance] = st.gauges.get("queue_depth", 0.0) + st.gauges.get("in_flight", 0.0)
+
+    def planners(self, refresh: bool = True, timeout: float = 1.0) -> list[str]:
+        """Instance ids of the live planners (sorted). ``refresh`` asks the liveliness tokens now."""
+        if refresh and self._session is not None:
+            found = set()
+            for r in self._session.liveliness().get(self.keys.alive_all("planner"), timeout=timeout):
+                if r.ok is not None:
+                    try:
+                        found.add(self.keys.parse_alive(str(r.ok.key_expr))[1])
+                    except ProtocolError:
+                        pass
+            with self._lock:
+                self._alive |= found
+        with self._lock:
+            return sorted(self._alive)
+
+    def wait_for_planners(self, n: int = 1, timeout: float = 30.0) -> list[str]:
+        """Block until at least ``n`` planners are alive; raises :class:`NoPlannerError` on timeout."""
+        t_end = time.monotonic() + timeout
+        while True:
+            found = self.planners(refresh=True, timeout=0.5)
+            if len(found) >= n:
+                return found
+            if time.monotonic() > t_end:
+                raise NoPlannerError(f"{len(found)} planner(s) alive after {timeout:.0f} s, wanted {n}")
+            time.sleep(0.2)
+
+    def _choose(self, exclude: set[str]) -> str | None:
+        with self._lock:
+            cands = sorted(self._alive - exclude)
+            if not cands:
+                return None
+            k = next(self._rr)
+            n = len(cands)
+            # least (reported load + our outstanding), ties broken round-robin
+            return min(((self._load.get(c, 0.0) + self._outstanding.get(c, 0), (i - k) % n, c)
+                        for i, c in enumerate(cands)))[2]
+
+    # -- planning
+    def plan(self, robot: str, scene: str | dict, start: Any, goal: Any, *, planner: str = "rrtc",
+             budget: float = 5.0, seed: int | None = None, sampler: str | SamplerMode = "pdmp",
+             simplify: bool = True, map_id: str = "", timeout: float | None = None, instance: str | None = None,
+             raise_errors: bool = True) -> PlanReply:
+        """Plan ``start`` -> ``goal`` (``(dof,)``) for ``robot`` in ``scene`` (an id, or an inline scene
+        dict in the pdmp YAML format). Returns the :class:`PlanReply` (``.to_result()`` gives the
+        PlanResult). Raises :class:`PlanRequestError` for typed error replies (unless
+        ``raise_errors=False``), :class:`PlannerTimeoutError` / :class:`PlannerLostError` when no
+        reply came within ``timeout`` (default ``budget + grace``), :class:`NoPlannerError` when no
+        planner accepted it."""
+        if self._session is None or not self._entities:
+            self.connect()
+        for name, q in (("start", start), ("goal", goal)):
+            a = np.asarray(q if q is not None else np.nan, dtype=float)
+            if a.ndim != 1 or not np.isfinite(a).all():
+                raise ConfigurationError(f"{name} must be a finite (dof,) vector, got {q!r}")
+        req = PlanRequest(
+            request_id=uuid.uuid4().hex, robot=robot, start=np.asarray(start, dtype=float),
+            goal=np.asarray(goal, dtype=float), scene=scene if isinstance(scene, str) else "",
+            scene_inline=None if isinstance(scene, str) else dict(scene), map_id=map_id, planner=planner,
+            budget_s=float(budget), seed=seed, sampler=SamplerMode(sampler), simplify=simplify)
+        payload = encode(req)
+        total = float(timeout) if timeout is not None else float(budget) + self.grace
+        t_end = time.monotonic() + total
+        tried: set[str] = set()
+        if not self._alive:
+            self.planners(refresh=True, timeout=min(1.0, total))
+        last_busy: PlanReply | None = None
+        while True:
+            inst = instance if instance is not None and not tried else self._choose(tried)
+            if inst is None or (instance is not None and tried):
+                if last_busy is not None:
+                    if raise_errors:
+                        raise PlanRequestError(last_busy)
+                    return last_busy
+                raise NoPlannerError(f"no live planner accepted request {req.request_id} (tried {sorted(tried) or 'none'})")
+            tried.add(inst)
+            left = t_end - time.monotonic()
+            if left <= 0:
+                raise PlannerTimeoutError(f"request {req.request_id}: no time left after trying {sorted(tried)}")
+            reply, elapsed = self._query(inst, payload, left)
+            if reply is None:
+                if elapsed < self.accept_window or inst not in self.planners(refresh=False):
+                    if elapsed < self.accept_window:
+                        log.info("planner %s did not take request %s; trying another", inst, req.request_id)
+                        continue
+                    raise PlannerLostError(f"planner {inst} went away while handling request {req.request_id} "
+                                           f"({elapsed:.2f} s)")
+                raise PlannerTimeoutError(f"planner {inst} gave no reply to request {req.request_id} within "
+                                          f"{total:.1f} s (budget {budget} + grace {self.grace})")
+            if reply.error_kind in RETRYABLE:
+                last_busy = reply
+                continue
+            if not reply.ok and raise_errors:
+                raise PlanRequestError(reply)
+            return reply
+
+    def _query(self, inst: str, payload: bytes, timeout: float) -> tuple[PlanReply | None, float]:
+        t0 = time.monotonic()
+        with self._lock:
+            self._outstanding[inst] = self._outstanding.get(inst, 0) + 1
+        try:
+            replies = self._session.get(self.keys.plan(inst), payload=payload, timeout=timeout,
+                                        target=zenoh.QueryTarget.ALL)
+            for r in replies:
+                if r.ok is None:
+                    continue
+                try:
+                    return decode(payload_bytes(r.ok), PlanReply), time.monotonic() - t0
+                except ProtocolError as exc:
+                    log.warning("malformed reply from %s: %s", inst, exc)
+            return None, time.monotonic() - t0
+        finally:
+            with self._lock:
+                self._outstanding[inst] -= 1

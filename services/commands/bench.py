@@ -1,0 +1,60 @@
+"""``pdmp bench <name>``: the benchmarks of ``pdmp.bench``.
+
+Each benchmark is a module ``pdmp.bench.<name>`` exposing ``HELP`` (one line), ``add_arguments(parser)``,
+``run_from_args(args) -> dict`` (JSON-able result) and ``format_summary(result) -> str``. This command
+adds the common ``--json FILE`` option, prints the summary and writes the JSON. A benchmark listed in
+``BENCHMARKS`` whose module does not exist yet is left out of the CLI.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+BENCHMARKS = ("feasibility", "planners", "mbm")
+
+
+def _clean(x: Any) -> Any:
+    """JSON has no NaN/inf: write them as null."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    return x
+
+
+def _runner(mod):
+    def run(args: argparse.Namespace) -> int:
+        result = mod.run_from_args(args)
+        print(mod.format_summary(result))
+        if args.json:
+            path = Path(args.json)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(_clean(result), indent=2) + "\n")
+            print(f"wrote {path}")
+        return 0
+
+    return run
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("bench", help="benchmarks (print a summary and save JSON)")
+    sub = p.add_subparsers(dest="bench", metavar="BENCHMARK")
+    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+    for name in BENCHMARKS:
+        try:
+            mod = importlib.import_module(f"pdmp.bench.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"pdmp.bench.{name}":
+                continue  # not built yet
+            raise
+        bp = sub.add_parser(name, help=getattr(mod, "HELP", name))
+        mod.add_arguments(bp)
+        bp.add_argument("--json", metavar="FILE", default=None, help="also write the result as JSON here")
+        bp.set_defaults(func=_runner(mod))

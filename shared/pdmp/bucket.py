@@ -1,0 +1,552 @@
+"""The sample bucket between the diffeomorphic sampler and a planner (paper sec. 3.3).
+
+Producers morph batches of prior samples in the background and push them into a bounded
+:class:`Bucket`; the planner pops one configuration at a time and never waits: an empty bucket
+answers at once with a uniform prior sample. Every sample carries its :class:`~pdmp.types.SampleSource`,
+and the bucket counts what it handed out by source, over time, for the benchmarks' plots.
+
+- :class:`Bucket`: a ring buffer ``(capacity, dof)`` float64 behind one lock. ``push_batch`` drops
+  the OLDEST samples when full (counted); ``pop`` / ``pop_many`` are FIFO with the prior fallback.
+- :class:`BucketProducer`: background threads ``morpher.sample(batch_size) -> push_batch``. torch
+  releases the GIL inside its kernels, so a planner thread keeps running; batches are moderate and
+  the producer idles while the bucket is full (no busy loop). ``start``/``stop`` any number of times
+  (one producer serves query after query); also a context manager, so an early return stops it.
+- :class:`ProcessBucketProducer`: the same from worker processes (``multiprocessing`` *spawn*
+  context) when the GIL gets in the way. Only plain data crosses the process boundary: the robot's
+  name, config dicts, the map as :func:`pdmp.occupancy.map_to_bytes` bytes (msgpack), and float32
+  batches over a bounded queue.
+- :class:`BucketSampler` / :class:`UniformSampler` implement the :class:`~pdmp.types.Sampler` Protocol.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import queue
+import threading
+import time
+from collections import deque
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from .errors import ConfigurationError
+from .space import JointSpace
+from .types import SampleSource
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class BucketStats:
+    """Counters of a :class:`Bucket` since its creation or the last :meth:`Bucket.reset_counts`.
+
+    ``popped_morphed`` / ``popped_prior``: samples handed out by source (``popped_prior`` includes
+    ``prior_fallback``, the samples drawn because the bucket was empty, and prior samples a
+    producer pushed, the epsilon-mixture). ``pushed``: samples accepted; ``dropped``: oldest samples
+    overwritten (or pushed beyond capacity) before anyone popped them.
+    """
+
+    capacity: int
+    size: int
+    pushed: int
+    dropped: int
+    popped_morphed: int
+    popped_prior: int
+    prior_fallback: int
+    elapsed_s: float
+
+    @property
+    def popped(self) -> int:
+        return self.popped_morphed + self.popped_prior
+
+    @property
+    def morphed_share(self) -> float:
+        return self.popped_morphed / self.popped if self.popped else 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["popped"] = self.popped
+        d["morphed_share"] = self.morphed_share
+        return d
+
+
+class Bucket:
+    """Bounded thread-safe FIFO of configurations with a uniform-prior fallback.
+
+    ``capacity``: maximum samples held; ``space``: the :class:`~pdmp.space.JointSpace` (dof, prior);
+    ``rng``: seeded generator for the prior fallback; ``trace_interval``: seconds between points of
+    the ``(t, morphed, prior)`` trace (``trace()``), which holds at most ``trace_max`` points.
+    """
+
+    def __init__(
+        self,
+        capacity: int,
+        space: JointSpace,
+        rng: np.random.Generator,
+        trace_interval: float = 0.01,
+        trace_max: int = 100_000,
+    ) -> None:
+        if int(capacity) < 1:
+            raise ConfigurationError(f"Bucket: capacity = {capacity} must be >= 1")
+        if not isinstance(rng, np.random.Generator):
+            raise ConfigurationError(f"Bucket: rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        self.capacity = int(capacity)
+        self.space = space
+        self.dof = space.dof
+        self._rng = rng
+        self._Q = np.zeros((self.capacity, self.dof))
+        self._src = np.zeros(self.capacity, dtype=np.uint8)
+        self._head = 0  # index of the oldest sample
+        self._size = 0
+        self._lock = threading.Lock()
+        self.trace_interval = float(trace_interval)
+        self._trace: deque[tuple[float, int, int]] = deque(maxlen=int(trace_max))
+        self._reset_counts_locked()
+
+    # ---------------------------------------------------------------- counters
+    def _reset_counts_locked(self) -> None:
+        self._t0 = time.monotonic()
+        self._pushed = self._dropped = 0
+        self._popped_m = self._popped_p = self._fallback = 0
+        self._trace.clear()
+        self._trace.append((0.0, 0, 0))
+        self._last_trace = 0.0
+
+    def reset_counts(self) -> None:
+        """Zero the counters and the trace (e.g. at the start of a planning query); keeps the samples."""
+        with self._lock:
+            self._reset_counts_locked()
+
+    def _note_trace_locked(self, force: bool = False) -> None:
+        t = time.monotonic() - self._t0
+        if force or t - self._last_trace >= self.trace_interval:
+            self._trace.append((t, self._popped_m, self._popped_p))
+            self._last_trace = t
+
+    def stats(self) -> BucketStats:
+        with self._lock:
+            return BucketStats(self.capacity, self._size, self._pushed, self._dropped, self._popped_m,
+                               self._popped_p, self._fallback, time.monotonic() - self._t0)
+
+    def trace(self) -> list[tuple[float, int, int]]:
+        """Cumulative ``(t seconds, popped morphed, popped prior)`` since the last reset, ending now."""
+        with self._lock:
+            self._note_trace_locked(force=True)
+            return list(self._trace)
+
+    def __len__(self) -> int:
+        with self._lock:
+            return self._size
+
+    @property
+    def full(self) -> bool:
+        return len(self) >= self.capacity
+
+    # ---------------------------------------------------------------- push / pop
+    def push_batch(self, Q: np.ndarray, sources: np.ndarray | None = None) -> int:
+        """Append ``Q (n, dof)`` (``sources (n,)``, default all MORPHED); returns how many old samples
+        were dropped to make room. Rows with NaN/inf are refused (ConfigurationError)."""
+        Q = np.asarray(Q, dtype=float)
+        if Q.ndim != 2 or Q.shape[1] != self.dof:
+            raise ConfigurationError(f"Bucket.push_batch: expected (n, {self.dof}) samples, got {Q.shape}")
+        n = Q.shape[0]
+        if sources is None:
+            src = np.full(n, SampleSource.MORPHED, dtype=np.uint8)
+        else:
+            src = np.asarray(sources, dtype=np.uint8).reshape(-1)
+            if src.shape[0] != n:
+                raise ConfigurationError(f"Bucket.push_batch: {n} samples but {src.shape[0]} sources")
+        if not np.isfinite(Q).all():
+            raise ConfigurationError("Bucket.push_batch: samples contain NaN or inf")
+        if n == 0:
+            return 0
+        with self._lock:
+            over = max(0, n - self.capacity)  # rows that would be overwritten within this very batch
+            if over:
+                Q, src = Q[over:], src[over:]
+            m = Q.shape[0]
+            evict = max(0, self._size + m - self.capacity)
+            if evict:
+                self._head = (self._head + evict) % self.capacity
+                self._size -= evict
+            tail = (self._head + self._size) % self.capacity
+            idx = (tail + np.arange(m)) % self.capacity
+            self._Q[idx] = Q
+            self._src[idx] = src
+            self._size += m
+            self._pushed += n
+            self._dropped += evict + over
+            return evict + over
+
+    def _take_locked(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        idx = (self._head + np.arange(k)) % self.capacity
+        Q, src = self._Q[idx].copy(), self._src[idx].copy()
+        self._head = (self._head + k) % self.capacity
+        self._size -= k
+        return Q, src
+
+    def pop(self) -> tuple[np.ndarray, SampleSource]:
+        """The oldest sample and its source, or at once a uniform prior sample if empty. Never blocks
+        (beyond the lock held for a copy)."""
+        with self._lock:
+            if self._size:
+                Q, src = self._take_locked(1)
+                q, s = Q[0], SampleSource(int(src[0]))
+            else:
+                q, s = self.space.sample_uniform(self._rng, 1)[0], SampleSource.PRIOR
+                self._fallback += 1
+            if s is SampleSource.MORPHED:
+                self._popped_m += 1
+            else:
+                self._popped_p += 1
+            self._note_trace_locked()
+            return q, s
+
+    def pop_many(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """``n`` samples: ``(Q (n, dof), sources (n,) uint8)``, from the bucket first, the rest prior."""
+        if n < 0:
+            raise ConfigurationError(f"Bucket.pop_many: n = {n} must be >= 0")
+        with self._lock:
+            k = min(n, self._size)
+            Q, src = self._take_locked(k)
+            if k < n:
+                Q = np.vstack([Q, self.space.sample_uniform(self._rng, n - k)])
+                src = np.concatenate([src, np.full(n - k, SampleSource.PRIOR, dtype=np.uint8)])
+                self._fallback += n - k
+            nm = int((src == SampleSource.MORPHED).sum())
+            self._popped_m += nm
+            self._popped_p += n - nm
+            self._note_trace_locked()
+            return Q, src
+
+    def clear(self) -> int:
+        """Drop every held sample (e.g. after the map changed); returns how many. Not counted as dropped."""
+        with self._lock:
+            n, self._size, self._head = self._size, 0, 0
+            return n
+
+
+# -------------------------------------------------------------------- samplers (pdmp.types.Sampler)
+class BucketSampler:
+    """:class:`~pdmp.types.Sampler` over a :class:`Bucket`: morphed samples when there are, else prior."""
+
+    def __init__(self, bucket: Bucket) -> None:
+        self.bucket = bucket
+        self.dof = bucket.dof
+
+    def sample(self) -> tuple[np.ndarray, SampleSource]:
+        return self.bucket.pop()
+
+
+class UniformSampler:
+    """:class:`~pdmp.types.Sampler` of the uniform prior over the joint box (thread-safe)."""
+
+    def __init__(self, space: JointSpace, rng: np.random.Generator) -> None:
+        self.space = space
+        self.dof = space.dof
+        self._rng = rng
+        self._lock = threading.Lock()
+
+    def sample(self) -> tuple[np.ndarray, SampleSource]:
+        with self._lock:
+            return self.space.sample_uniform(self._rng, 1)[0], SampleSource.PRIOR
+
+
+# -------------------------------------------------------------------- producers
+def _seed_sequence(seed: int | np.random.SeedSequence | None) -> np.random.SeedSequence:
+    return seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+
+
+class BucketProducer:
+    """Background threads filling a :class:`Bucket` with ``morpher.sample(batch_size, rng)`` batches.
+
+    ``n_threads`` worker threads, each with its own generator spawned from ``seed``;
+    ``torch_threads`` (process-wide ``torch.set_num_threads``, applied at ``start``; ``None`` leaves
+    it); ``idle_s``: wait while the bucket is full or the morpher has no map (no busy loop, and no
+    prior samples pushed: the bucket falls back to the prior by itself). A worker that raises stops,
+    logs, and leaves the error in ``errors``; the bucket keeps answering with prior samples.
+    """
+
+    def __init__(
+        self,
+        bucket: Bucket,
+        morpher,
+        batch_size: int = 400,
+        n_threads: int = 1,
+        torch_threads: int | None = None,
+        seed: int | np.random.SeedSequence | None = None,
+        idle_s: float = 0.005,
+    ) -> None:
+        if batch_size < 1 or n_threads < 1:
+            raise ConfigurationError(f"BucketProducer: batch_size ({batch_size}) and n_threads ({n_threads}) "
+                                     "must be >= 1")
+        if torch_threads is not None and torch_threads < 1:
+            raise ConfigurationError(f"BucketProducer: torch_threads = {torch_threads} must be >= 1 or None")
+        if morpher.dof != bucket.dof:
+            raise ConfigurationError(f"BucketProducer: morpher dof {morpher.dof} != bucket dof {bucket.dof}")
+        self.bucket = bucket
+        self.morpher = morpher
+        self.batch_size = int(batch_size)
+        self.n_threads = int(n_threads)
+        self.torch_threads = torch_threads
+        self.idle_s = float(idle_s)
+        self._seq = _seed_sequence(seed)
+        self._threads: list[threading.Thread] = []
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._count_lock = threading.Lock()
+        self.batches = 0
+        self.produced = 0
+        self.errors: list[BaseException] = []
+
+    @property
+    def running(self) -> bool:
+        return any(t.is_alive() for t in self._threads)
+
+    def start(self) -> BucketProducer:
+        """Start the workers (no-op when running). Each start uses fresh generators and a fresh stop flag."""
+        with self._lock:
+            if self.running:
+                return self
+            if self.torch_threads is not None:
+                import torch
+
+                torch.set_num_threads(self.torch_threads)
+            self._stop = threading.Event()
+            self.errors = []
+            rngs = [np.random.default_rng(s) for s in self._seq.spawn(self.n_threads)]
+            self._threads = [
+                threading.Thread(target=self._run, args=(self._stop, rng), name=f"pdmp-producer-{i}", daemon=True)
+                for i, rng in enumerate(rngs)
+            ]
+            for t in self._threads:
+                t.start()
+            return self
+
+    def stop(self, timeout: float | None = 10.0) -> None:
+        """Signal the workers and join them (each finishes its current batch). Idempotent."""
+        with self._lock:
+            self._stop.set()
+            for t in self._threads:
+                t.join(timeout)
+            alive = [t.name for t in self._threads if t.is_alive()]
+            if alive:
+                log.warning("BucketProducer.stop: %s still running after %.1f s", alive, timeout)
+            else:
+                self._threads = []
+
+    def __enter__(self) -> BucketProducer:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def _run(self, stop: threading.Event, rng: np.random.Generator) -> None:
+        try:
+            while not stop.is_set():
+                if not self.morpher.has_net or self.bucket.full:
+                    stop.wait(self.idle_s)
+                    continue
+                Q, src = self.morpher.sample(self.batch_size, rng)
+                if stop.is_set():
+                    break
+                self.bucket.push_batch(Q, src)
+                with self._count_lock:
+                    self.batches += 1
+                    self.produced += len(Q)
+        except Exception as exc:  # keep the planner alive on the prior; say why
+            log.exception("BucketProducer worker failed; the bucket falls back to prior samples")
+            self.errors.append(exc)
+
+
+def _process_worker(
+    robot_name: str,
+    map_bytes: bytes,
+    morph_cfg: dict,
+    kin_cfg: dict,
+    batch_size: int,
+    seed_entropy: int,
+    spawn_key: tuple,
+    torch_threads: int,
+    out_q,
+    ctrl_q,
+    stop_ev,
+) -> None:
+    """Entry point of a :class:`ProcessBucketProducer` worker (spawned: rebuilds everything from plain data)."""
+    import torch
+
+    from .kinematics import KinematicsConfig, TorchKinematics
+    from .morph import MorphConfig, Morpher
+    from .occupancy import map_from_bytes
+    from .robots import load_robot
+
+    torch.set_num_threads(torch_threads)
+    robot = load_robot(robot_name)
+    mcfg = MorphConfig(**morph_cfg)
+    kcfg = KinematicsConfig(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in kin_cfg.items()})
+    kin = TorchKinematics(robot, device=mcfg.device, dtype=mcfg.torch_dtype, config=kcfg)
+    net = map_from_bytes(map_bytes)[0] if map_bytes else None
+    morpher = Morpher(robot, net, kin, mcfg)
+    rng = np.random.default_rng(np.random.SeedSequence(seed_entropy, spawn_key=spawn_key))
+    while not stop_ev.is_set():
+        try:
+            while True:
+                blob = ctrl_q.get_nowait()
+                morpher.set_net(map_from_bytes(blob)[0] if blob else None)
+        except queue.Empty:
+            pass
+        if not morpher.has_net:
+            stop_ev.wait(0.01)
+            continue
+        Q, src = morpher.sample(batch_size, rng)
+        item = (Q.astype(np.float32), src)
+        while not stop_ev.is_set():
+            try:
+                out_q.put(item, timeout=0.05)
+                break
+            except queue.Full:
+                continue
+
+
+class ProcessBucketProducer:
+    """Worker processes (spawn context) morphing batches for a :class:`Bucket` in this process.
+
+    ``robot_name``: a built-in robot (each worker loads it); ``net``: an
+    :class:`~pdmp.occupancy.OccupancyNet` (sent as msgpack bytes, never pickled) or ``None``;
+    ``morph_config`` / ``kin_config``: dataclasses sent as dicts. Batches come back as float32
+    arrays over a bounded queue (``queue_batches``; workers wait while it is full) and a drain thread
+    pushes them into the bucket (float32 rounding is re-clipped to the limits). ``set_net`` forwards
+    a new map to every worker. ``start``/``stop`` are repeatable; a stop joins (then terminates
+    stragglers after ``timeout``).
+    """
+
+    def __init__(
+        self,
+        bucket: Bucket,
+        robot_name: str,
+        net=None,
+        morph_config=None,
+        kin_config=None,
+        batch_size: int = 400,
+        n_procs: int = 1,
+        torch_threads: int = 1,
+        seed: int | None = None,
+        queue_batches: int = 4,
+    ) -> None:
+        from .kinematics import KinematicsConfig
+        from .morph import MorphConfig
+
+        if batch_size < 1 or n_procs < 1 or torch_threads < 1 or queue_batches < 1:
+            raise ConfigurationError("ProcessBucketProducer: batch_size, n_procs, torch_threads and "
+                                     "queue_batches must be >= 1")
+        self.bucket = bucket
+        self.robot_name = robot_name
+        self.morph_config = morph_config or MorphConfig()
+        self.kin_config = kin_config or KinematicsConfig()
+        self.batch_size, self.n_procs = int(batch_size), int(n_procs)
+        self.torch_threads, self.queue_batches = int(torch_threads), int(queue_batches)
+        self._seq = _seed_sequence(seed)
+        self._map_bytes = self._to_bytes(net)
+        self._ctx = mp.get_context("spawn")
+        self._procs: list = []
+        self._ctrl: list = []
+        self._drain: threading.Thread | None = None
+        self._lock = threading.Lock()
+        self._starts = 0
+        self.batches = 0
+        self.produced = 0
+
+    @staticmethod
+    def _to_bytes(net) -> bytes:
+        if net is None:
+            return b""
+        from .occupancy import OccupancyNet, map_to_bytes
+
+        if not isinstance(net, OccupancyNet):
+            raise ConfigurationError(f"ProcessBucketProducer: the map must be an OccupancyNet (sent as bytes), "
+                                     f"got {type(net).__name__}")
+        return map_to_bytes(net)
+
+    @property
+    def running(self) -> bool:
+        return any(p.is_alive() for p in self._procs)
+
+    def set_net(self, net) -> None:
+        """Send a new map (or ``None``) to the workers; used by the next batches they morph."""
+        with self._lock:
+            self._map_bytes = self._to_bytes(net)
+            for q in self._ctrl:
+                q.put(self._map_bytes)
+
+    def start(self) -> ProcessBucketProducer:
+        with self._lock:
+            if self.running:
+                return self
+            self._stop = self._ctx.Event()
+            self._out = self._ctx.Queue(maxsize=self.queue_batches)
+            self._ctrl = [self._ctx.Queue() for _ in range(self.n_procs)]
+            mcfg, kcfg = asdict(self.morph_config), asdict(self.kin_config)
+            self._starts += 1
+            self._procs = []
+            for i in range(self.n_procs):
+                # a distinct, reproducible stream per worker and per start
+                key = tuple(self._seq.spawn_key) + (self._starts, i)
+                p = self._ctx.Process(
+                    target=_process_worker,
+                    args=(self.robot_name, self._map_bytes, mcfg, kcfg, self.batch_size, self._seq.entropy, key,
+                          self.torch_threads, self._out, self._ctrl[i], self._stop),
+                    name=f"pdmp-producer-proc-{i}", daemon=True,
+                )
+                p.start()
+                self._procs.append(p)
+            self._drain = threading.Thread(target=self._drain_loop, args=(self._stop, self._out), daemon=True,
+                                           name="pdmp-producer-drain")
+            self._drain.start()
+            return self
+
+    def _drain_loop(self, stop, out_q) -> None:
+        space = self.bucket.space
+        while not stop.is_set():
+            try:
+                Q, src = out_q.get(timeout=0.05)
+            except queue.Empty:
+                continue
+            except (EOFError, OSError):
+                break
+            self.bucket.push_batch(space.clip(Q.astype(np.float64)), src)
+            self.batches += 1
+            self.produced += len(Q)
+
+    def stop(self, timeout: float = 10.0) -> None:
+        """Stop the workers and the drain thread; join, then terminate any worker still alive."""
+        with self._lock:
+            if not self._procs:
+                return
+            self._stop.set()
+            if self._drain is not None:
+                self._drain.join(timeout)
+            deadline = time.monotonic() + timeout
+            for p in self._procs:
+                # drain so that a worker blocked in put() can see the stop flag
+                while p.is_alive() and time.monotonic() < deadline:
+                    try:
+                        self._out.get_nowait()
+                    except (queue.Empty, EOFError, OSError):
+                        pass
+                    p.join(0.05)
+                if p.is_alive():
+                    log.warning("ProcessBucketProducer.stop: terminating %s (pid %s)", p.name, p.pid)
+                    p.terminate()
+                    p.join(1.0)
+            for q in [self._out, *self._ctrl]:
+                q.cancel_join_thread()
+                q.close()
+            self._procs, self._ctrl, self._drain = [], [], None
+
+    def __enter__(self) -> ProcessBucketProducer:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

@@ -1,0 +1,323 @@
+"""Exact validity checking of configurations and straight joint-space motions (coal through pinocchio).
+
+A configuration ``q`` is *valid* when it lies inside the joint box of ``robot.space`` and no active
+collision pair of ONE pinocchio ``GeometryModel`` is in contact. That model holds
+
+- the robot's collision geometry with its self-collision pairs (``Robot.self_collision_pairs``: all
+  pairs minus the SRDF's disabled ones, same-joint and adjacent-link pairs), when
+  ``CheckerConfig.self_collision`` is set;
+- every scene obstacle, attached to the universe (joint 0) at its pose, paired with every robot
+  geometry that moves. Robot geometry fixed to the universe (the base link) never changes its
+  distance to an obstacle, so such a pair is configuration independent: it is kept when free and
+  dropped with a warning when it already touches (a base bolted onto a table would otherwise make
+  every configuration invalid, where MoveIt would list it in the allowed-collision matrix).
+
+This is the free space ``C_free`` of the paper: the planner only ever accepts states and edges that
+this checker accepts; the learned occupancy map merely shapes where samples go.
+
+A straight motion ``q(t) = q1 + t (q2 - q1)``, ``t in [0, 1]`` (the short way round on continuous
+joints, ``JointSpace.interpolate``), is discretised into ``n = ceil(max_j |q2_j - q1_j| / resolution)``
+steps, so consecutive states differ by at most ``resolution`` rad on every joint; the ``n - 1``
+intermediate states (endpoints excluded: callers have checked them) are tested in van der Corput
+(bisection) order ``1/2, 1/4, 3/4, 1/8, ...`` so a colliding edge is usually rejected after a few
+checks. Every state tested, joint-limit failures included, increments ``checks``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from .errors import ConfigurationError
+from .robots import Robot
+from .scenes.model import Scene
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class CheckerConfig:
+    """Settings of :class:`CollisionChecker`.
+
+    ``resolution``: largest per-joint step (rad) between consecutive states of a motion check.
+    ``self_collision``: check the robot's self-collision pairs too.
+    ``num_threads``: C++ threads for ``is_valid_batch`` (``pin.computeCollisionsInParallel``).
+    ``batch_min``: batches smaller than this are checked one by one (the pool has a fixed overhead).
+    """
+
+    resolution: float = 0.05
+    self_collision: bool = True
+    num_threads: int = 1
+    batch_min: int = 8
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.resolution) and self.resolution > 0):
+            raise ValueError(f"CheckerConfig.resolution must be a positive number of rad, got {self.resolution!r}")
+        if self.num_threads < 1:
+            raise ValueError(f"CheckerConfig.num_threads must be >= 1, got {self.num_threads!r}")
+
+
+def bisection_order(n: int) -> np.ndarray:
+    """Indices ``1..n-1`` of the intermediate states of an ``n``-step motion in coarse-to-fine order.
+
+    The order is that of the van der Corput sequence (midpoint first, then quarter points, ...),
+    with ties broken towards the start. ``(n - 1,)`` int array; empty for ``n <= 1``.
+    """
+    if n <= 1:
+        return np.zeros(0, dtype=int)
+    order: list[int] = []
+    seen = np.zeros(n + 1, dtype=bool)
+    seen[0] = seen[n] = True
+    segments = [(0, n)]
+    while segments:
+        nxt = []
+        for lo, hi in segments:
+            if hi - lo < 2:
+                continue
+            mid = (lo + hi) // 2
+            if not seen[mid]:
+                seen[mid] = True
+                order.append(mid)
+            nxt.append((lo, mid))
+            nxt.append((mid, hi))
+        segments = nxt
+    return np.asarray(order, dtype=int)
+
+
+def _se3(pose) -> pin.SE3:
+    T = pose.matrix()
+    return pin.SE3(T[:3, :3].copy(), T[:3, 3].copy())
+
+
+class CollisionChecker:
+    """Exact ``StateValidator`` for one robot in one scene (see the module docstring for the model).
+
+    Not thread safe (it owns one ``pin.Data`` / ``pin.GeometryData``): give each thread a
+    :meth:`clone`. ``checks`` counts every configuration tested since construction or
+    :meth:`reset_counts`.
+    """
+
+    def __init__(self, robot: Robot, scene: Scene, config: CheckerConfig | None = None) -> None:
+        self.robot = robot
+        self.scene = scene
+        self.config = config or CheckerConfig()
+        self.space = robot.space
+        self.dof = robot.dof
+        self.checks = 0
+        self.model = robot.model
+        self.gmodel = self._build_geometry()
+        self._init_data()
+
+    # ------------------------------------------------------------------ construction
+    def _build_geometry(self) -> pin.GeometryModel:
+        gm = pin.GeometryModel(self.robot.collision_model)  # copy: the robot's model stays untouched
+        if not self.config.self_collision:
+            gm.removeAllCollisionPairs()
+        n_robot = len(gm.geometryObjects)
+        self.robot_geometry_names = tuple(g.name for g in gm.geometryObjects)
+        robot_names = set(self.robot_geometry_names)
+        obstacle_ids = []
+        for obs in self.scene.obstacles:
+            if obs.name in robot_names:
+                raise ConfigurationError(
+                    f"scene {self.scene.name!r}: obstacle name {obs.name!r} clashes with a robot geometry"
+                )
+            go = pin.GeometryObject(obs.name, 0, 0, _se3(obs.pose), obs.coal_geometry())
+            obstacle_ids.append(gm.addGeometryObject(go))
+        self.obstacle_names = tuple(o.name for o in self.scene.obstacles)
+
+        # Base geometry vs obstacles: configuration independent, so test once here.
+        fixed = [i for i in range(n_robot) if gm.geometryObjects[i].parentJoint == 0]
+        probe = pin.GeometryModel(gm)
+        probe.removeAllCollisionPairs()
+        for i in fixed:
+            for j in obstacle_ids:
+                probe.addCollisionPair(pin.CollisionPair(i, j))
+        self.ignored_pairs: tuple[tuple[str, str], ...] = ()
+        if fixed and obstacle_ids:
+            pd = pin.GeometryData(probe)
+            data = self.model.createData()
+            pin.computeCollisions(self.model, data, probe, pd, pin.neutral(self.model), False)
+            ignored = []
+            for k, cp in enumerate(probe.collisionPairs):
+                if pd.collisionResults[k].isCollision():
+                    ignored.append((cp.first, cp.second))
+            self.ignored_pairs = tuple(
+                (gm.geometryObjects[a].name, gm.geometryObjects[b].name) for a, b in ignored
+            )
+            for a, b in self.ignored_pairs:
+                log.warning(
+                    "scene %s: robot base geometry %s already touches obstacle %s; that pair is ignored "
+                    "(it cannot change with the configuration)", self.scene.name, a, b
+                )
+        ignored_set = {(a, b) for a, b in self.ignored_pairs}
+        for i in range(n_robot):
+            gi = gm.geometryObjects[i].name
+            for j in obstacle_ids:
+                if (gi, gm.geometryObjects[j].name) not in ignored_set:
+                    gm.addCollisionPair(pin.CollisionPair(i, j))
+        log.debug(
+            "checker %s/%s: %d geometries, %d pairs", self.robot.name, self.scene.name,
+            len(gm.geometryObjects), len(gm.collisionPairs)
+        )
+        return gm
+
+    def _init_data(self) -> None:
+        self.data = self.model.createData()
+        self.gdata = pin.GeometryData(self.gmodel)
+        self._pool = None  # built lazily: only batches need it
+
+    def _get_pool(self):
+        if self._pool is None and hasattr(pin, "GeometryPool"):
+            self._pool = pin.GeometryPool(self.model, self.gmodel, self.config.num_threads)
+        return self._pool
+
+    def clone(self) -> CollisionChecker:
+        """An independent checker (own pinocchio data and counter) sharing the same geometry model."""
+        other = object.__new__(CollisionChecker)
+        other.__dict__.update(self.__dict__)
+        other.checks = 0
+        other._init_data()
+        return other
+
+    # ------------------------------------------------------------------ queries
+    @property
+    def collision_pairs(self) -> list[tuple[str, str]]:
+        """Names of every active pair (self-collision and robot-vs-obstacle)."""
+        go = self.gmodel.geometryObjects
+        return [(go[p.first].name, go[p.second].name) for p in self.gmodel.collisionPairs]
+
+    def reset_counts(self) -> None:
+        self.checks = 0
+
+    def _as_config(self, q: np.ndarray) -> np.ndarray:
+        arr = np.asarray(q, dtype=float)
+        if arr.shape != (self.dof,):
+            raise ConfigurationError(
+                f"{self.robot.name}: expected a configuration of {self.dof} joint values "
+                f"({', '.join(self.space.names)}), got shape {arr.shape}"
+            )
+        return arr
+
+    def _collides(self, q: np.ndarray) -> bool:
+        return bool(
+            pin.computeCollisions(self.model, self.data, self.gmodel, self.gdata, self.robot.to_pin(q), True)
+        )
+
+    def is_valid(self, q: np.ndarray) -> bool:
+        """``(dof,)`` -> inside the joint limits (continuous joints wrapped) and collision free.
+
+        NaN / out-of-limit configurations are invalid (False); a wrong length raises ConfigurationError.
+        """
+        q = self.space.normalize(self._as_config(q))
+        self.checks += 1
+        if not self.space.within_limits(q[None])[0]:
+            return False
+        return not self._collides(q)
+
+    def is_valid_batch(self, Q: np.ndarray) -> np.ndarray:
+        """``(B, dof)`` -> ``(B,)`` bool, equal to ``is_valid`` row by row.
+
+        Rows inside the limits are checked in C++ by ``pin.computeCollisionsInParallel`` over a
+        ``GeometryPool`` with ``config.num_threads`` threads (a Python loop for small batches).
+        """
+        Q = np.asarray(Q, dtype=float)
+        if Q.ndim != 2 or Q.shape[1] != self.dof:
+            raise ConfigurationError(
+                f"{self.robot.name}: expected a (B, {self.dof}) batch of configurations, got shape {Q.shape}"
+            )
+        Q = self.space.normalize(Q)
+        out = self.space.within_limits(Q)
+        self.checks += Q.shape[0]
+        idx = np.flatnonzero(out)
+        if idx.size == 0:
+            return out
+        pool = self._get_pool() if idx.size >= self.config.batch_min else None
+        if pool is not None:
+            qp = np.asfortranarray(self.robot.to_pin(Q[idx]).T)
+            coll = np.asarray(
+                pin.computeCollisionsInParallel(self.config.num_threads, pool, qp, True), dtype=bool
+            )
+            out[idx] = ~coll
+        else:
+            for i in idx:
+                out[i] = not self._collides(Q[i])
+        return out
+
+    def motion_states(self, q1: np.ndarray, q2: np.ndarray, resolution: float | None = None) -> np.ndarray:
+        """Intermediate states of the straight motion ``q1 -> q2`` in checking order: ``(n - 1, dof)``."""
+        res = self.config.resolution if resolution is None else float(resolution)
+        if not (math.isfinite(res) and res > 0):
+            raise ValueError(f"motion resolution must be a positive number of rad, got {resolution!r}")
+        d = self.space.difference(q1, q2)
+        n = max(1, int(math.ceil(float(np.max(np.abs(d))) / res - 1e-12)))
+        order = bisection_order(n)
+        return self.space.interpolate(q1, q2, order / n)
+
+    def motion_valid(self, q1: np.ndarray, q2: np.ndarray, resolution: float | None = None) -> bool:
+        """Whether every intermediate state of the straight motion ``q1 -> q2`` is valid.
+
+        Endpoints are not checked (the caller checked them). States are tested coarse to fine
+        (``bisection_order``), stopping at the first invalid one; each counts in ``checks``.
+        """
+        q1 = self._as_config(q1)
+        q2 = self._as_config(q2)
+        if not (np.isfinite(q1).all() and np.isfinite(q2).all()):
+            return False
+        for q in self.motion_states(q1, q2, resolution):
+            self.checks += 1
+            if not self.space.within_limits(q[None])[0] or self._collides(q):
+                return False
+        return True
+
+    def first_invalid_state(
+        self, q1: np.ndarray, q2: np.ndarray, resolution: float | None = None
+    ) -> np.ndarray | None:
+        """The first invalid intermediate state of ``q1 -> q2`` in checking order, or None."""
+        for q in self.motion_states(self._as_config(q1), self._as_config(q2), resolution):
+            if not self.is_valid(q):
+                return q
+        return None
+
+    def colliding_pairs(self, q: np.ndarray) -> list[tuple[str, str]]:
+        """Every active pair in contact at ``q`` (names), in pair order. Does not count as a check."""
+        q = self.space.normalize(self._as_config(q))
+        pin.computeCollisions(self.model, self.data, self.gmodel, self.gdata, self.robot.to_pin(q), False)
+        go = self.gmodel.geometryObjects
+        return [
+            (go[p.first].name, go[p.second].name)
+            for k, p in enumerate(self.gmodel.collisionPairs)
+            if self.gdata.collisionResults[k].isCollision()
+        ]
+
+    def first_collision(self, q: np.ndarray) -> tuple[str, str] | None:
+        """Names ``(robot geometry, other geometry)`` of one pair in contact at ``q``, or None."""
+        q = self.space.normalize(self._as_config(q))
+        if not self._collides(q):
+            return None
+        go = self.gmodel.geometryObjects
+        for k, p in enumerate(self.gmodel.collisionPairs):
+            if self.gdata.collisionResults[k].isCollision():
+                return go[p.first].name, go[p.second].name
+        return None  # pragma: no cover - computeCollisions said True
+
+    def explain(self, q: np.ndarray) -> str:
+        """A one-line reason why ``q`` is invalid, or ``"valid"``."""
+        q = self.space.normalize(self._as_config(q))
+        bad = ~np.isfinite(q)
+        if bad.any():
+            return f"joint {self.space.names[int(np.flatnonzero(bad)[0])]!r} is not finite"
+        try:
+            self.space.check(q)
+        except ConfigurationError as exc:
+            return str(exc)
+        pairs = self.colliding_pairs(q)
+        if not pairs:
+            return "valid"
+        shown = ", ".join(f"{a} <-> {b}" for a, b in pairs[:5])
+        more = f" (+{len(pairs) - 5} more)" if len(pairs) > 5 else ""
+        return f"collision: {shown}{more}"

@@ -1,0 +1,503 @@
+"""The diffeomorphic morph of prior samples (paper sections 3.1-3.2, 3.4).
+
+Cost. The occupancy net gives log-odds ``l(x)`` of a workspace point being occupied. A configuration's
+cost is the mean over the robot's body points ``x_i(q)`` (:class:`~pdmp.kinematics.TorchKinematics`)
+of a point cost, plus optional user terms (the paper's "user specified biases")::
+
+    c(q) = 1/P sum_i phi(l(x_i(q))) + sum_u c_u(x(q), q),   phi = identity ("logit") or sigmoid ("prob").
+
+``"logit"`` is the default and the authors' runtime choice: the sigmoid saturates deep inside
+obstacles, so the gradient of ``p`` vanishes exactly where samples most need to move, while the
+log-odds keep a gradient pointing out of the obstacle.
+
+Gradient (paper eq. 4). ``grad c(q) = 1/P sum_i J_i(q)^T phi'(l) grad_x l(x_i)``. The point gradients
+``grad_x l`` come from one batched pass over all ``B x P`` points (for :class:`~pdmp.occupancy.
+OccupancyNet` in closed form through the tanh MLP, otherwise by autograd through the net) and are
+pulled back with the closed-form ``J^T g`` of the kinematics; user terms go through autograd.
+
+Morph (paper eq. 5). ``T`` explicit Euler steps of the negative gradient flow::
+
+    q_{k+1} = B(q_k - eta * clip(grad c(q_k))),   clip(g) = g * min(1, max_grad_norm / |g|),
+
+so one step moves a sample at most ``eta * max_grad_norm`` radians (the log-odds of a sharp net have
+gradients of hundreds per metre: unclipped, eta has no fixed meaning). ``B`` keeps the joint limits:
+``"clamp"`` or ``"reflect"`` on bounded joints; continuous joints wrap to [-pi, pi). Each step is a
+diffeomorphism when ``eta * Lip(clip(grad c)) < 1`` (the step is then a perturbation of the identity
+with an invertible Jacobian), which a small ``eta`` and a smooth net give.
+
+Inverse. Backward integration of each implicit step: solve ``q_k = q_{k+1} + eta * clip(grad c(q_k))``
+by fixed-point iteration from ``q_{k+1}`` (a contraction under the same condition). Exact up to
+``inverse_tol`` for samples whose forward steps did not touch a bounded limit (clamping loses
+information there; reflection is undone only when the fold is not crossed).
+
+Mixture (sec. 3.4). :meth:`Morpher.sample` keeps each prior sample unmorphed with probability
+``epsilon``, so the sampler's support stays the whole box (probabilistic completeness).
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+import torch
+from torch import nn
+
+from .device import resolve_device
+from .errors import ConfigurationError
+from .kinematics import KinematicsConfig, TorchKinematics
+from .robots import Robot
+from .types import SampleSource
+
+log = logging.getLogger(__name__)
+
+COSTS = ("logit", "softplus", "prob")
+BOUNDARIES = ("clamp", "reflect")
+_DTYPES = {"float32": torch.float32, "float64": torch.float64}
+
+
+@dataclass(frozen=True)
+class MorphConfig:
+    """Settings of the morph.
+
+    ``steps`` T Euler steps of size ``eta`` (radians per unit of clipped gradient); ``max_grad_norm``
+    clips each sample's gradient (``None``: no clipping, the authors' raw step); ``epsilon`` share of
+    prior samples kept unmorphed; ``cost`` ``"logit"`` | ``"prob"``; ``reduction`` ``"mean"`` | ``"sum"``
+    over body points; ``boundary`` ``"clamp"`` | ``"reflect"``; ``device`` ``"auto"`` | ``"cpu"`` |
+    ``"cuda"``; ``dtype`` ``"float32"`` (hot path) | ``"float64"``; ``chunk`` body points per network
+    pass (2048 keeps each layer's activations in cache: measured fastest on one CPU core); ``inverse_tol`` / ``inverse_max_iter`` for :meth:`Morpher.inverse`;
+    ``analytic`` uses the closed-form MLP gradient when the net allows it.
+    """
+
+    steps: int = 2
+    eta: float = 0.3
+    max_grad_norm: float | None = 1.0
+    epsilon: float = 0.1
+    cost: str = "logit"
+    reduction: str = "mean"
+    boundary: str = "reflect"
+    device: str = "auto"
+    dtype: str = "float32"
+    chunk: int = 2048
+    inverse_tol: float = 1e-6
+    inverse_max_iter: int = 200
+    analytic: bool = True
+
+    def __post_init__(self) -> None:
+        def bad(field: str, why: str) -> ConfigurationError:
+            return ConfigurationError(f"MorphConfig.{field} = {getattr(self, field)!r}: {why}")
+
+        if int(self.steps) < 0:
+            raise bad("steps", "must be >= 0")
+        if not (np.isfinite(self.eta) and self.eta >= 0):
+            raise bad("eta", "must be a finite number >= 0")
+        if self.max_grad_norm is not None and not self.max_grad_norm > 0:
+            raise bad("max_grad_norm", "must be > 0 or None")
+        if not 0.0 <= self.epsilon <= 1.0:
+            raise bad("epsilon", "must be in [0, 1]")
+        if self.cost not in COSTS:
+            raise bad("cost", f"expected one of {COSTS}")
+        if self.reduction not in ("mean", "sum"):
+            raise bad("reduction", "expected 'mean' or 'sum'")
+        if self.boundary not in BOUNDARIES:
+            raise bad("boundary", f"expected one of {BOUNDARIES}")
+        if self.dtype not in _DTYPES:
+            raise bad("dtype", f"expected one of {tuple(_DTYPES)}")
+        if self.chunk < 1 or self.inverse_max_iter < 1 or not self.inverse_tol > 0:
+            raise ConfigurationError("MorphConfig: chunk and inverse_max_iter must be >= 1, inverse_tol > 0")
+
+    @property
+    def torch_dtype(self) -> torch.dtype:
+        return _DTYPES[self.dtype]
+
+
+@runtime_checkable
+class UserCost(Protocol):
+    """A user cost term composed with the occupancy cost: ``cost(points (B, P, 3), Q (B, dof)) -> (B,)``.
+
+    Must be differentiable in torch (the morph takes its gradient by autograd).
+    """
+
+    def cost(self, points: torch.Tensor, Q: torch.Tensor) -> torch.Tensor: ...
+
+
+@dataclass(frozen=True)
+class KeepAwaySphere:
+    """Task-space keep-away: ``weight / P * sum_i 0.5 * relu(radius - |x_i - center|)^2`` (0 outside)."""
+
+    center: tuple[float, float, float]
+    radius: float
+    weight: float = 1.0
+
+    def cost(self, points: torch.Tensor, Q: torch.Tensor) -> torch.Tensor:
+        c = torch.as_tensor(self.center, device=points.device, dtype=points.dtype)
+        d = (points - c).norm(dim=-1)
+        return self.weight * 0.5 * torch.relu(self.radius - d).square().mean(-1)
+
+
+@dataclass(frozen=True)
+class JointRegionBias:
+    """Joint-space bias toward the box ``[lower, upper]``: ``weight * 0.5 * |q - proj(q)|^2``.
+
+    Zero inside the box; a point target is ``lower == upper``. ``continuous`` joints measure the
+    difference the short way round.
+    """
+
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+    weight: float = 1.0
+    continuous: tuple[bool, ...] | None = None
+
+    def cost(self, points: torch.Tensor, Q: torch.Tensor) -> torch.Tensor:
+        lo = torch.as_tensor(self.lower, device=Q.device, dtype=Q.dtype)
+        hi = torch.as_tensor(self.upper, device=Q.device, dtype=Q.dtype)
+        if lo.shape != (Q.shape[1],) or hi.shape != lo.shape:
+            raise ConfigurationError(f"JointRegionBias: bounds need {Q.shape[1]} values, got {tuple(lo.shape)}")
+        d = Q - torch.clamp(Q, lo, hi)
+        if self.continuous is not None:
+            cont = torch.as_tensor(self.continuous, device=Q.device)
+            d = torch.where(cont, torch.atan2(torch.sin(d), torch.cos(d)), d)
+        return self.weight * 0.5 * d.square().sum(-1)
+
+
+class _AnalyticMLP:
+    """Closed-form log-odds and input gradient of an affine-input tanh/ReLU MLP.
+
+    Layers ``h_{k+1} = act(W_k h_k + b_k)``, output ``l = w h_L + b``; backward
+    ``d_L = w``, ``d_k = W_k^T (d_{k+1} * act'(z))``, with ``tanh' = 1 - tanh^2``. The input
+    normalisation of :class:`~pdmp.occupancy.OccupancyNet` (``u = s * x + c``) is folded into ``W_0``.
+    """
+
+    def __init__(self, weights: list[tuple[torch.Tensor, torch.Tensor]], acts: list[str]) -> None:
+        self.weights, self.acts = weights, acts
+
+    def __call__(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        hs = []
+        h = x
+        for (W, b), act in zip(self.weights[:-1], self.acts, strict=True):
+            h = torch.addmm(b, h, W.t())
+            h = torch.tanh_(h) if act == "tanh" else torch.relu_(h)
+            hs.append(h)
+        W_out, b_out = self.weights[-1]
+        logit = torch.addmm(b_out, h, W_out.t()).squeeze(-1)
+        d = None
+        for k in range(len(hs) - 1, -1, -1):
+            h, act = hs[k], self.acts[k]
+            up = W_out.expand_as(h) if d is None else d @ self.weights[k + 1][0]
+            # tanh_backward(u, h) = u * (1 - h^2) in one fused pass
+            d = torch.ops.aten.tanh_backward(up, h) if act == "tanh" else up * (h > 0).to(h.dtype)
+        grad = d @ self.weights[0][0] if d is not None else W_out.expand(x.shape[0], 3).clone()
+        return logit, grad
+
+
+def _analytic_from_net(net: nn.Module, device: torch.device, dtype: torch.dtype) -> _AnalyticMLP | None:
+    """An :class:`_AnalyticMLP` for an :class:`~pdmp.occupancy.OccupancyNet` (exact class), else None."""
+    try:
+        from .occupancy import OccupancyNet
+    except ImportError:  # pragma: no cover - the map module is optional for the morph
+        return None
+    if type(net) is not OccupancyNet or not isinstance(getattr(net, "mlp", None), nn.Sequential):
+        return None
+    linears, acts = [], []
+    for m in net.mlp:
+        if isinstance(m, nn.Linear):
+            linears.append(m)
+        elif isinstance(m, nn.Tanh):
+            acts.append("tanh")
+        elif isinstance(m, nn.ReLU):
+            acts.append("relu")
+        else:
+            return None
+    if len(linears) != len(acts) + 1 or linears[-1].out_features != 1 or linears[0].in_features != 3:
+        return None
+    with torch.no_grad():
+        lo = net.lower.to(device, dtype)
+        hi = net.upper.to(device, dtype)
+        s = 2.0 / (hi - lo)
+        c = -lo * s - 1.0
+        ws = [(m.weight.detach().to(device, dtype), m.bias.detach().to(device, dtype)) for m in linears]
+        W0, b0 = ws[0]
+        ws[0] = ((W0 * s).contiguous(), b0 + W0 @ c)
+    return _AnalyticMLP(ws, acts)
+
+
+def _net_params_on(net: nn.Module, device: torch.device, dtype: torch.dtype) -> bool:
+    ps = list(net.parameters()) + list(net.buffers())
+    return all(p.device == device and (not p.is_floating_point() or p.dtype == dtype) for p in ps)
+
+
+class Morpher:
+    """Morphs prior samples toward free space through the occupancy net (see the module docstring).
+
+    ``robot``: the :class:`~pdmp.robots.Robot`; ``net``: a module with ``logits(x (N, 3)) -> (N,)``
+    (log-odds) or ``None`` (no map yet: :meth:`sample` returns prior samples only); ``kinematics``:
+    a :class:`~pdmp.kinematics.TorchKinematics` on the same device and dtype (built when ``None``);
+    ``extra_costs``: :class:`UserCost` terms. Thread-safe: :meth:`set_net` swaps the net while other
+    threads morph (each call uses one net throughout).
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        net: nn.Module | None,
+        kinematics: TorchKinematics | None = None,
+        config: MorphConfig | None = None,
+        extra_costs: Sequence[UserCost] = (),
+    ) -> None:
+        self.robot = robot
+        self.config = cfg = config or MorphConfig()
+        self.space = robot.space
+        self.dof = robot.dof
+        if kinematics is None:
+            kinematics = TorchKinematics(robot, device=cfg.device, dtype=cfg.torch_dtype, config=KinematicsConfig())
+        self.device = kinematics.device
+        self.dtype = kinematics.dtype
+        if cfg.device != "auto" and resolve_device(cfg.device) != self.device:
+            raise ConfigurationError(f"Morpher: MorphConfig.device {cfg.device!r} but kinematics on {self.device}")
+        if self.dtype != cfg.torch_dtype:
+            raise ConfigurationError(f"Morpher: MorphConfig.dtype {cfg.dtype!r} but kinematics uses {self.dtype}")
+        if kinematics.robot is not robot and kinematics.dof != robot.dof:
+            raise ConfigurationError("Morpher: kinematics built for a different robot")
+        self.kin = kinematics
+        for c in extra_costs:
+            if not isinstance(c, UserCost):
+                raise ConfigurationError(f"Morpher: extra cost {c!r} has no cost(points, Q) method")
+        self.extra_costs = tuple(extra_costs)
+        opts = {"device": self.device, "dtype": self.dtype}
+        self._lower = torch.as_tensor(self.space.lower, **opts)
+        self._upper = torch.as_tensor(self.space.upper, **opts)
+        self._cont = torch.as_tensor(self.space.continuous, device=self.device)
+        self._any_cont = bool(self.space.continuous.any())
+        self._lock = threading.Lock()
+        self._net: nn.Module | None = None
+        self._net_version = 0
+        self.set_net(net)
+
+    # ---------------------------------------------------------------- net management
+    def set_net(self, net: nn.Module | None) -> None:
+        """Swap the occupancy net (thread-safe; in-flight morphs finish on the previous one).
+
+        A net on another device or dtype is copied to the morpher's; the net is put in eval mode.
+        """
+        if net is not None:
+            if not callable(getattr(net, "logits", None)):
+                raise ConfigurationError(f"Morpher.set_net: {type(net).__name__} has no logits(x) method")
+            if not _net_params_on(net, self.device, self.dtype):
+                net = copy.deepcopy(net).to(device=self.device, dtype=self.dtype)
+            net.eval()
+        with self._lock:
+            self._net = net
+            self._net_version += 1
+
+    @property
+    def net(self) -> nn.Module | None:
+        with self._lock:
+            return self._net
+
+    @property
+    def has_net(self) -> bool:
+        return self.net is not None
+
+    def _value_and_grad_fn(self, net: nn.Module):
+        """``x (N, 3) -> (l (N,), grad_x l (N, 3))`` for this net: closed form when possible."""
+        if self.config.analytic:
+            fn = getattr(net, "logits_and_grad", None)
+            if callable(fn):
+                return fn
+            mlp = _analytic_from_net(net, self.device, self.dtype)
+            if mlp is not None:
+                return mlp
+
+        def autograd_fn(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            with torch.enable_grad():
+                x = x.detach().requires_grad_(True)
+                lg = net.logits(x)
+                if not lg.requires_grad:  # a map that does not depend on x: zero gradient
+                    return lg.detach(), torch.zeros_like(x)
+                (g,) = torch.autograd.grad(lg.sum(), x, allow_unused=True)
+            return lg.detach(), torch.zeros_like(x) if g is None else g
+
+        return autograd_fn
+
+    # ---------------------------------------------------------------- tensors in/out
+    def _in(self, Q) -> tuple[torch.Tensor, bool]:
+        is_np = not isinstance(Q, torch.Tensor)
+        Qt = torch.as_tensor(np.asarray(Q) if is_np else Q, device=self.device).to(self.dtype)
+        if Qt.ndim != 2 or Qt.shape[1] != self.dof:
+            raise ConfigurationError(f"Morpher({self.robot.name}): expected (B, {self.dof}) configurations, "
+                                     f"got {tuple(Qt.shape)}")
+        return Qt, is_np
+
+    def _out(self, Qt: torch.Tensor, is_np: bool):
+        """Back to the caller's kind. Numpy configurations are float64 and re-clipped in float64:
+        float32 limits round by ~1e-7, beyond ``JointSpace.check``'s tolerance."""
+        if not is_np:
+            return Qt
+        return self.space.clip(Qt.detach().cpu().numpy().astype(np.float64))
+
+    def _require_net(self) -> nn.Module:
+        net = self.net
+        if net is None:
+            raise ConfigurationError("Morpher: no occupancy net set (set_net first)")
+        return net
+
+    # ---------------------------------------------------------------- cost and gradient
+    def _point_cost_and_grad(self, fn, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``X (N, 3)`` -> point costs ``phi(l) (N,)`` and ``phi'(l) grad l (N, 3)``, chunked."""
+        n, ch = X.shape[0], self.config.chunk
+        if n <= ch:
+            lg, g = fn(X)
+        else:
+            parts = [fn(X[s : s + ch]) for s in range(0, n, ch)]
+            lg, g = torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts])
+        if self.config.cost == "prob":
+            p = torch.sigmoid(lg)
+            g = g * (p * (1 - p))[:, None]
+            lg = p
+        elif self.config.cost == "softplus":
+            g = g * torch.sigmoid(lg)[:, None]
+            lg = nn.functional.softplus(lg)
+        return lg, g
+
+    def _cost_and_grad(self, Qt: torch.Tensor, net: nn.Module, fn) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(cost (B,), grad (B, dof))`` at ``Qt``, under no_grad except the user terms."""
+        B = Qt.shape[0]
+        with torch.no_grad():
+            st = self.kin.forward(Qt)
+            P = st.points.shape[1]
+            pc, g = self._point_cost_and_grad(fn, st.points.reshape(-1, 3))
+            scale = 1.0 / P if self.config.reduction == "mean" else 1.0
+            cost = pc.view(B, P).sum(-1) * scale
+            G = g.view(B, P, 3) * scale
+            gq_extra = None
+        if self.extra_costs:
+            with torch.enable_grad():
+                pts = st.points.detach().requires_grad_(True)
+                q = Qt.detach().requires_grad_(True)
+                extra = sum(c.cost(pts, q) for c in self.extra_costs)
+                gp, gq_extra = torch.autograd.grad(extra.sum(), [pts, q], allow_unused=True)
+            cost = cost + extra.detach()
+            if gp is not None:
+                G = G + gp
+        with torch.no_grad():
+            grad = self.kin.pullback(st, G)
+            if gq_extra is not None:
+                grad = grad + gq_extra
+        return cost, grad
+
+    def cost(self, Q):
+        """Cost ``c(q)`` of ``Q (B, dof)``: ``(B,)`` (numpy in -> numpy out)."""
+        Qt, is_np = self._in(Q)
+        net = self._require_net()
+        c, _ = self._cost_and_grad(Qt, net, self._value_and_grad_fn(net))
+        return c.detach().cpu().numpy().astype(np.float64) if is_np else c
+
+    def grad(self, Q):
+        """Joint-space gradient ``sum_i J_i^T grad_x phi(l)`` (+ user terms) of ``Q (B, dof)``: ``(B, dof)``."""
+        Qt, is_np = self._in(Q)
+        net = self._require_net()
+        _, g = self._cost_and_grad(Qt, net, self._value_and_grad_fn(net))
+        return g.detach().cpu().numpy().astype(np.float64) if is_np else g
+
+    # ---------------------------------------------------------------- flow
+    def _step(self, Qt: torch.Tensor, net, fn) -> torch.Tensor:
+        """``eta * clip(grad c(Q))``: ``(B, dof)``."""
+        _, g = self._cost_and_grad(Qt, net, fn)
+        cfg = self.config
+        if cfg.max_grad_norm is not None:
+            n = g.norm(dim=-1, keepdim=True)
+            g = g * torch.clamp(cfg.max_grad_norm / n.clamp_min(1e-30), max=1.0)
+        return g * cfg.eta
+
+    def _wrap(self, Qt: torch.Tensor) -> torch.Tensor:
+        if not self._any_cont:
+            return Qt
+        w = torch.remainder(Qt + np.pi, 2 * np.pi) - np.pi
+        return torch.where(self._cont, w, Qt)
+
+    def _bound(self, Qt: torch.Tensor) -> torch.Tensor:
+        """Keep bounded joints in their limits (clamp or reflect); wrap continuous ones."""
+        lo, hi = self._lower, self._upper
+        if self.config.boundary == "clamp":
+            out = torch.minimum(torch.maximum(Qt, lo), hi)
+        else:
+            w = hi - lo
+            m = torch.remainder(Qt - lo, 2 * w)
+            out = lo + w - (m - w).abs()
+        if self._any_cont:
+            out = torch.where(self._cont, torch.remainder(Qt + np.pi, 2 * np.pi) - np.pi, out)
+        return out
+
+    def morph(self, Q, steps: int | None = None):
+        """``T`` Euler steps ``q <- B(q - eta * clip(grad c(q)))`` on ``Q (B, dof)`` -> ``(B, dof)``."""
+        Qt, is_np = self._in(Q)
+        return self._out(self._morph(Qt, self._require_net(), steps), is_np)
+
+    def _morph(self, Qt: torch.Tensor, net: nn.Module, steps: int | None = None) -> torch.Tensor:
+        fn = self._value_and_grad_fn(net)
+        T = self.config.steps if steps is None else int(steps)
+        with torch.no_grad():
+            for _ in range(T):
+                Qt = self._bound(Qt - self._step(Qt, net, fn))
+        return Qt
+
+    def inverse(self, Q, steps: int | None = None, return_converged: bool = False):
+        """Undo :meth:`morph`: for each step backwards, solve ``q_k = q_{k+1} + eta * clip(grad c(q_k))``
+        by fixed-point iteration until the update is below ``inverse_tol`` (max norm) for every sample.
+
+        Returns ``(B, dof)`` (and a ``(B,)`` bool of converged samples with ``return_converged``).
+        """
+        Qt, is_np = self._in(Q)
+        net = self._require_net()
+        fn = self._value_and_grad_fn(net)
+        cfg = self.config
+        T = cfg.steps if steps is None else int(steps)
+        converged = torch.ones(Qt.shape[0], dtype=torch.bool, device=self.device)
+        with torch.no_grad():
+            for _ in range(T):
+                target = Qt
+                q = self._wrap(target + self._step(target, net, fn))
+                active = torch.arange(q.shape[0], device=self.device)
+                for _ in range(cfg.inverse_max_iter):
+                    qa = self._wrap(target[active] + self._step(q[active], net, fn))
+                    delta = self._wrap(qa - q[active]).abs().amax(-1)
+                    q[active] = qa
+                    active = active[delta > cfg.inverse_tol]
+                    if active.numel() == 0:
+                        break
+                if active.numel():
+                    converged[active] = False
+                Qt = q
+        n_bad = int((~converged).sum())
+        if n_bad:
+            log.warning("Morpher.inverse: %d of %d samples did not converge to %.1e in %d iterations",
+                        n_bad, Qt.shape[0], cfg.inverse_tol, cfg.inverse_max_iter)
+        out = self._out(Qt, is_np)
+        if return_converged:
+            return out, converged.cpu().numpy() if is_np else converged
+        return out
+
+    # ---------------------------------------------------------------- sampling
+    def sample(self, n: int, generator: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """``n`` samples of the epsilon-mixture: ``(Q (n, dof) float64, sources (n,) uint8 SampleSource)``.
+
+        Each uniform prior sample is kept as is with probability ``epsilon`` (or always, without a
+        net), else morphed.
+        """
+        if n < 0:
+            raise ConfigurationError(f"Morpher.sample: n = {n} must be >= 0")
+        Q = self.space.sample_uniform(generator, n)
+        src = np.full(n, SampleSource.PRIOR, dtype=np.uint8)
+        net = self.net
+        if net is None or n == 0:
+            return Q, src
+        morph = generator.random(n) >= self.config.epsilon
+        if morph.any():
+            Qt, _ = self._in(Q[morph])
+            Q[morph] = self._out(self._morph(Qt, net), True)
+            src[morph] = SampleSource.MORPHED
+        return Q, src

@@ -1,0 +1,325 @@
+"""Shared machinery of the planners: nearest neighbours, query validation, sample bookkeeping, paths.
+
+Nearest neighbours use a growing ``(capacity, dof)`` numpy array and one vectorised distance pass
+per query (``O(n dof)`` in C, ~0.1 ms at 1e4 nodes, fast up to ~1e5), with the short way round on
+continuous joints, i.e. the metric of :meth:`pdmp.space.JointSpace.distance`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ConfigurationError, PlanningError
+from ..space import JointSpace, wrap_angle
+from ..types import PlanResult, PlanStatus, SampleSource, StateValidator
+
+log = logging.getLogger(__name__)
+
+GOAL_TOL = 1e-9  # a node this close to the goal (joint-space distance) is the goal
+
+
+def max_extent(space: JointSpace) -> float:
+    """Largest distance between two configurations: the norm of the per-joint extents (pi on wrapped
+    joints, the farthest two angles are apart the short way round)."""
+    ext = np.where(space.continuous, np.pi, space.extent)
+    return float(np.linalg.norm(ext))
+
+
+def space_of(validator: StateValidator, space: JointSpace | None) -> JointSpace:
+    """The planning space: given explicitly, or the validator's ``space`` attribute."""
+    if space is not None:
+        return space
+    sp = getattr(validator, "space", None)
+    if not isinstance(sp, JointSpace):
+        raise PlanningError("planner needs a JointSpace: pass space=... or use a validator with a .space")
+    return sp
+
+
+def validator_resolution(validator: StateValidator, default: float = 0.05) -> float:
+    """The validator's motion resolution (``config.resolution`` or ``resolution``), else ``default``."""
+    cfg = getattr(validator, "config", None)
+    res = getattr(cfg, "resolution", None) or getattr(validator, "resolution", None)
+    return float(res) if res else default
+
+
+def checks_of(validator: StateValidator) -> int:
+    """The validator's cumulative ``checks`` counter (0 when it has none)."""
+    return int(getattr(validator, "checks", 0))
+
+
+class NearestNeighbors:
+    """Growing set of configurations with vectorised (wrapped) Euclidean nearest-neighbour queries.
+
+    Points live in ``points`` ``(n, dof)``; indices are insertion order and never change.
+    """
+
+    def __init__(self, space: JointSpace, capacity: int = 1024) -> None:
+        self.space = space
+        self._Q = np.empty((max(16, capacity), space.dof))
+        self.n = 0
+        self._cont = np.flatnonzero(space.continuous)
+
+    @property
+    def points(self) -> np.ndarray:
+        return self._Q[: self.n]
+
+    def __len__(self) -> int:
+        return self.n
+
+    def add(self, q: np.ndarray) -> int:
+        if self.n == self._Q.shape[0]:
+            self._Q = np.concatenate([self._Q, np.empty_like(self._Q)])
+        self._Q[self.n] = q
+        self.n += 1
+        return self.n - 1
+
+    def add_batch(self, Q: np.ndarray) -> np.ndarray:
+        """Add ``(B, dof)``; returns their ``(B,)`` indices."""
+        Q = np.atleast_2d(Q)
+        need = self.n + len(Q)
+        if need > self._Q.shape[0]:
+            cap = self._Q.shape[0]
+            while cap < need:
+                cap *= 2
+            grown = np.empty((cap, self.space.dof))
+            grown[: self.n] = self._Q[: self.n]
+            self._Q = grown
+        self._Q[self.n : need] = Q
+        idx = np.arange(self.n, need)
+        self.n = need
+        return idx
+
+    def distances(self, q: np.ndarray, upto: int | None = None) -> np.ndarray:
+        """``(n,)`` distances from ``q`` to the first ``upto`` (default all) points."""
+        D = self._Q[: self.n if upto is None else upto] - q
+        if len(self._cont):
+            D[:, self._cont] = wrap_angle(D[:, self._cont])
+        return np.sqrt(np.einsum("ij,ij->i", D, D))
+
+    def nearest(self, q: np.ndarray) -> tuple[int, float]:
+        d = self.distances(q)
+        i = int(np.argmin(d))
+        return i, float(d[i])
+
+    def k_nearest(self, q: np.ndarray, k: int, upto: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The ``k`` nearest points (ascending distance): ``(idx (k,), dist (k,))``."""
+        d = self.distances(q, upto)
+        k = min(k, len(d))
+        if k <= 0:
+            return np.zeros(0, dtype=int), np.zeros(0)
+        if k < len(d):
+            idx = np.argpartition(d, k - 1)[:k]
+        else:
+            idx = np.arange(len(d))
+        idx = idx[np.argsort(d[idx], kind="stable")]
+        return idx, d[idx]
+
+
+def steer(space: JointSpace, q_from: np.ndarray, q_to: np.ndarray, d: float, max_step: float
+          ) -> tuple[np.ndarray, bool]:
+    """Move from ``q_from`` towards ``q_to`` by at most ``max_step`` (distance ``d`` between them).
+
+    Returns ``(q_new, reached)``; ``reached`` when ``q_new`` is ``q_to`` itself.
+    """
+    if d <= max_step:
+        return np.array(q_to, dtype=float), True
+    return space.normalize(q_from + (max_step / d) * space.difference(q_from, q_to)), False
+
+
+def path_cost(space: JointSpace, path: np.ndarray) -> float:
+    """Joint-space length ``sum_i d(q_i, q_{i+1})`` of an ``(N, dof)`` path."""
+    path = np.asarray(path, dtype=float)
+    if len(path) < 2:
+        return 0.0
+    return float(space.distance(path[:-1], path[1:]).sum())
+
+
+def collision_message(validator: StateValidator, q: np.ndarray, what: str) -> str:
+    """``'<what> in collision: a vs b'`` using ``first_collision`` when the validator has it."""
+    fc = getattr(validator, "first_collision", None)
+    if callable(fc):
+        try:
+            pair = fc(q)
+        except Exception as exc:  # a diagnostic must never mask the status
+            log.debug("first_collision failed: %s", exc)
+            pair = None
+        if pair:
+            return f"{what} in collision: {pair[0]} vs {pair[1]}"
+    return f"{what} is invalid (in collision or outside the validator's limits)"
+
+
+def check_query(
+    space: JointSpace, validator: StateValidator, start: object, goal: object
+) -> tuple[np.ndarray, np.ndarray] | PlanResult:
+    """Validate a query: lengths, finiteness, limits (naming the joint) and collisions (naming the pair).
+
+    Returns ``(start, goal)`` as float64 ``(dof,)`` arrays, or a failed :class:`PlanResult` with status
+    INVALID_START / INVALID_GOAL.
+    """
+    out = []
+    for what, q, status in (("start", start, PlanStatus.INVALID_START), ("goal", goal, PlanStatus.INVALID_GOAL)):
+        try:
+            arr = space.check(q, what)
+        except ConfigurationError as exc:
+            return PlanResult.failure(status, space.dof, str(exc))
+        if not validator.is_valid(arr):
+            return PlanResult.failure(status, space.dof, collision_message(validator, arr, what))
+        out.append(arr)
+    return out[0], out[1]
+
+
+def check_budget(budget_s: float) -> float:
+    """Budgets must be positive finite seconds."""
+    try:
+        b = float(budget_s)
+    except (TypeError, ValueError):
+        raise PlanningError(f"budget must be a number of seconds, got {budget_s!r}") from None
+    if not (math.isfinite(b) and b > 0):
+        raise PlanningError(f"budget must be positive finite seconds, got {budget_s!r}")
+    return b
+
+
+class SampleLog:
+    """Counts samples by source and validity; keeps a trace ``(t, cum morphed, cum prior)``.
+
+    The trace gets a point every ``every_s`` seconds of wall time or every ``every_n`` samples,
+    whichever comes first (the trace is observation only: it never changes the search).
+    """
+
+    def __init__(self, t0: float, every_s: float = 0.01, every_n: int = 256) -> None:
+        self.t0 = t0
+        self.every_s = every_s
+        self.every_n = every_n
+        self.morphed = self.prior = self.morphed_valid = self.prior_valid = 0
+        self.trace: list[tuple[float, int, int]] = []
+        self._last_t = t0
+        self._last_n = 0
+
+    def record(self, source: SampleSource, valid: bool | None) -> None:
+        if source == SampleSource.MORPHED:
+            self.morphed += 1
+            self.morphed_valid += bool(valid)
+        else:
+            self.prior += 1
+            self.prior_valid += bool(valid)
+        n = self.morphed + self.prior
+        if n - self._last_n >= self.every_n:
+            self._point()
+        elif self.every_s > 0:
+            now = time.perf_counter()
+            if now - self._last_t >= self.every_s:
+                self._point(now)
+
+    def _point(self, now: float | None = None) -> None:
+        now = time.perf_counter() if now is None else now
+        self.trace.append((now - self.t0, self.morphed, self.prior))
+        self._last_t = now
+        self._last_n = self.morphed + self.prior
+
+    def fill(self, result: PlanResult) -> PlanResult:
+        if not self.trace or self.trace[-1][1:] != (self.morphed, self.prior):
+            self._point()
+        result.samples_morphed = self.morphed
+        result.samples_prior = self.prior
+        result.samples_morphed_valid = self.morphed_valid
+        result.samples_prior_valid = self.prior_valid
+        result.sample_trace = list(self.trace)
+        return result
+
+
+def draw(sampler, space: JointSpace) -> tuple[np.ndarray, SampleSource]:
+    """One sample from ``sampler`` as a float64 ``(dof,)`` array (continuous joints wrapped)."""
+    q, src = sampler.sample()
+    q = np.asarray(q, dtype=float).reshape(-1)
+    if q.shape[0] != space.dof:
+        raise PlanningError(f"sampler returned {q.shape[0]} values, the space has {space.dof} joints")
+    return space.normalize(q), SampleSource(int(src))
+
+
+def verify_path(
+    validator: StateValidator, space: JointSpace, path: np.ndarray, resolution: float
+) -> tuple[bool, str]:
+    """Dense re-validation of a path: every waypoint and every segment at ``resolution``.
+
+    Returns ``(ok, message)``; the message names the first failing waypoint or segment.
+    """
+    path = np.asarray(path, dtype=float)
+    if path.ndim != 2 or path.shape[1] != space.dof or len(path) == 0:
+        return False, f"path has shape {path.shape}, expected (N, {space.dof})"
+    if not np.isfinite(path).all():
+        return False, "path has non-finite values"
+    valid = np.asarray(validator.is_valid_batch(path), dtype=bool)
+    if not valid.all():
+        i = int(np.flatnonzero(~valid)[0])
+        return False, f"waypoint {i} of {len(path)} is invalid ({collision_message(validator, path[i], 'waypoint')})"
+    for i in range(len(path) - 1):
+        if not validator.motion_valid(path[i], path[i + 1], resolution=resolution):
+            return False, f"segment {i}->{i + 1} of {len(path)} collides at resolution {resolution:g}"
+    return True, ""
+
+
+@dataclass(frozen=True)
+class CommonConfig:
+    """Settings every planner of ours shares.
+
+    ``seed``: the planner's own ``numpy.random.Generator`` (goal-bias coin; samples come from the
+    Sampler). ``max_iterations``: cap (None: budget only) -- deterministic runs stop on it.
+    ``record_sample_validity``: check each drawn sample once (one state check, reused when the
+    extension reaches it) so results carry feasible shares by source (paper, Table 1).
+    ``verify_resolution``: dense re-check of the returned path (None: the validator's / 5).
+    ``simplify`` / ``simplify_time``: OMPL shortcutting + smoothing of the result.
+    """
+
+    seed: int = 0
+    max_iterations: int | None = None
+    record_sample_validity: bool = True
+    verify_resolution: float | None = None
+    simplify: bool = False
+    simplify_time: float = 0.5
+    trace_every_s: float = 0.01
+    trace_every_n: int = 256
+
+
+def finish(
+    result: PlanResult,
+    validator: StateValidator,
+    space: JointSpace,
+    config: CommonConfig,
+    checks0: int,
+    slog: SampleLog | None,
+) -> PlanResult:
+    """Common epilogue: optional simplification, dense re-validation (SOLVED only if it passes),
+    cost, checks and sample counts. ``checks`` counts the search only; the checks of simplification
+    and re-validation go to ``extra['post_checks']``."""
+    result.checks = checks_of(validator) - checks0
+    if result.status is PlanStatus.SOLVED:
+        if config.simplify and len(result.path) > 2:
+            from .simplify import simplify_path
+
+            try:
+                simplified = simplify_path(validator, space, result.path, max_time=config.simplify_time,
+                                           seed=config.seed)
+            except Exception as exc:
+                log.warning("simplification failed (%s); keeping the raw path", exc)
+            else:
+                result.extra["cost_unsimplified"] = path_cost(space, result.path)
+                result.path = simplified
+        res = config.verify_resolution or validator_resolution(validator) / 5.0
+        ok, msg = verify_path(validator, space, result.path, res)
+        if ok:
+            result.cost = path_cost(space, result.path)
+        else:
+            result.extra["unverified_path"] = np.asarray(result.path).tolist()
+            result.status = PlanStatus.ERROR
+            result.message = f"path failed dense re-validation: {msg}"
+            result.path = np.zeros((0, space.dof))
+            result.cost = float("inf")
+    result.extra["post_checks"] = checks_of(validator) - checks0 - result.checks
+    if slog is not None:
+        slog.fill(result)
+    return result

@@ -1,0 +1,234 @@
+"""Lazy-PRM* (Bohlin & Kavraki, ICRA 2000; k-nearest PRM* connection of Karaman & Frazzoli 2011).
+
+The roadmap grows in rounds of ``batch_size`` Sampler samples; each new vertex is joined to its
+``k = ceil(k_prm log n)`` nearest vertices, ``k_prm = e (1 + 1 / dof)`` (OMPL's LazyPRMstar
+constant), *without* checking the edges. Then, repeatedly: Dijkstra (``scipy.sparse.csgraph``) finds
+the shortest start-goal path in the roadmap; its unchecked vertices and then its unchecked edges
+are checked (edges from both ends inwards, as OMPL's LazyPRM); invalid ones are removed and the
+search repeats until a path survives (solution) or start and goal come apart (next round).
+
+With ``record_sample_validity`` (default) each vertex is checked once when inserted -- one state
+check per sample, which gives the feasible shares by source and keeps invalid vertices from
+taking k-nearest slots; edges stay lazy. ``anytime`` keeps adding rounds until the budget and keeps
+the cheapest verified path.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from ..space import JointSpace
+from ..types import PlanResult, PlanStatus, Sampler, StateValidator
+from .common import (
+    CommonConfig,
+    NearestNeighbors,
+    SampleLog,
+    check_budget,
+    check_query,
+    checks_of,
+    draw,
+    finish,
+    space_of,
+)
+
+log = logging.getLogger(__name__)
+
+UNKNOWN, VALID, INVALID = 0, 1, -1
+
+
+@dataclass(frozen=True)
+class LazyPRMStarConfig(CommonConfig):
+    """``batch_size`` samples per roadmap round; ``anytime``: improve until the budget."""
+
+    batch_size: int = 64
+    anytime: bool = False
+
+    def __post_init__(self) -> None:
+        if self.batch_size < 1:
+            raise ValueError(f"LazyPRMStarConfig.batch_size must be >= 1, got {self.batch_size}")
+
+
+class LazyPRMStar:
+    """Lazy roadmap planner; see the module docstring."""
+
+    name = "lazyprmstar"
+
+    def __init__(
+        self,
+        validator: StateValidator,
+        sampler: Sampler,
+        config: LazyPRMStarConfig | None = None,
+        space: JointSpace | None = None,
+    ) -> None:
+        self.validator = validator
+        self.sampler = sampler
+        self.config = config or LazyPRMStarConfig()
+        self.space = space_of(validator, space)
+        self.k_prm = math.e * (1.0 + 1.0 / self.space.dof)
+
+    def plan(self, start: np.ndarray, goal: np.ndarray, budget_s: float) -> PlanResult:
+        """Plan from ``start`` to ``goal`` (``(dof,)``) within ``budget_s`` seconds."""
+        budget = check_budget(budget_s)
+        cfg = self.config
+        sp, val = self.space, self.validator
+        t0 = time.perf_counter()
+        checks0 = checks_of(val)
+        q = check_query(sp, val, start, goal)
+        if isinstance(q, PlanResult):
+            q.planner = self.name
+            q.checks = checks_of(val) - checks0
+            return q
+        qs, qg = q
+        slog = SampleLog(t0, cfg.trace_every_s, cfg.trace_every_n)
+        nn = NearestNeighbors(sp)
+        nn.add_batch(np.stack([qs, qg]))
+        vstate = [VALID, VALID]
+        vedges: list[list[int]] = [[], []]  # edge ids per vertex
+        eu: list[int] = []
+        ev: list[int] = []
+        ew: list[float] = []
+        estate: list[int] = []  # UNKNOWN / VALID / INVALID per edge
+        edge_of: dict[tuple[int, int], int] = {}
+        best_path: np.ndarray | None = None
+        best_cost = math.inf
+        history: list[tuple[float, float]] = []
+        t_first = math.nan
+        it = 0
+        searches = 0
+        out_of_time = False
+
+        def timeout() -> bool:
+            return time.perf_counter() - t0 >= budget
+
+        while not out_of_time:
+            if cfg.max_iterations is not None and it >= cfg.max_iterations:
+                break
+            # --- grow the roadmap by one round (each sample counts as one iteration) ---
+            n_new = cfg.batch_size
+            if cfg.max_iterations is not None:
+                n_new = min(n_new, cfg.max_iterations - it)
+            for _ in range(n_new):
+                if timeout():
+                    out_of_time = True
+                    break
+                it += 1
+                qn, src = draw(self.sampler, sp)
+                ok = val.is_valid(qn) if cfg.record_sample_validity else None
+                slog.record(src, ok)
+                if ok is False:
+                    continue
+                m = nn.n
+                k = int(math.ceil(self.k_prm * math.log(m + 1)))
+                nbrs, dists = nn.k_nearest(qn, k)
+                v = nn.add(qn)
+                vstate.append(VALID if ok else UNKNOWN)
+                vedges.append([])
+                for u, w in zip(nbrs.tolist(), dists.tolist(), strict=True):
+                    if vstate[u] == INVALID:
+                        continue
+                    edge_of[(u, v)] = len(eu)
+                    vedges[u].append(len(eu))
+                    vedges[v].append(len(eu))
+                    eu.append(u)
+                    ev.append(v)
+                    ew.append(max(w, 1e-12))
+                    estate.append(UNKNOWN)
+            if out_of_time:
+                break
+            # --- lazy search: shortest path, check it, drop what is invalid, repeat ---
+            while not timeout():
+                searches += 1
+                node_path = self._shortest(nn.n, eu, ev, ew, estate)
+                if node_path is None:
+                    break
+                if not self._check_path(node_path, nn, vstate, estate, edge_of, vedges, timeout):
+                    continue
+                path = nn.points[node_path].copy()
+                c = float(sp.distance(path[:-1], path[1:]).sum())
+                if c < best_cost - 1e-12:
+                    best_cost, best_path = c, path
+                    t = time.perf_counter() - t0
+                    if math.isnan(t_first):
+                        t_first = t
+                    history.append((t, c))
+                break
+            if best_path is not None and not cfg.anytime:
+                break
+            if timeout():
+                out_of_time = True
+        t = time.perf_counter() - t0
+        result = PlanResult.failure(PlanStatus.TIMEOUT, sp.dof, "", planner=self.name)
+        result.iterations = it
+        result.planning_time = t
+        result.cost_history = history
+        result.extra.update(vertices=nn.n, edges=len(eu), searches=searches,
+                            edges_checked=sum(1 for s in estate if s != UNKNOWN))
+        if best_path is not None:
+            result.status = PlanStatus.SOLVED
+            result.path = best_path
+            result.time_to_solution = t_first
+            result.message = "solved"
+        elif cfg.max_iterations is not None and it >= cfg.max_iterations:
+            result.message = f"no solution within the iteration cap of {cfg.max_iterations}"
+        else:
+            result.message = f"no solution within the budget of {budget:g} s"
+        return finish(result, val, sp, cfg, checks0, slog)
+
+    @staticmethod
+    def _shortest(n: int, eu: list[int], ev: list[int], ew: list[float], estate: list[int]) -> list[int] | None:
+        """Dijkstra from vertex 0 (start) to vertex 1 (goal) over the edges not known invalid."""
+        if not eu:
+            return None
+        st = np.asarray(estate)
+        keep = st != INVALID
+        u, v, w = np.asarray(eu)[keep], np.asarray(ev)[keep], np.asarray(ew)[keep]
+        g = csr_matrix((w, (u, v)), shape=(n, n))
+        dist, pred = dijkstra(g, directed=False, indices=0, return_predecessors=True)
+        if not np.isfinite(dist[1]):
+            return None
+        path = [1]
+        while path[-1] != 0:
+            path.append(int(pred[path[-1]]))
+        return path[::-1]
+
+    def _check_path(self, node_path, nn, vstate, estate, edge_of, vedges, timeout) -> bool:
+        """Check the path's unknown vertices, then its unknown edges (outermost first, alternating
+        ends). Marks what fails; True when the whole path is valid."""
+        val = self.validator
+        for v in node_path:
+            if vstate[v] == UNKNOWN:
+                vstate[v] = VALID if val.is_valid(nn.points[v]) else INVALID
+            if vstate[v] == INVALID:
+                for e in vedges[v]:  # an invalid vertex takes its edges with it
+                    estate[e] = INVALID
+                return False
+        segs = list(zip(node_path[:-1], node_path[1:], strict=True))
+        order = []
+        lo, hi = 0, len(segs) - 1
+        while lo <= hi:
+            order.append(lo)
+            if hi != lo:
+                order.append(hi)
+            lo, hi = lo + 1, hi - 1
+        for s in order:
+            if timeout():
+                return False
+            a, b = segs[s]
+            e = self._edge(edge_of, a, b)
+            if estate[e] == UNKNOWN:
+                estate[e] = VALID if val.motion_valid(nn.points[a], nn.points[b]) else INVALID
+            if estate[e] == INVALID:
+                return False
+        return True
+
+    @staticmethod
+    def _edge(edge_of: dict[tuple[int, int], int], a: int, b: int) -> int:
+        e = edge_of.get((a, b))
+        return edge_of[(b, a)] if e is None else e

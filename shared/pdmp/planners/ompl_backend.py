@@ -1,0 +1,293 @@
+"""OMPL 2.0.1 (nanobind Python bindings) on our validity checker: baselines, PDMP-PRM*, simplification.
+
+State space: a ``RealVectorStateSpace`` over the joint box when no joint is continuous (the same
+Euclidean metric as ours); otherwise a ``CompoundStateSpace`` of one component per joint in joint
+order -- ``RealVectorStateSpace(1)`` for bounded joints and ``SO2StateSpace`` for continuous ones --
+so OMPL interpolates continuous joints the short way round exactly as
+:meth:`pdmp.space.JointSpace.interpolate` does (OMPL's compound metric is then the sum of the
+per-joint distances, an L1 metric: it only shapes OMPL's neighbour search, not validity).
+
+Validity: a ``StateValidityChecker`` callback calls our ``validator.is_valid``; the motion
+resolution is ``setStateValidityCheckingResolution(r / maxExtent)`` for the checker's per-joint
+resolution ``r``, so OMPL's longest valid segment is ``r`` in its metric -- at least as dense as our
+checker's per-joint (L-inf) step, as ``|d|_inf <= |d|_2 <= |d|_1``.
+
+Quirks of the 2.0.1 wheel handled here: RRT-family planners have no sampler hook (no
+``setStateSamplerAllocator``), so PDMP sampling goes through ``setValidStateSamplerAllocator`` with a
+Python ``ValidStateSampler`` and works for PRM / PRM* only; ``LazyPRMstar`` is not in the bindings;
+allocated samplers must be kept alive from Python; ``ompl.util.RNG.setSeed`` only takes effect
+before OMPL's first random number, so OMPL runs are not reproducible within a process; OMPL logs
+to stdout unless its level is lowered (done on import).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import PlanningError
+from ..space import JointSpace
+from ..types import PlanResult, PlanStatus, Sampler, StateValidator
+from .common import (
+    CommonConfig,
+    SampleLog,
+    check_budget,
+    check_query,
+    checks_of,
+    draw,
+    finish,
+    space_of,
+    validator_resolution,
+)
+
+log = logging.getLogger(__name__)
+
+OMPL_ALGORITHMS = ("rrtc", "rrtstar", "prmstar", "lazyprmstar")
+_SEEDED = False
+
+
+def _ompl():
+    from ompl import base as ob
+    from ompl import geometric as og
+    from ompl import util as ou
+
+    ou.setLogLevel(ou.LOG_WARN)
+    return ob, og, ou
+
+
+def seed_ompl(seed: int) -> bool:
+    """Seed OMPL's global RNG; effective only before OMPL's first random number (returns whether
+    this call was the first)."""
+    global _SEEDED
+    _, _, ou = _ompl()
+    if _SEEDED:
+        return False
+    ou.RNG.setSeed(int(seed) + 1)  # OMPL treats seed 0 as "unset"
+    _SEEDED = True
+    return True
+
+
+class OMPLSpace:
+    """An OMPL ``SpaceInformation`` over ``space`` whose validity is ``validator.is_valid``."""
+
+    def __init__(self, space: JointSpace, validator: StateValidator, resolution: float | None = None) -> None:
+        ob, og, _ = _ompl()
+        self.space = space
+        self.validator = validator
+        self.compound = bool(np.any(space.continuous))
+        if not self.compound:
+            ss = ob.RealVectorStateSpace(space.dof)
+            b = ob.RealVectorBounds(space.dof)
+            for i in range(space.dof):
+                b.setLow(i, float(space.lower[i]))
+                b.setHigh(i, float(space.upper[i]))
+            ss.setBounds(b)
+        else:
+            ss = ob.CompoundStateSpace()
+            for i in range(space.dof):
+                if space.continuous[i]:
+                    ss.addSubspace(ob.SO2StateSpace(), 1.0)
+                else:
+                    sub = ob.RealVectorStateSpace(1)
+                    b = ob.RealVectorBounds(1)
+                    b.setLow(float(space.lower[i]))
+                    b.setHigh(float(space.upper[i]))
+                    sub.setBounds(b)
+                    ss.addSubspace(sub, 1.0)
+        self.state_space = ss
+        self.si = ob.SpaceInformation(ss)
+        self.si.setStateValidityChecker(self._is_valid)
+        self.resolution = float(resolution or validator_resolution(validator))
+        self.si.setStateValidityCheckingResolution(min(1.0, self.resolution / ss.getMaximumExtent()))
+        self.si.setup()
+        self._keep: list[object] = []  # Python objects OMPL holds raw pointers to
+
+    def to_array(self, s) -> np.ndarray:
+        """OMPL state -> ``(dof,)``."""
+        if not self.compound:
+            return np.array([s[i] for i in range(self.space.dof)])
+        cont = self.space.continuous
+        return np.array([s[i].value if cont[i] else s[i][0] for i in range(self.space.dof)])
+
+    def fill(self, s, q: np.ndarray) -> None:
+        """Write ``(dof,)`` ``q`` into OMPL state ``s``."""
+        if not self.compound:
+            for i in range(self.space.dof):
+                s[i] = float(q[i])
+            return
+        for i in range(self.space.dof):
+            if self.space.continuous[i]:
+                s[i].value = float(q[i])
+            else:
+                s[i][0] = float(q[i])
+
+    def state(self, q: np.ndarray):
+        s = self.state_space.allocState()
+        self.fill(s, q)
+        return s
+
+    def _is_valid(self, s) -> bool:
+        return bool(self.validator.is_valid(self.to_array(s)))
+
+    def path_from_array(self, path: np.ndarray):
+        _, og, _ = _ompl()
+        p = og.PathGeometric(self.si)
+        for q in path:
+            p.append(self.state(q))
+        return p
+
+    def path_to_array(self, p) -> np.ndarray:
+        return np.array([self.to_array(p.getState(i)) for i in range(p.getStateCount())]).reshape(-1, self.space.dof)
+
+
+def _make_valid_sampler_class():
+    ob, _, _ = _ompl()
+
+    class BucketValidStateSampler(ob.ValidStateSampler):
+        """OMPL ValidStateSampler drawing from a pdmp Sampler (the bucket): up to ``attempts`` draws
+        until one is valid; every draw is counted by source and validity."""
+
+        def __init__(self, si, osp: OMPLSpace, sampler: Sampler, slog: SampleLog, attempts: int) -> None:
+            super().__init__(si)
+            self.osp, self.sampler, self.slog, self.attempts = osp, sampler, slog, attempts
+            self.setName("pdmp_bucket")
+
+        def sample(self, state) -> bool:
+            sp = self.osp.space
+            for _ in range(self.attempts):
+                q, src = draw(self.sampler, sp)
+                ok = bool(self.osp.validator.is_valid(q))
+                self.slog.record(src, ok)
+                if ok:
+                    self.osp.fill(state, q)
+                    return True
+            return False
+
+        def sampleNear(self, state, near, distance) -> bool:  # noqa: N802 (OMPL's name)
+            return self.sample(state)
+
+    return BucketValidStateSampler
+
+
+@dataclass(frozen=True)
+class OMPLConfig(CommonConfig):
+    """``range``: RRT step (None: OMPL's own default, 0.2 x max extent); ``sampler_attempts``: draws per
+    valid sample for the bucket ValidStateSampler (PRM family); ``anytime``: RRT*/PRM* run the whole
+    budget (False: stop at the first exact solution, as our planners' time-to-solution)."""
+
+    range: float | None = None
+    sampler_attempts: int = 100
+    anytime: bool = True
+
+
+class OMPLPlanner:
+    """One OMPL geometric planner (``rrtc``, ``rrtstar``, ``prmstar``) on our validator.
+
+    ``sampler``: None = OMPL's uniform sampling; a pdmp Sampler is accepted for ``prmstar`` only
+    (PDMP-PRM*), through :class:`BucketValidStateSampler`.
+    """
+
+    def __init__(
+        self,
+        algorithm: str,
+        validator: StateValidator,
+        config: OMPLConfig | None = None,
+        sampler: Sampler | None = None,
+        space: JointSpace | None = None,
+    ) -> None:
+        if algorithm == "lazyprmstar":
+            raise PlanningError("OMPL 2.0.1's Python bindings do not expose LazyPRMstar; use our 'lazyprmstar'")
+        if algorithm not in ("rrtc", "rrtstar", "prmstar"):
+            raise PlanningError(f"unknown OMPL algorithm {algorithm!r}; one of rrtc, rrtstar, prmstar")
+        if sampler is not None and algorithm != "prmstar":
+            raise PlanningError(
+                f"OMPL 2.0.1 has no sampler hook for {algorithm!r} (no setStateSamplerAllocator); "
+                "a pdmp sampler works with 'prmstar' only"
+            )
+        self.algorithm = algorithm
+        self.validator = validator
+        self.config = config or OMPLConfig()
+        self.sampler = sampler
+        self.space = space_of(validator, space)
+        self.name = ("pdmp-" if sampler is not None else "ompl-") + algorithm
+
+    def plan(self, start: np.ndarray, goal: np.ndarray, budget_s: float) -> PlanResult:
+        """Plan with OMPL within ``budget_s`` seconds; the path is re-validated densely by our checker."""
+        budget = check_budget(budget_s)
+        ob, og, _ = _ompl()
+        cfg = self.config
+        t0 = time.perf_counter()
+        checks0 = checks_of(self.validator)
+        q = check_query(self.space, self.validator, start, goal)
+        if isinstance(q, PlanResult):
+            q.planner = self.name
+            q.checks = checks_of(self.validator) - checks0
+            return q
+        qs, qg = q
+        seed_ompl(cfg.seed)
+        osp = OMPLSpace(self.space, self.validator)
+        slog = SampleLog(t0, cfg.trace_every_s, cfg.trace_every_n)
+        if self.sampler is not None:
+            cls = _make_valid_sampler_class()
+
+            def alloc(si):
+                vs = cls(si, osp, self.sampler, slog, cfg.sampler_attempts)
+                osp._keep.append(vs)
+                return vs
+
+            osp._keep.append(alloc)
+            osp.si.setValidStateSamplerAllocator(alloc)
+        ss = og.SimpleSetup(osp.si)
+        s_state, g_state = osp.state(qs), osp.state(qg)
+        ss.setStartAndGoalStates(s_state, g_state)
+        if self.algorithm == "rrtc":
+            planner = og.RRTConnect(osp.si)
+        elif self.algorithm == "rrtstar":
+            planner = og.RRTstar(osp.si)
+        else:
+            planner = og.PRMstar(osp.si)
+        if cfg.range is not None and hasattr(planner, "setRange"):
+            planner.setRange(float(cfg.range))
+        ss.setPlanner(planner)
+        ss.setup()
+        # Termination: the budget or, unless anytime (RRT*, PRM*), the first exact solution.
+        found_at = [math.nan]
+        pdef = ss.getProblemDefinition()
+
+        def stop() -> bool:
+            el = time.perf_counter() - t0
+            if el >= budget:
+                return True
+            if pdef.hasExactSolution():
+                if math.isnan(found_at[0]):
+                    found_at[0] = el
+                return not cfg.anytime or self.algorithm == "rrtc"
+            return False
+
+        # Evaluated inline by the planner loop: a periodic ptc would call Python from a second thread.
+        ptc = ob.PlannerTerminationCondition(stop)
+        status = ss.solve(ptc)
+        t = time.perf_counter() - t0
+        result = PlanResult.failure(PlanStatus.TIMEOUT, self.space.dof, "", planner=self.name,
+                                    sampler="pdmp" if self.sampler is not None else "uniform")
+        result.planning_time = t
+        result.extra["ompl_status"] = str(status)
+        pd = ob.PlannerData(osp.si)
+        planner.getPlannerData(pd)
+        result.extra["nodes"] = int(pd.numVertices())
+        result.iterations = int(pd.numVertices())
+        if ss.haveExactSolutionPath():
+            path = osp.path_to_array(ss.getSolutionPath())
+            result.status = PlanStatus.SOLVED
+            result.path = path
+            result.time_to_solution = found_at[0] if not math.isnan(found_at[0]) else t
+            result.message = "solved"
+            c = float(self.space.distance(path[:-1], path[1:]).sum())
+            result.cost_history = [(result.time_to_solution, c)]
+        else:
+            result.message = f"no exact solution within the budget of {budget:g} s ({status})"
+        return finish(result, self.validator, self.space, cfg, checks0, slog if self.sampler else None)

@@ -1,0 +1,155 @@
+"""RRT-Connect (Kuffner & LaValle, ICRA 2000), following OMPL's ``geometric::RRTConnect``.
+
+Two trees, rooted at the start and at the goal, take turns: the active tree grows one step of at
+most ``range`` towards a random sample (EXTEND); if it advanced, the other tree greedily grows
+towards the new node (CONNECT: repeated EXTEND until it is trapped or reaches it). Reaching it
+joins the trees and the path is read off both. ``range`` defaults to OMPL's ``0.2 x`` the space's
+maximum extent. Every random sample comes from the injected :class:`pdmp.types.Sampler`, which is
+where PDMP plugs in its morphed samples (paper, section 3.3).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..space import JointSpace
+from ..types import PlanResult, PlanStatus, Sampler, StateValidator
+from .common import (
+    CommonConfig,
+    NearestNeighbors,
+    SampleLog,
+    check_budget,
+    check_query,
+    checks_of,
+    draw,
+    finish,
+    max_extent,
+    space_of,
+    steer,
+)
+
+log = logging.getLogger(__name__)
+
+TRAPPED, ADVANCED, REACHED = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class RRTConnectConfig(CommonConfig):
+    """``range``: largest extension step (joint-space distance); None = 0.2 x max extent (OMPL)."""
+
+    range: float | None = None
+    range_fraction: float = 0.2
+
+
+class _Tree:
+    def __init__(self, space: JointSpace, root: np.ndarray) -> None:
+        self.nn = NearestNeighbors(space)
+        self.parent: list[int] = [-1]
+        self.nn.add(root)
+
+    def path_to_root(self, i: int) -> np.ndarray:
+        idx = []
+        while i >= 0:
+            idx.append(i)
+            i = self.parent[i]
+        return self.nn.points[idx]
+
+
+class RRTConnect:
+    """Bidirectional RRT drawing its samples from ``sampler``; see the module docstring."""
+
+    name = "rrtc"
+
+    def __init__(
+        self,
+        validator: StateValidator,
+        sampler: Sampler,
+        config: RRTConnectConfig | None = None,
+        space: JointSpace | None = None,
+    ) -> None:
+        self.validator = validator
+        self.sampler = sampler
+        self.config = config or RRTConnectConfig()
+        self.space = space_of(validator, space)
+        self.range = self.config.range or self.config.range_fraction * max_extent(self.space)
+
+    def _grow(self, tree: _Tree, q: np.ndarray, q_valid: bool | None) -> tuple[int, int]:
+        """EXTEND ``tree`` one step towards ``q``: ``(status, new node index or -1)``.
+
+        ``q_valid`` is the known validity of ``q`` (None: unknown) so a reached sample is not checked twice.
+        """
+        i, d = tree.nn.nearest(q)
+        if d < 1e-12:
+            return REACHED, i
+        q_new, reached = steer(self.space, tree.nn.points[i], q, d, self.range)
+        ok = q_valid if (reached and q_valid is not None) else self.validator.is_valid(q_new)
+        if not ok or not self.validator.motion_valid(tree.nn.points[i], q_new):
+            return TRAPPED, -1
+        j = tree.nn.add(q_new)
+        tree.parent.append(i)
+        return (REACHED if reached else ADVANCED), j
+
+    def plan(self, start: np.ndarray, goal: np.ndarray, budget_s: float) -> PlanResult:
+        """Plan from ``start`` to ``goal`` (each ``(dof,)``) within ``budget_s`` seconds."""
+        budget = check_budget(budget_s)
+        cfg = self.config
+        t0 = time.perf_counter()
+        checks0 = checks_of(self.validator)
+        q = check_query(self.space, self.validator, start, goal)
+        if isinstance(q, PlanResult):
+            q.planner = self.name
+            q.checks = checks_of(self.validator) - checks0
+            return q
+        qs, qg = q
+        slog = SampleLog(t0, cfg.trace_every_s, cfg.trace_every_n)
+        t_start, t_goal = _Tree(self.space, qs), _Tree(self.space, qg)
+        result = PlanResult.failure(PlanStatus.TIMEOUT, self.space.dof, "", planner=self.name)
+        it = 0
+        start_tree = True
+        path = None
+        while path is None:
+            if time.perf_counter() - t0 >= budget:
+                result.message = f"no solution within the budget of {budget:g} s"
+                break
+            if cfg.max_iterations is not None and it >= cfg.max_iterations:
+                result.message = f"no solution within the iteration cap of {cfg.max_iterations}"
+                break
+            it += 1
+            tree, other = (t_start, t_goal) if start_tree else (t_goal, t_start)
+            tree_is_start = start_tree
+            start_tree = not start_tree
+            q_rand, src = draw(self.sampler, self.space)
+            q_valid = self.validator.is_valid(q_rand) if cfg.record_sample_validity else None
+            slog.record(src, q_valid)
+            gs, j = self._grow(tree, q_rand, q_valid)
+            if gs == TRAPPED:
+                continue
+            q_added = tree.nn.points[j].copy()
+            # CONNECT: the other tree advances towards the new node until trapped or there.
+            while True:
+                gc, k = self._grow(other, q_added, True)
+                if gc != ADVANCED or time.perf_counter() - t0 >= budget:
+                    break
+            if gc == REACHED:
+                a, b = tree.path_to_root(j), other.path_to_root(k)
+                # a ends at its root, b ends at its root; both start at the joint node.
+                if tree_is_start:
+                    path = np.concatenate([a[::-1], b[1:]])
+                else:
+                    path = np.concatenate([b[::-1], a[1:]])
+        t = time.perf_counter() - t0
+        result.iterations = it
+        result.planning_time = t
+        result.extra["nodes"] = t_start.nn.n + t_goal.nn.n
+        result.extra["range"] = self.range
+        if path is not None:
+            result.status = PlanStatus.SOLVED
+            result.path = path
+            result.time_to_solution = t
+            result.message = "solved"
+            result.cost_history = [(t, float(self.space.distance(path[:-1], path[1:]).sum()))]
+        return finish(result, self.validator, self.space, cfg, checks0, slog)

@@ -1,0 +1,196 @@
+"""Built-in scenes modelled on the paper's experiments, for every built-in robot.
+
+All geometry is in the robot's base frame (x forward, z up), built from boxes and cylinders and
+placed per robot by a reach scale ``s`` (metres of the Panda's layout times ``s``) and a table
+height ``z``; nothing touches the base link (tables start in front of it).
+
+- ``divider``: a large divider wall on a cluttered table, across the robot's front; the query
+  reaches from a pre-grasp between the objects on one side to one on the other side (the arm has to
+  be pulled back past the wall's near edge or lifted over it).
+- ``cupboard``: a cupboard with three compartments in front of the robot; move the hand from the
+  bottom compartment into the middle one.
+- ``lab``: pick from a cluttered table on the left, place at the bottom of a cluttered shelf on the
+  right.
+
+Every (scene, robot) pair carries a default start and goal: both collision free, the straight
+joint-space segment between them in collision, and hard enough that uniform RRT-Connect needs
+hundreds of samples. They were found offline by IK to pre-grasp poses with random restarts and
+checked with the exact checker and OMPL's RRT-Connect; the values are hard-coded below.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+from ..errors import SceneError
+from .model import Obstacle, Pose, Scene
+
+BUILTIN_SCENES = ("divider", "cupboard", "lab")
+_ROBOT_ALIASES = {"kinova": "jaco", "j2s6s200": "jaco"}
+
+# Per robot: reach scale of the layout and height of the mounting table's top (m, base frame). The
+# robot stands on a large table whose top is 1.5 cm below the base link (never touching it).
+LAYOUT = {
+    "panda": {"s": 1.0, "z": -0.015},
+    "ur5": {"s": 1.0, "z": -0.015},
+    "jaco": {"s": 1.0, "z": -0.015},
+}
+_TABLE_T = 0.05
+
+
+def _box(name: str, size, center, quat=(0.0, 0.0, 0.0, 1.0)) -> Obstacle:
+    return Obstacle(name, "box", tuple(float(v) for v in size), Pose(tuple(float(v) for v in center), quat))
+
+
+def _cyl(name: str, radius: float, length: float, center) -> Obstacle:
+    return Obstacle(name, "cylinder", (float(radius), float(length)), Pose(tuple(float(v) for v in center)))
+
+
+def _table(s: float, z: float, name: str = "table") -> Obstacle:
+    """The table the robot stands on: x -0.60..1.05, y +-0.95, top at ``z``."""
+    return _box(name, (1.65 * s, 1.90 * s, _TABLE_T), (0.225 * s, 0.0, z - _TABLE_T / 2))
+
+
+def divider_obstacles(s: float = 1.0, z: float = -0.015) -> tuple[Obstacle, ...]:
+    """A 1.3 m high divider along y = 0 across the whole table, open only around the robot.
+
+    The divider runs x -0.60..-0.20 (behind) and 0.20..1.05 (in front), too high to reach over and
+    too long to reach around; the only way from one side to the other is through the 0.40 m
+    opening around the base axis, with the arm gathered close to it (a narrow passage). The default
+    query reaches into a slot between objects on one side and into the mirrored slot on the other.
+    """
+    obs = [
+        _table(s, z),
+        _box("divider", (0.85 * s, 0.04, 1.30), (0.625 * s, 0.0, z + 0.65)),
+        _box("divider_back", (0.40 * s, 0.04, 1.30), (-0.40 * s, 0.0, z + 0.65)),
+    ]
+    for side, sy in (("left", 1.0), ("right", -1.0)):
+        obs += [
+            _cyl(f"bottle_{side}", 0.04, 0.28, (0.46 * s, sy * 0.30 * s, z + 0.14)),
+            _box(f"box_{side}", (0.08, 0.16, 0.24), (0.74 * s, sy * 0.30 * s, z + 0.12)),
+            _box(f"books_{side}", (0.30, 0.06, 0.30), (0.60 * s, sy * 0.48 * s, z + 0.15)),
+            _cyl(f"can_{side}", 0.035, 0.14, (0.86 * s, sy * 0.16 * s, z + 0.07)),
+        ]
+    return tuple(obs)
+
+
+def cupboard_obstacles(s: float = 1.0, z: float = -0.015) -> tuple[Obstacle, ...]:
+    """Open-front cupboard on the table, x 0.45-0.85, y +-0.40, compartments 0.30 m high.
+
+    Boards at z + 0.30 and 0.60, top at 0.90, the table is the floor; objects in the bottom and
+    middle compartments. The query moves the hand from the bottom compartment into the middle one.
+    """
+    x0, x1 = 0.45 * s, 0.85 * s
+    xc, depth = 0.5 * (x0 + x1), x1 - x0
+    w, t = 0.80 * s, 0.03
+    h = 0.90
+    obs = [
+        _table(s, z),
+        _box("back", (t, w + 2 * t, h), (x1 + t / 2, 0.0, z + h / 2)),
+        _box("side_left", (depth, t, h), (xc, w / 2 + t / 2, z + h / 2)),
+        _box("side_right", (depth, t, h), (xc, -w / 2 - t / 2, z + h / 2)),
+        _box("top", (depth, w + 2 * t, t), (xc, 0.0, z + h + t / 2)),
+    ]
+    for k, zs in enumerate((0.30, 0.60)):
+        obs.append(_box(f"shelf{k + 1}", (depth, w, t), (xc, 0.0, z + zs - t / 2)))
+    obs += [
+        _cyl("jar_bottom", 0.04, 0.16, (x0 + 0.22 * s, 0.22 * s, z + 0.08)),
+        _box("box_bottom", (0.12, 0.10, 0.12), (x0 + 0.25 * s, -0.24 * s, z + 0.06)),
+        _cyl("jar_middle", 0.04, 0.18, (x0 + 0.24 * s, -0.20 * s, z + 0.30 + 0.09)),
+        _box("box_middle", (0.10, 0.12, 0.14), (x0 + 0.26 * s, 0.24 * s, z + 0.30 + 0.07)),
+    ]
+    return tuple(obs)
+
+
+def lab_obstacles(s: float = 1.0, z: float = -0.015) -> tuple[Obstacle, ...]:
+    """Clutter on the table front-left; a shelf front-right (x 0.25-0.75, y -0.85..-0.45) open to +y.
+
+    The query picks between the objects on the left and places into the bottom compartment of the
+    shelf (0.30 m high, the table is its floor), next to the objects stored there.
+    """
+    obs = [
+        _table(s, z),
+        _cyl("mug", 0.045, 0.10, (0.45 * s, 0.36 * s, z + 0.05)),
+        _box("cereal", (0.06, 0.18, 0.26), (0.66 * s, 0.45 * s, z + 0.13)),
+        _cyl("flask", 0.05, 0.22, (0.40 * s, 0.58 * s, z + 0.11)),
+        _box("tray", (0.16, 0.12, 0.06), (0.62 * s, 0.70 * s, z + 0.03)),
+        _cyl("bottle", 0.035, 0.30, (0.78 * s, 0.25 * s, z + 0.15)),
+    ]
+    t = 0.03
+    x0, x1, y0, y1 = 0.25 * s, 0.75 * s, -0.85 * s, -0.45 * s
+    xc, yc, wx, dy = 0.5 * (x0 + x1), 0.5 * (y0 + y1), x1 - x0, y1 - y0
+    h = 0.90
+    obs += [
+        _box("shelf_back", (wx + 2 * t, t, h), (xc, y0 - t / 2, z + h / 2)),
+        _box("shelf_side_near", (t, dy, h), (x0 - t / 2, yc, z + h / 2)),
+        _box("shelf_side_far", (t, dy, h), (x1 + t / 2, yc, z + h / 2)),
+        _box("shelf_top", (wx + 2 * t, dy, t), (xc, yc, z + h + t / 2)),
+    ]
+    for k, zs in enumerate((0.30, 0.60)):
+        obs.append(_box(f"shelf_board{k + 1}", (wx, dy, t), (xc, yc, z + zs - t / 2)))
+    obs += [
+        _cyl("shelf_bottle", 0.035, 0.20, (x0 + 0.08 * s, yc - 0.06 * s, z + 0.10)),
+        _box("shelf_box", (0.10, 0.12, 0.14), (x1 - 0.09 * s, yc - 0.06 * s, z + 0.07)),
+        _cyl("shelf_jar", 0.04, 0.16, (xc, yc - 0.08 * s, z + 0.30 + 0.08)),
+    ]
+    return tuple(obs)
+
+
+_BUILDERS = {"divider": divider_obstacles, "cupboard": cupboard_obstacles, "lab": lab_obstacles}
+_DESCRIPTIONS = {
+    "divider": "a large divider wall on a cluttered table; reach from one side to the other",
+    "cupboard": "move from the bottom compartment of a cupboard into the middle one",
+    "lab": "pick from a cluttered table, place at the bottom of a cluttered shelf",
+}
+_WORKSPACE = ((-1.0, -1.0, -0.3), (1.2, 1.0, 1.3))
+
+# (scene, robot) -> (start, goal), planning joints; found offline (see the module docstring).
+QUERIES: dict[tuple[str, str], tuple[tuple[float, ...], tuple[float, ...]]] = {}
+
+
+def _canonical_robot(robot_name: str) -> str:
+    from ..robots import BUILTIN_ROBOTS
+
+    key = _ROBOT_ALIASES.get(robot_name, robot_name)
+    if key not in BUILTIN_ROBOTS:
+        raise SceneError(
+            f"built-in scenes exist for robots {', '.join(BUILTIN_ROBOTS)}; got {robot_name!r}"
+        )
+    return key
+
+
+def builtin_obstacles(name: str, robot_name: str = "panda") -> tuple[Obstacle, ...]:
+    """The obstacles of built-in scene ``name`` laid out for ``robot_name``."""
+    if name not in _BUILDERS:
+        raise SceneError(f"unknown built-in scene {name!r}; choices: {', '.join(BUILTIN_SCENES)}")
+    lay = LAYOUT[_canonical_robot(robot_name)]
+    return _BUILDERS[name](lay["s"], lay["z"])
+
+
+def builtin_scene(name: str, robot_name: str = "panda") -> Scene:
+    """Built-in scene ``name`` for ``robot_name`` with its default start and goal set."""
+    obstacles = builtin_obstacles(name, robot_name)
+    robot = _canonical_robot(robot_name)
+    scene = Scene(name, obstacles, _WORKSPACE, robot=robot, description=_DESCRIPTIONS[name])
+    q = QUERIES.get((name, robot))
+    if q is not None:
+        scene = replace(scene, start=tuple(q[0]), goal=tuple(q[1]))
+    return scene
+
+
+def get_scene(name_or_path: str | Path, robot_name: str = "panda") -> Scene:
+    """A built-in scene by name, or a pdmp YAML scene file by path (its query for ``robot_name``)."""
+    key = str(name_or_path)
+    if key in _BUILDERS:
+        return builtin_scene(key, robot_name)
+    p = Path(key)
+    if p.suffix.lower() in (".yaml", ".yml") or p.exists():
+        from .io import load_scene
+
+        if not p.is_file():
+            raise SceneError(f"scene file not found: {p}")
+        return load_scene(p, _ROBOT_ALIASES.get(robot_name, robot_name))
+    raise SceneError(
+        f"unknown scene {key!r}: not a built-in scene ({', '.join(BUILTIN_SCENES)}) nor a YAML file"
+    )

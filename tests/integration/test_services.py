@@ -1,0 +1,326 @@
+"""The services over real zenoh on loopback (tcp/127.0.0.1, multicast scouting off), each service a
+separate process (``python -m pdmp_services.cli serve ...``, own process group, always killed).
+
+The test process itself is the zenoh router; services run in client mode against it. Weights are
+published by the test (a small untrained-but-valid occupancy net: morphing only needs a valid map),
+except in the map-trainer test where a sensor process feeds a real trainer process.
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+
+import msgpack
+import numpy as np
+import pytest
+import torch
+import zenoh
+from pdmp.occupancy import OccupancyNet, map_to_bytes
+from pdmp.protocol import (
+    SCHEMA_VERSION,
+    ErrorKind,
+    Keys,
+    MapWeights,
+    PlanReply,
+    PlanRequest,
+    PointBatch,
+    SampleBatch,
+    SampleTag,
+    decode,
+    encode,
+)
+from pdmp_services.client import PlannerClient, PlanRequestError
+from pdmp_services.demo import ProcessGroup, StatsWatcher, demo_query, free_port, loopback_session
+
+pytestmark = pytest.mark.integration
+
+NS = "itest"
+KEYS = Keys(NS)
+ROBOT, SCENE = "panda", "divider"
+
+
+def _zflags(ep: str) -> list[str]:
+    return ["--mode", "client", "--connect", ep, "--no-multicast-scouting", "--namespace", NS, "--stats-period", "0.3"]
+
+
+def _weights(version: int, seed: int = 0) -> bytes:
+    torch.manual_seed(seed)
+    net = OccupancyNet((-1.0, -1.0, -0.2), (1.0, 1.0, 1.5), hidden=(16, 16))
+    return encode(MapWeights(map_id=SCENE, version=version, weights=map_to_bytes(net), metrics={"accuracy": 0.5}))
+
+
+def _wait(cond, timeout: float, what: str, procs: ProcessGroup | None = None):
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        v = cond()
+        if v:
+            return v
+        if procs is not None:
+            for name, p in procs.procs.items():
+                assert p.poll() is None, f"{name} exited ({p.returncode}):\n{procs.log_text(name)[-3000:]}"
+        time.sleep(0.1)
+    logs = "" if procs is None else "\n".join(f"--- {n}\n{procs.log_text(n)[-1500:]}" for n in procs.procs)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}\n{logs}")
+
+
+def _stats(watcher: StatsWatcher, service: str, instance: str | None = None):
+    for s in watcher.of(service):
+        if instance is None or s.instance == instance:
+            return s
+    return None
+
+
+@pytest.fixture(scope="module")
+def system(tmp_path_factory):
+    """Router (this process), a sampler and planner ``pA`` (one worker, queue of one)."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = loopback_session(ep, mode="router", listen=True)
+    procs = ProcessGroup(tmp_path_factory.mktemp("logs"))
+    watcher = None
+    pubs = []
+    try:
+        procs.start("sampler", ["serve", "sampler", *_zflags(ep), "--robots", ROBOT, "--scenes", SCENE,
+                                "--threads", "1", "--batch", "256", "--max-rate", "20000", "--instance", "s1"])
+        procs.start("pA", ["serve", "planner", *_zflags(ep), "--robots", ROBOT, "--scenes", SCENE, "--warm",
+                           "--concurrency", "1", "--queue", "1", "--instance", "pA"])
+        watcher = StatsWatcher(router, KEYS)
+        maps_pub = router.declare_publisher(KEYS.maps(SCENE), congestion_control=zenoh.CongestionControl.BLOCK)
+        pubs.append(maps_pub)
+        _wait(lambda: _stats(watcher, "planner", "pA") and _stats(watcher, "sampler", "s1"), 90, "services up", procs)
+        yield {"ep": ep, "router": router, "procs": procs, "watcher": watcher, "maps_pub": maps_pub}
+    finally:
+        for p in pubs:
+            p.undeclare()
+        if watcher is not None:
+            watcher.close()
+        procs.stop_all(timeout=10)
+        router.close()
+
+
+@pytest.fixture(scope="module")
+def query():
+    return demo_query(SCENE, ROBOT, seed=1)
+
+
+def _version_seen(watcher, instance: str, v: int) -> bool:
+    s = _stats(watcher, "planner", instance)
+    return s is not None and s.gauges.get(f"version_{ROBOT}_{SCENE}", 0) >= v
+
+
+def test_request_answered_with_morphed_samples_then_new_version(system, query):
+    w, procs = system["watcher"], system["procs"]
+    system["maps_pub"].put(_weights(1))
+    _wait(lambda: _version_seen(w, "pA", 1), 60, "planner pA to see map v1", procs)
+    _wait(lambda: (s := _stats(w, "sampler", "s1")).counters.get("configs_morphed", 0) > 0
+          and s.info.get(f"map_{SCENE}") == "1", 10, "sampler stats to show v1 morphing", procs)
+    with PlannerClient(system["router"], namespace=NS) as client:
+        assert "pA" in client.wait_for_planners(1, timeout=10)
+        rep = client.plan(ROBOT, SCENE, *query, planner="rrtc", budget=10.0, seed=3)
+        assert rep.ok and rep.instance == "pA" and rep.request_id
+        assert rep.samples_morphed > 0 and rep.map_version == 1 and rep.map_id == SCENE
+        res = rep.to_result()
+        if res.solved:
+            np.testing.assert_allclose(res.path[0], query[0], atol=1e-6)
+            np.testing.assert_allclose(res.path[-1], query[1], atol=1e-6)
+        # new weights: the version the planner sees changes
+        system["maps_pub"].put(_weights(2, seed=1))
+        _wait(lambda: _version_seen(w, "pA", 2), 30, "planner pA to see map v2", procs)
+        rep = client.plan(ROBOT, SCENE, *query, planner="rrtc", budget=10.0, seed=4)
+        assert rep.ok and rep.map_version == 2
+        # uniform sampler mode uses no morphed samples
+        rep = client.plan(ROBOT, SCENE, *query, planner="rrtc", budget=10.0, seed=4, sampler="uniform")
+        assert rep.ok and rep.samples_morphed == 0 and rep.map_version == -1
+
+
+def _garbage_samples(dof: int) -> list[bytes]:
+    good = SampleBatch(robot=ROBOT, map_id=SCENE, map_version=9, source=SampleTag.MORPHED,
+                       configs=np.zeros((8, dof), np.float32))
+    raw = msgpack.unpackb(encode(good), raw=False)
+    out = [np.random.default_rng(0).bytes(300), encode(good)[:-7], b""]
+    d = dict(raw, v=SCHEMA_VERSION + 5)
+    out.append(msgpack.packb(d, use_bin_type=True))
+    bad_dof = SampleBatch(robot=ROBOT, map_id=SCENE, map_version=9, source=SampleTag.MORPHED,
+                          configs=np.zeros((8, dof + 2), np.float32))
+    out.append(encode(bad_dof))
+    d = dict(raw)
+    d["configs"] = dict(raw["configs"], data=np.full(8 * dof, np.nan, np.float32).tobytes())
+    out.append(msgpack.packb(d, use_bin_type=True))
+    d = dict(raw)
+    d["configs"] = dict(raw["configs"], shape=[10**6, 10**6])
+    out.append(msgpack.packb(d, use_bin_type=True))
+    far = SampleBatch(robot=ROBOT, map_id=SCENE, map_version=9, source=SampleTag.MORPHED,
+                      configs=np.full((8, dof), 50.0, np.float32))
+    out.append(encode(far))
+    return out
+
+
+def test_every_service_survives_garbage(system, query):
+    router, w, procs = system["router"], system["watcher"], system["procs"]
+    system["maps_pub"].put(_weights(2, seed=1))  # idempotent: stale/duplicate versions are ignored
+    _wait(lambda: _version_seen(w, "pA", 2), 30, "map v2", procs)
+    before_p = dict(_stats(w, "planner", "pA").rejected)
+    before_s = dict(_stats(w, "sampler", "s1").rejected)
+    # samples key (planner)
+    garbage = _garbage_samples(7)
+    for g in garbage:
+        router.put(KEYS.samples(ROBOT, SCENE), g)
+    # maps key (sampler): random bytes, a valid envelope with a garbage blob, NaN metrics, wrong version
+    bad_blob = encode(MapWeights(map_id=SCENE, version=50, weights=b"\x93garbage"))
+    nan_metrics = msgpack.unpackb(_weights(51), raw=False)
+    nan_metrics["metrics"] = {"accuracy": float("nan")}
+    wrong_v = dict(msgpack.unpackb(_weights(52), raw=False), v=0)
+    for g in (np.random.default_rng(1).bytes(999), bad_blob, msgpack.packb(nan_metrics, use_bin_type=True),
+              msgpack.packb(wrong_v, use_bin_type=True)):
+        system["maps_pub"].put(g)
+    # plan queryable: every query gets exactly one typed reply
+    key = KEYS.plan("pA")
+
+    def ask(payload: bytes) -> list[PlanReply]:
+        return [decode(r.ok.payload.to_bytes(), PlanReply) for r in router.get(key, payload=payload, timeout=15.0)
+                if r.ok is not None]
+
+    for junk in (np.random.default_rng(2).bytes(200), b"", msgpack.packb({"v": 1, "type": "PlanRequest"})):
+        reps = ask(junk)
+        assert len(reps) == 1 and reps[0].error_kind is ErrorKind.MALFORMED
+    start, goal = query
+
+    def req(**kw):
+        d = dict(request_id=uuid.uuid4().hex, robot=ROBOT, scene=SCENE, start=start, goal=goal, budget_s=2.0)
+        d.update(kw)
+        return encode(PlanRequest(**d))
+
+    cases = [
+        (req(robot="ur5", start=start[:6], goal=goal[:6]), ErrorKind.UNKNOWN_ROBOT),
+        (req(scene="nowhere"), ErrorKind.UNKNOWN_SCENE),
+        (req(planner="teleport"), ErrorKind.UNKNOWN_PLANNER),
+        (req(start=start[:5], goal=goal[:5]), ErrorKind.BAD_CONFIGURATION),
+        (req(start=np.full(7, 9.0)), ErrorKind.BAD_CONFIGURATION),
+        (req(scene="", scene_inline={"name": "x", "obstacles": [{"name": "m", "shape": "mesh", "mesh": "/etc/passwd"}]}),
+         ErrorKind.UNKNOWN_SCENE),
+    ]
+    for payload, kind in cases:
+        reps = ask(payload)
+        assert len(reps) == 1 and reps[0].error_kind is kind, (kind, reps)
+    # rejections are counted in the published stats; the good map survived
+    n_bad_samples = len(garbage)
+
+    def counted():
+        p, s = _stats(w, "planner", "pA"), _stats(w, "sampler", "s1")
+        dp = p.rejected.get("on_samples", 0) - before_p.get("on_samples", 0)
+        dq = p.rejected.get("on_plan", 0) - before_p.get("on_plan", 0)
+        ds = s.rejected.get("on_maps", 0) - before_s.get("on_maps", 0)
+        return dp >= n_bad_samples and dq >= 3 and ds >= 3 and (dp, dq, ds)
+
+    _wait(counted, 15, "rejections in stats", procs)
+    p = _stats(w, "planner", "pA")
+    assert p.rejected.get("bad_version", 0) >= 1 and p.rejected.get("bad_dof", 0) >= 1
+    assert p.rejected.get("not_finite", 0) >= 1 and p.rejected.get("out_of_limits", 0) >= 1
+    assert _stats(w, "sampler", "s1").rejected.get("bad_weights", 0) >= 1
+    assert _stats(w, "sampler", "s1").info.get(f"map_{SCENE}") == "2"  # kept the last good map
+    # valid traffic continues
+    with PlannerClient(router, namespace=NS) as client:
+        rep = client.plan(ROBOT, SCENE, start, goal, budget=10.0, seed=5, instance="pA")
+        assert rep.ok and rep.map_version == 2 and rep.samples_morphed > 0
+        with pytest.raises(PlanRequestError) as ei:
+            client.plan(ROBOT, "nowhere", start, goal, budget=1.0, instance="pA")
+        assert ei.value.kind is ErrorKind.UNKNOWN_SCENE
+    for name, proc in procs.procs.items():
+        assert proc.poll() is None, f"{name} died"
+
+
+def test_busy_overflow_is_answered_not_dropped(system, query):
+    """pA runs one request and queues one: a third concurrent one gets a typed busy reply."""
+    router = system["router"]
+    start, goal = query
+    payloads = [encode(PlanRequest(request_id=f"busy-{i}", robot=ROBOT, scene=SCENE, start=start, goal=goal,
+                                   planner="rrtstar", budget_s=1.5, seed=i)) for i in range(4)]
+    handlers = [router.get(KEYS.plan("pA"), payload=p, timeout=20.0) for p in payloads]
+    replies = []
+    for h in handlers:
+        got = [decode(r.ok.payload.to_bytes(), PlanReply) for r in h if r.ok is not None]
+        assert len(got) == 1  # exactly one reply each, none dropped
+        replies.append(got[0])
+    kinds = [r.error_kind for r in replies]
+    assert ErrorKind.BUSY in kinds and kinds.count(ErrorKind.NONE) >= 2, kinds
+    assert sorted(r.request_id for r in replies) == [f"busy-{i}" for i in range(4)]
+
+
+def test_late_planner_gets_current_map_and_two_planners_share_load(system, query):
+    w, procs, ep = system["watcher"], system["procs"], system["ep"]
+    system["maps_pub"].put(_weights(3, seed=2))
+    _wait(lambda: _version_seen(w, "pA", 3), 30, "map v3 at pA", procs)
+    procs.start("pB", ["serve", "planner", *_zflags(ep), "--robots", ROBOT, "--scenes", SCENE, "--warm",
+                       "--concurrency", "2", "--instance", "pB"])
+    # the late planner sees the current map from the shared sampler's batches
+    _wait(lambda: _version_seen(w, "pB", 3), 90, "late planner pB to see map v3", procs)
+    with PlannerClient(system["router"], namespace=NS) as client:
+        assert client.wait_for_planners(2, timeout=20) == ["pA", "pB"]
+        before = {i: _stats(w, "planner", i).counters.get("replies", 0) for i in ("pA", "pB")}
+        instances = []
+        for k in range(6):
+            rep = client.plan(ROBOT, SCENE, *query, budget=10.0, seed=10 + k)
+            assert rep.ok and rep.map_version == 3
+            instances.append(rep.instance)
+        assert set(instances) == {"pA", "pB"}, instances  # load spreads
+
+        def replies_counted():
+            now = {i: _stats(w, "planner", i).counters.get("replies", 0) for i in ("pA", "pB")}
+            return sum(now.values()) - sum(before.values()) >= 6 and now
+
+        now = _wait(replies_counted, 10, "reply counters")
+        assert sum(now.values()) - sum(before.values()) == 6  # each request answered exactly once
+    procs.stop("pB")
+
+
+def test_sensor_feeds_map_trainer_with_persistence(tmp_path):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = loopback_session(ep, mode="router", listen=True)
+    procs = ProcessGroup(tmp_path / "logs")
+    sub = None
+    state = tmp_path / "state"
+    trainer = ["serve", "map-trainer", *_zflags(ep), "--state-dir", str(state), "--epochs", "3", "--hidden", "16",
+               "--threads", "1", "--debounce", "0.3", "--min-new-points", "100", "--instance", "mt"]
+    try:
+        sub = router.declare_subscriber(KEYS.maps_all, zenoh.handlers.RingChannel(16))
+        procs.start("mt", trainer)
+        procs.start("sensor", ["serve", "sensor", *_zflags(ep), "--scene", SCENE, "--count", "1", "--width", "24",
+                               "--height", "18", "--instance", "cam"])
+
+        def got_version(v):
+            def f():
+                while (s := sub.try_recv()) is not None:
+                    m = decode(s.payload.to_bytes(), MapWeights)
+                    if m.version >= v:
+                        return m
+                return None
+            return f
+
+        m1 = _wait(got_version(1), 90, "weights v1 from the trainer", procs)
+        assert m1.map_id == SCENE and m1.trainer == "mt" and 0.0 <= m1.metrics["accuracy"] <= 1.0
+        # late joiner: the queryable returns the latest weights
+        reps = [decode(r.ok.payload.to_bytes(), MapWeights) for r in router.get(KEYS.maps_all, timeout=5.0)
+                if r.ok is not None]
+        assert [r.version for r in reps] == [m1.version]
+        # garbage on the points key is counted, not fatal
+        for g in (b"\x00\x01", encode(PointBatch(map_id=SCENE, xyz=np.zeros((3, 3), np.float32),
+                                                 labels=np.zeros(3, np.uint8)))[:-3]):
+            router.put(KEYS.points(SCENE), g)
+        procs.stop("sensor")
+        procs.stop("mt")
+        assert (state / f"{SCENE}.json").exists()
+        # restart: resumes from the persisted state and publishes a strictly newer version on new data
+        procs.start("mt", trainer)
+        m_again = _wait(got_version(m1.version), 60, "resumed weights", procs)
+        assert m_again.version == m1.version
+        rng = np.random.default_rng(0)
+        xyz = rng.uniform(-0.5, 0.5, (2000, 3)).astype(np.float32)
+        router.put(KEYS.points(SCENE), encode(PointBatch(map_id=SCENE, xyz=xyz, labels=(xyz[:, 2] < 0).astype(np.uint8))))
+        m2 = _wait(got_version(m1.version + 1), 60, "a newer version after restart", procs)
+        assert m2.version == m1.version + 1
+        assert "rejected message on points" in procs.log_text("mt")
+    finally:
+        if sub is not None:
+            sub.undeclare()
+        procs.stop_all(timeout=10)
+        router.close()

@@ -1,0 +1,240 @@
+"""Bucket: prior fallback, FIFO + drop-oldest, contention without loss or duplicates, producers."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+import torch
+from pdmp.bucket import Bucket, BucketProducer, BucketSampler, ProcessBucketProducer, UniformSampler
+from pdmp.errors import ConfigurationError
+from pdmp.morph import MorphConfig, Morpher
+from pdmp.robots import load_robot
+from pdmp.space import JointSpace
+from pdmp.types import Sampler, SampleSource
+from torch import nn
+
+
+def _id_space(dof: int = 2) -> JointSpace:
+    """A box wide enough to carry integer sample ids in joint 0."""
+    return JointSpace(tuple(f"j{i}" for i in range(dof)), np.zeros(dof), np.full(dof, 1e9), np.zeros(dof, bool))
+
+
+def _ids(n0: int, n: int, dof: int = 2) -> np.ndarray:
+    Q = np.zeros((n, dof))
+    Q[:, 0] = np.arange(n0, n0 + n)
+    return Q
+
+
+def _wait_until(pred, timeout=30.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.005)
+    return pred()
+
+
+def test_pop_on_empty_returns_prior_at_once():
+    space = load_robot("panda").space
+    b = Bucket(8, space, np.random.default_rng(0))
+    out = []
+    th = threading.Thread(target=lambda: out.extend(b.pop() for _ in range(100)))
+    th.start()
+    th.join(10.0)
+    assert not th.is_alive(), "pop() blocked on an empty bucket"
+    assert all(s is SampleSource.PRIOR for _, s in out)
+    Q = np.stack([q for q, _ in out])
+    assert Q.shape == (100, 7) and space.within_limits(Q).all()
+    assert len(np.unique(Q[:, 0])) == 100  # fresh prior draws, not one repeated sample
+    st = b.stats()
+    assert st.prior_fallback == 100 and st.popped_prior == 100 and st.popped_morphed == 0
+
+
+def test_fifo_and_drop_oldest():
+    b = Bucket(5, _id_space(), np.random.default_rng(0))
+    assert b.push_batch(_ids(0, 3)) == 0
+    assert b.push_batch(_ids(3, 4)) == 2  # ids 0 and 1 dropped
+    assert len(b) == 5 and b.full
+    got = [b.pop() for _ in range(5)]
+    assert [int(q[0]) for q, _ in got] == [2, 3, 4, 5, 6]
+    assert all(s is SampleSource.MORPHED for _, s in got)
+    q, s = b.pop()
+    assert s is SampleSource.PRIOR
+    # a batch larger than the capacity keeps its newest rows
+    assert b.push_batch(_ids(100, 12)) == 7
+    Q, src = b.pop_many(8)
+    assert Q[:5, 0].tolist() == [107, 108, 109, 110, 111]
+    assert (src[:5] == SampleSource.MORPHED).all() and (src[5:] == SampleSource.PRIOR).all()
+    st = b.stats()
+    assert st.pushed == 19 and st.dropped == 9 and st.popped_morphed == 10 and st.prior_fallback == 4
+
+
+def test_sources_kept_and_trace():
+    b = Bucket(10, _id_space(), np.random.default_rng(0), trace_interval=0.0)
+    b.push_batch(_ids(0, 4), np.array([1, 0, 1, 1], dtype=np.uint8))
+    srcs = [b.pop()[1] for _ in range(6)]
+    assert srcs == [SampleSource.MORPHED, SampleSource.PRIOR, SampleSource.MORPHED, SampleSource.MORPHED,
+                    SampleSource.PRIOR, SampleSource.PRIOR]
+    st = b.stats()
+    assert (st.popped_morphed, st.popped_prior, st.prior_fallback) == (3, 3, 2)
+    tr = b.trace()
+    assert tr[0] == (0.0, 0, 0) and tr[-1][1:] == (3, 3)
+    t, m, p = map(np.array, zip(*tr, strict=True))
+    assert (np.diff(t) >= 0).all() and (np.diff(m) >= 0).all() and (np.diff(p) >= 0).all()
+    b.reset_counts()
+    assert b.stats().popped == 0 and b.trace()[-1][1:] == (0, 0)
+
+
+def test_bad_input():
+    with pytest.raises(ConfigurationError, match="capacity"):
+        Bucket(0, _id_space(), np.random.default_rng(0))
+    b = Bucket(4, _id_space(), np.random.default_rng(0))
+    with pytest.raises(ConfigurationError, match=r"\(n, 2\)"):
+        b.push_batch(np.zeros((3, 3)))
+    with pytest.raises(ConfigurationError, match="NaN"):
+        b.push_batch(np.full((1, 2), np.nan))
+    with pytest.raises(ConfigurationError, match="sources"):
+        b.push_batch(np.zeros((2, 2)), np.zeros(3))
+    assert len(b) == 0
+
+
+@pytest.mark.parametrize("capacity", [1_000_000, 64])
+def test_contention_loses_and_duplicates_nothing(capacity):
+    b = Bucket(capacity, _id_space(), np.random.default_rng(0))
+    n_prod, per_prod, batch = 4, 5000, 50
+    popped: list[list[int]] = [[] for _ in range(4)]
+    done = threading.Event()
+
+    def producer(k):
+        for s in range(0, per_prod, batch):
+            b.push_batch(_ids(k * per_prod + s, batch))
+
+    def consumer(k):
+        while True:
+            finished = done.is_set()
+            q, src = b.pop()
+            if src is SampleSource.MORPHED:
+                popped[k].append(int(q[0]))
+            elif finished:
+                return
+
+    cons = [threading.Thread(target=consumer, args=(k,)) for k in range(4)]
+    prods = [threading.Thread(target=producer, args=(k,)) for k in range(n_prod)]
+    for t in cons + prods:
+        t.start()
+    for t in prods:
+        t.join()
+    done.set()
+    for t in cons:
+        t.join(30)
+    assert not any(t.is_alive() for t in cons)
+    ids = [i for p in popped for i in p]
+    assert len(ids) == len(set(ids)), "a sample was handed out twice"
+    total = n_prod * per_prod
+    assert set(ids) <= set(range(total))
+    st = b.stats()
+    assert st.pushed == total and st.popped_morphed == len(ids) and st.size == 0
+    assert len(ids) + st.dropped == total  # every sample popped or counted as dropped
+    if capacity >= total:
+        assert st.dropped == 0 and sorted(ids) == list(range(total))
+
+
+def test_samplers_implement_protocol():
+    space = load_robot("ur5").space
+    b = Bucket(4, space, np.random.default_rng(0))
+    bs, us = BucketSampler(b), UniformSampler(space, np.random.default_rng(1))
+    assert isinstance(bs, Sampler) and isinstance(us, Sampler)
+    assert bs.dof == us.dof == 6
+    q0 = space.sample_uniform(np.random.default_rng(2), 1)
+    b.push_batch(q0)
+    q, s = bs.sample()
+    assert s is SampleSource.MORPHED and np.array_equal(q, q0[0])
+    q, s = us.sample()
+    assert s is SampleSource.PRIOR and space.within_limits(q[None]).all()
+
+
+class SphereNet(nn.Module):
+    def logits(self, x):
+        return 20.0 * (0.25 - (x - torch.tensor([0.45, 0.0, 0.45], dtype=x.dtype)).norm(dim=-1))
+
+
+@pytest.fixture(scope="module")
+def panda_morpher():
+    robot = load_robot("panda")
+    return Morpher(robot, SphereNet(), config=MorphConfig(device="cpu", epsilon=0.2))
+
+
+def test_producer_fills_stops_and_restarts(panda_morpher):
+    space = panda_morpher.space
+    b = Bucket(2000, space, np.random.default_rng(0))
+    prod = BucketProducer(b, panda_morpher, batch_size=100, n_threads=2, seed=3)
+    for round_ in range(2):  # the second solve must get a working producer again
+        b.clear()
+        b.reset_counts()
+        prod.start()
+        assert prod.running
+        assert _wait_until(lambda: len(b) >= 500), f"round {round_}: producer pushed nothing"
+        prod.stop()
+        assert not prod.running and not prod.errors
+        n = len(b)
+        time.sleep(0.05)
+        assert len(b) == n  # nothing is pushed after stop() returned
+        Q, src = b.pop_many(n)
+        assert space.within_limits(Q).all()
+        share = (src == SampleSource.PRIOR).mean()
+        assert 0.1 < share < 0.3  # the epsilon = 0.2 mixture, tagged per sample
+    # it idles when full instead of spinning or dropping
+    small = Bucket(150, space, np.random.default_rng(0))
+    with BucketProducer(small, panda_morpher, batch_size=100, seed=4) as p2:
+        assert _wait_until(lambda: small.full)
+        time.sleep(0.1)
+        assert small.stats().dropped <= 100
+    assert not p2.running
+
+
+def test_producer_without_map_pushes_nothing_and_errors_are_kept(panda_morpher):
+    robot = panda_morpher.robot
+    b = Bucket(100, robot.space, np.random.default_rng(0))
+    no_map = Morpher(robot, None, panda_morpher.kin, panda_morpher.config)
+    with BucketProducer(b, no_map, batch_size=10, seed=0):
+        time.sleep(0.05)
+        assert len(b) == 0
+        no_map.set_net(SphereNet())  # the map arrives: the producer starts morphing
+        assert _wait_until(lambda: len(b) > 0)
+
+    class Broken:
+        dof, has_net = 7, True
+
+        def sample(self, n, rng):
+            raise RuntimeError("map exploded")
+
+    prod = BucketProducer(b, Broken(), seed=0).start()
+    assert _wait_until(lambda: not prod.running)
+    prod.stop()
+    assert len(prod.errors) == 1 and "exploded" in str(prod.errors[0])
+    with pytest.raises(ConfigurationError, match="n_threads"):
+        BucketProducer(b, Broken(), n_threads=0)
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+def test_process_producer_spawn_roundtrip():
+    from pdmp.occupancy import OccupancyNet
+
+    robot = load_robot("panda")
+    torch.manual_seed(0)
+    net = OccupancyNet([-1.0, -1.0, -0.3], [1.0, 1.0, 1.4], hidden=(16, 16))
+    b = Bucket(5000, robot.space, np.random.default_rng(0))
+    prod = ProcessBucketProducer(b, "panda", net, MorphConfig(device="cpu", epsilon=0.0), batch_size=200, seed=1)
+    for _ in range(2):
+        prod.start()
+        assert _wait_until(lambda: len(b) >= 400, timeout=120), "worker process produced nothing"
+        prod.stop()
+        assert not prod.running
+        Q, src = b.pop_many(len(b))
+        assert robot.space.within_limits(Q).all() and (src == SampleSource.MORPHED).all()
+    with pytest.raises(ConfigurationError, match="OccupancyNet"):
+        ProcessBucketProducer(b, "panda", SphereNet())

@@ -1,0 +1,270 @@
+"""Morpher: pulled-back gradient, inverse, mixture rate, cost decrease, limits, wrapping, user costs."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+import torch
+from pdmp.errors import ConfigurationError
+from pdmp.kinematics import TorchKinematics
+from pdmp.morph import JointRegionBias, KeepAwaySphere, MorphConfig, Morpher
+from pdmp.robots import load_robot
+from pdmp.types import SampleSource
+from torch import nn
+
+CENTER = (0.45, 0.0, 0.45)
+
+
+class SphereNet(nn.Module):
+    """Analytic stand-in map: log-odds ``k * (r - |x - c|)`` (positive inside a ball)."""
+
+    def __init__(self, center=CENTER, radius=0.25, k=20.0):
+        super().__init__()
+        self.register_buffer("c", torch.tensor(center, dtype=torch.float32))
+        self.r, self.k = radius, k
+
+    def logits(self, x):
+        return self.k * (self.r - (x - self.c).norm(dim=-1))
+
+
+class TanhMLP(nn.Module):
+    """A small random tanh MLP with a ``logits`` method (not an OccupancyNet: autograd path)."""
+
+    def __init__(self, seed=0):
+        super().__init__()
+        torch.manual_seed(seed)
+        self.mlp = nn.Sequential(nn.Linear(3, 16), nn.Tanh(), nn.Linear(16, 16), nn.Tanh(), nn.Linear(16, 1))
+
+    def logits(self, x):
+        return 4.0 * self.mlp(x).squeeze(-1)
+
+
+class ZeroNet(nn.Module):
+    def logits(self, x):
+        return torch.zeros(x.shape[0], dtype=x.dtype, device=x.device)
+
+
+@pytest.fixture(scope="module")
+def panda():
+    return load_robot("panda")
+
+
+@pytest.fixture(scope="module")
+def jaco():
+    return load_robot("jaco")
+
+
+def _morpher(robot, net, dtype="float64", **kw):
+    extra = kw.pop("extra_costs", ())
+    cfg = MorphConfig(device="cpu", dtype=dtype, **kw)
+    kin = TorchKinematics(robot, device="cpu", dtype=cfg.torch_dtype)
+    return Morpher(robot, net, kin, cfg, extra_costs=extra)
+
+
+def _interior(robot, n, margin, seed=0):
+    sp = robot.space
+    u = np.random.default_rng(seed).random((n, sp.dof))
+    lo = np.where(sp.continuous, sp.lower, sp.lower + margin)
+    hi = np.where(sp.continuous, sp.upper, sp.upper - margin)
+    return lo + u * (hi - lo)
+
+
+def _fd_grad(m, Q, h=1e-6):
+    G = np.zeros_like(Q)
+    for k in range(Q.shape[1]):
+        e = np.zeros(Q.shape[1])
+        e[k] = h
+        G[:, k] = (m.cost(Q + e) - m.cost(Q - e)) / (2 * h)
+    return G
+
+
+@pytest.mark.parametrize("cost", ["logit", "prob"])
+def test_grad_matches_finite_differences(panda, cost):
+    extra = [KeepAwaySphere((0.3, 0.2, 0.6), 0.4, weight=3.0),
+             JointRegionBias(tuple([-0.5] * 7), tuple([0.5] * 7), weight=0.7)]
+    m = _morpher(panda, TanhMLP(), cost=cost, extra_costs=extra)
+    Q = panda.space.sample_uniform(np.random.default_rng(1), 12)
+    g = m.grad(Q)
+    fd = _fd_grad(m, Q)
+    assert g.shape == (12, 7)
+    assert np.abs(g).max() > 1e-3  # a non-trivial gradient
+    assert np.abs(g - fd).max() < 1e-6 * max(1.0, np.abs(fd).max())
+
+
+def test_grad_continuous_joints_matches_fd(jaco):
+    m = _morpher(jaco, SphereNet(center=(0.3, 0.0, 0.4), radius=0.3))
+    Q = jaco.space.sample_uniform(np.random.default_rng(2), 8)
+    assert np.abs(m.grad(Q) - _fd_grad(m, Q)).max() < 1e-5
+
+
+def test_analytic_occupancy_net_gradient_matches_autograd(panda):
+    from pdmp.occupancy import OccupancyNet
+
+    torch.manual_seed(3)
+    net = OccupancyNet([-1.0, -1.0, -0.3], [1.0, 1.0, 1.4], hidden=(32, 32))
+    Q = panda.space.sample_uniform(np.random.default_rng(3), 32)
+    a = _morpher(panda, net, analytic=True)
+    b = _morpher(panda, net, analytic=False)
+    assert np.allclose(a.cost(Q), b.cost(Q), atol=1e-10)
+    assert np.abs(a.grad(Q) - b.grad(Q)).max() < 1e-9
+    # float32 hot path agrees with float64 to float32 precision
+    c = _morpher(panda, net, dtype="float32")
+    assert np.abs(c.grad(Q) - a.grad(Q)).max() < 1e-3 * max(1.0, np.abs(a.grad(Q)).max())
+
+
+@pytest.mark.parametrize("boundary", ["clamp", "reflect"])
+def test_inverse_undoes_morph(panda, boundary):
+    m = _morpher(panda, SphereNet(k=5.0), steps=3, eta=0.1, boundary=boundary, inverse_tol=1e-12)
+    Q = _interior(panda, 64, margin=0.5)
+    Qm = m.morph(Q)
+    moved = np.abs(Qm - Q).max(-1)
+    assert (moved > 1e-3).mean() > 0.5  # the morph actually moves most samples
+    Qi, ok = m.inverse(Qm, return_converged=True)
+    assert ok.all()
+    assert np.abs(Qi - Q).max() < 1e-8  # stated tolerance: 1e-8 rad in float64
+
+
+def test_inverse_continuous_joints(jaco):
+    m = _morpher(jaco, SphereNet(center=(0.3, 0.0, 0.4), radius=0.3, k=5.0), eta=0.1, inverse_tol=1e-12)
+    Q = _interior(jaco, 32, margin=0.4, seed=4)
+    Qi = m.inverse(m.morph(Q))
+    assert np.abs(jaco.space.difference(Q, Qi)).max() < 1e-8
+
+
+def test_mixture_keeps_prior_at_rate(panda):
+    eps = 0.3
+    m = _morpher(panda, SphereNet(), dtype="float32", epsilon=eps)
+    n = 20000
+    Q, src = m.sample(n, np.random.default_rng(7))
+    assert Q.shape == (n, 7) and src.shape == (n,)
+    prior = src == SampleSource.PRIOR
+    assert set(np.unique(src).tolist()) == {SampleSource.PRIOR, SampleSource.MORPHED}
+    # binomial: 4.5 sigma = 0.0146
+    assert abs(prior.mean() - eps) < 4.5 * np.sqrt(eps * (1 - eps) / n)
+    # prior samples are the uniform draws untouched; morphed ones were moved
+    Q0 = panda.space.sample_uniform(np.random.default_rng(7), n)
+    assert np.array_equal(Q[prior], Q0[prior])
+    assert (np.abs(Q[~prior] - Q0[~prior]).max(-1) > 0).mean() > 0.9
+    assert panda.space.within_limits(Q).all()
+
+
+def test_sample_without_net_is_all_prior(panda):
+    m = _morpher(panda, None)
+    assert not m.has_net
+    Q, src = m.sample(100, np.random.default_rng(0))
+    assert (src == SampleSource.PRIOR).all() and panda.space.within_limits(Q).all()
+    with pytest.raises(ConfigurationError, match="no occupancy net"):
+        m.morph(Q)
+
+
+def test_morph_reduces_cost_and_occupancy(panda):
+    net = SphereNet()
+    m = _morpher(panda, net, dtype="float32", steps=3, eta=0.2)
+    Q = panda.space.sample_uniform(np.random.default_rng(8), 2000)
+    Qm = m.morph(Q)
+    c0, c1 = m.cost(Q), m.cost(Qm)
+    assert c1.mean() < c0.mean() - 1.0
+
+    def inside(Q):
+        with torch.no_grad():
+            P = m.kin.body_points(torch.as_tensor(Q, dtype=torch.float32))
+            return (net.logits(P.reshape(-1, 3)) > 0).reshape(len(Q), -1).any(-1).numpy()
+
+    assert inside(Qm).mean() < 0.8 * inside(Q).mean()
+
+
+@pytest.mark.parametrize("boundary", ["clamp", "reflect"])
+def test_limits_respected_with_big_steps(panda, boundary):
+    m = _morpher(panda, SphereNet(), dtype="float32", eta=5.0, max_grad_norm=None, steps=3, boundary=boundary)
+    Q = panda.space.sample_uniform(np.random.default_rng(9), 500)
+    Qm = m.morph(Q)
+    assert panda.space.within_limits(Qm).all()
+    at_limit = np.isclose(Qm, panda.space.lower, atol=1e-6) | np.isclose(Qm, panda.space.upper, atol=1e-6)
+    if boundary == "clamp":
+        assert at_limit.any()  # huge steps pile onto the limits when clamped
+
+
+def test_reflect_and_wrap_values(jaco):
+    m = _morpher(jaco, ZeroNet(), boundary="reflect")
+    lo, hi = jaco.space.lower, jaco.space.upper
+    q = torch.zeros(1, 6, dtype=torch.float64)
+    q[0, 1] = hi[1] + 0.2  # bounded joint: reflected inside by 0.2
+    q[0, 2] = lo[2] - 0.3
+    q[0, 0] = np.pi + 0.5  # continuous: wrapped
+    q[0, 3] = -np.pi - 0.25
+    out = m._bound(q)[0].numpy()
+    assert np.isclose(out[1], hi[1] - 0.2) and np.isclose(out[2], lo[2] + 0.3)
+    assert np.isclose(out[0], -np.pi + 0.5) and np.isclose(out[3], np.pi - 0.25)
+
+
+def test_continuous_joints_wrapped_after_morph(jaco):
+    m = _morpher(jaco, SphereNet(center=(0.3, 0.0, 0.4), radius=0.3), eta=3.0, max_grad_norm=None, steps=3)
+    Q = jaco.space.sample_uniform(np.random.default_rng(10), 500)
+    Qm = m.morph(Q)
+    c = jaco.space.continuous
+    assert (Qm[:, c] >= -np.pi).all() and (Qm[:, c] < np.pi).all()
+    assert (np.abs(Qm[:, c] - Q[:, c]) > 0.5).any()  # big steps did cross the seam somewhere
+    assert jaco.space.within_limits(Qm).all()
+
+
+def test_user_costs_steer_the_morph(panda):
+    sphere = KeepAwaySphere(CENTER, 0.3, weight=50.0)
+    m = _morpher(panda, ZeroNet(), steps=6, eta=0.2, extra_costs=[sphere])
+    Q = panda.space.sample_uniform(np.random.default_rng(11), 300)
+    Qm = m.morph(Q)
+    pts = lambda Q: m.kin.body_points(torch.as_tensor(Q))  # noqa: E731
+    inside = lambda Q: ((pts(Q) - torch.tensor(CENTER, dtype=torch.float64)).norm(dim=-1) < 0.3).sum()  # noqa: E731
+    assert inside(Qm) < 0.7 * inside(Q)
+    target = np.array([0.0, 0.3, 0.0, -1.5, 0.0, 1.8, 0.7])
+    bias = JointRegionBias(tuple(target - 0.1), tuple(target + 0.1), weight=1.0)
+    mb = _morpher(panda, ZeroNet(), steps=3, eta=0.2, extra_costs=[bias])
+    d0 = np.linalg.norm(Q - target, axis=1)
+    d1 = np.linalg.norm(mb.morph(Q) - target, axis=1)
+    assert (d1 < d0 - 1e-6).mean() > 0.95
+
+
+def test_set_net_hot_swap_while_morphing(panda):
+    m = _morpher(panda, SphereNet(), dtype="float32")
+    Q = panda.space.sample_uniform(np.random.default_rng(12), 256)
+    errors = []
+
+    def worker():
+        try:
+            for _ in range(10):
+                out = m.morph(Q)
+                assert np.isfinite(out).all()
+        except Exception as exc:  # surfaced below
+            errors.append(exc)
+
+    th = [threading.Thread(target=worker) for _ in range(2)]
+    for t in th:
+        t.start()
+    for i in range(20):
+        m.set_net(SphereNet(radius=0.2 + 0.01 * i))
+    for t in th:
+        t.join()
+    assert not errors
+    new = SphereNet(center=(0.0, 0.5, 0.5), radius=0.2)
+    m.set_net(new)
+    ref = _morpher(panda, new, dtype="float32")
+    assert np.allclose(m.cost(Q), ref.cost(Q), atol=1e-5)
+
+
+def test_bad_inputs(panda):
+    with pytest.raises(ConfigurationError, match="eta"):
+        MorphConfig(eta=-1)
+    with pytest.raises(ConfigurationError, match="epsilon"):
+        MorphConfig(epsilon=1.5)
+    with pytest.raises(ConfigurationError, match="boundary"):
+        MorphConfig(boundary="bounce")
+    with pytest.raises(ConfigurationError, match="cost"):
+        MorphConfig(cost="sdf")
+    m = _morpher(panda, SphereNet())
+    with pytest.raises(ConfigurationError, match=r"\(B, 7\)"):
+        m.morph(np.zeros((3, 6)))
+    with pytest.raises(ConfigurationError, match="logits"):
+        m.set_net(nn.Linear(3, 1))
+    with pytest.raises(ConfigurationError, match="dtype"):
+        Morpher(panda, SphereNet(), TorchKinematics(panda, device="cpu"), MorphConfig(device="cpu", dtype="float64"))

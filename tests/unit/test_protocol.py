@@ -1,0 +1,305 @@
+"""Wire protocol: round trips of every message, strict rejection of malformed input, key safety."""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import numpy as np
+import pytest
+from pdmp.errors import PdmpError
+from pdmp.protocol import (
+    SCHEMA_VERSION,
+    ErrorKind,
+    Keys,
+    Limits,
+    MapWeights,
+    PlanReply,
+    PlanRequest,
+    PointBatch,
+    ProtocolError,
+    SampleBatch,
+    SamplerMode,
+    SampleTag,
+    Stats,
+    decode,
+    encode,
+    sanitize_id,
+    validate_id,
+)
+from pdmp.types import PlanResult, PlanStatus
+
+
+def _rng():
+    return np.random.default_rng(7)
+
+
+def _samples(b=16, dof=7):
+    return SampleBatch(robot="panda", map_id="divider", map_version=3, source=SampleTag.MORPHED,
+                       configs=_rng().normal(size=(b, dof)).astype(np.float32), seq=5, sampler="s1", stamp=12.5)
+
+
+def _request(**kw):
+    d = dict(request_id="r-1", robot="panda", start=np.zeros(7), goal=np.full(7, 0.5), scene="divider",
+             planner="rrtc", budget_s=2.0, seed=3, sampler=SamplerMode.UNIFORM, simplify=False)
+    d.update(kw)
+    return PlanRequest(**d)
+
+
+def _raw(msg):
+    return msgpack.unpackb(encode(msg), raw=False)
+
+
+def _pack(d):
+    return msgpack.packb(d, use_bin_type=True)
+
+
+def test_protocol_error_is_pdmp_error():
+    assert issubclass(ProtocolError, PdmpError)
+
+
+def test_sample_batch_round_trip():
+    m = _samples()
+    out = decode(encode(m), SampleBatch)
+    assert (out.robot, out.map_id, out.map_version, out.source, out.seq, out.sampler, out.stamp) == (
+        "panda", "divider", 3, SampleTag.MORPHED, 5, "s1", 12.5)
+    assert out.configs.dtype == np.float32 and out.configs.shape == (16, 7)
+    np.testing.assert_array_equal(out.configs, m.configs)
+
+
+def test_plan_request_round_trip_scene_id_and_inline():
+    out = decode(encode(_request()), PlanRequest)
+    assert out.request_id == "r-1" and out.scene == "divider" and out.stream_map_id == "divider"
+    assert out.sampler is SamplerMode.UNIFORM and out.simplify is False and out.seed == 3
+    np.testing.assert_array_equal(out.goal, np.full(7, 0.5))
+    inline = {"name": "box", "obstacles": [{"name": "b", "type": "box", "size": [0.1, 0.2, 0.3],
+                                            "pose": {"position": [0.5, 0, 0.2]}}]}
+    out = decode(encode(_request(scene="", scene_inline=inline, seed=None)), PlanRequest)
+    assert out.scene_inline == inline and out.seed is None and out.stream_map_id == ""
+
+
+def test_plan_reply_round_trip_and_result():
+    res = PlanResult(status=PlanStatus.SOLVED, path=np.linspace(0, 1, 21).reshape(3, 7), planner="rrtc",
+                     sampler="pdmp", time_to_solution=0.25, planning_time=0.3, cost=1.5, iterations=10,
+                     checks=99, samples_morphed=30, samples_prior=10)
+    rep = PlanReply.from_result("r-1", res, instance="p1", map_id="divider", map_version=4)
+    out = decode(encode(rep), PlanReply)
+    assert out.ok and out.status is PlanStatus.SOLVED and out.instance == "p1" and out.map_version == 4
+    assert out.morphed_share == pytest.approx(0.75)
+    back = out.to_result()
+    assert back.solved and back.time_to_solution == 0.25 and back.cost == 1.5 and back.samples_morphed == 30
+    np.testing.assert_allclose(back.path, res.path)
+    # unsolved: nan/inf travel as nil and come back as nan/inf
+    fail = PlanResult.failure(PlanStatus.TIMEOUT, 7, "budget spent")
+    out = decode(encode(PlanReply.from_result("r-2", fail)), PlanReply).to_result()
+    assert out.status is PlanStatus.TIMEOUT and math.isnan(out.time_to_solution) and out.cost == math.inf
+    assert out.path.shape[0] == 0
+
+
+def test_plan_reply_typed_error():
+    out = decode(encode(PlanReply.error("r-3", ErrorKind.BUSY, "queue full (16)", instance="p2")), PlanReply)
+    assert not out.ok and out.error_kind is ErrorKind.BUSY and out.status is PlanStatus.ERROR
+    assert "queue full" in out.error_message
+
+
+def test_point_batch_round_trip():
+    xyz = _rng().uniform(-1, 1, (100, 3)).astype(np.float32)
+    lab = (np.arange(100) % 2).astype(np.uint8)
+    out = decode(encode(PointBatch(map_id="lab", xyz=xyz, labels=lab, origin=np.array([1.0, 2, 3]), seq=2)))
+    assert isinstance(out, PointBatch) and out.seq == 2
+    np.testing.assert_array_equal(out.xyz, xyz)
+    np.testing.assert_array_equal(out.labels, lab)
+    np.testing.assert_array_equal(out.origin, [1, 2, 3])
+
+
+def test_map_weights_and_stats_round_trip():
+    w = MapWeights(map_id="cupboard", version=2, weights=b"\x01" * 1000, metrics={"accuracy": 0.97}, n_points=5)
+    out = decode(encode(w), MapWeights)
+    assert out.version == 2 and out.weights == w.weights and out.metrics == {"accuracy": 0.97}
+    s = Stats(service="planner", instance="p1", counters={"requests": 4}, rejected={"bad_version": 2},
+              gauges={"queue_depth": 1.0, "nan_gauge": float("nan")}, info={"maps": "divider:3"}, uptime_s=2.0)
+    out = decode(encode(s), Stats)
+    assert out.counters == {"requests": 4} and out.rejected == {"bad_version": 2}
+    assert out.gauges == {"queue_depth": 1.0} and out.info == {"maps": "divider:3"}
+
+
+def test_wrong_expected_type_rejected():
+    with pytest.raises(ProtocolError) as ei:
+        decode(encode(_samples()), PlanRequest)
+    assert ei.value.reason == "bad_type"
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_random_bytes_rejected(seed):
+    data = np.random.default_rng(seed).bytes(int(np.random.default_rng(seed).integers(0, 400)))
+    with pytest.raises(ProtocolError):
+        decode(data)
+
+
+def test_truncated_rejected_at_every_length():
+    data = encode(_samples(4))
+    for n in range(len(data)):
+        with pytest.raises(ProtocolError):
+            decode(data[:n])
+
+
+def test_wrong_schema_version_and_envelope():
+    d = _raw(_samples())
+    d["v"] = SCHEMA_VERSION + 1
+    with pytest.raises(ProtocolError) as ei:
+        decode(_pack(d))
+    assert ei.value.reason == "bad_version"
+    del d["v"]
+    with pytest.raises(ProtocolError) as ei:
+        decode(_pack(d))
+    assert ei.value.reason == "bad_envelope"
+    for junk in ([1, 2, 3], "text", 5, None):
+        with pytest.raises(ProtocolError):
+            decode(_pack(junk))
+    d = _raw(_samples())
+    d["type"] = "Pickle"
+    with pytest.raises(ProtocolError, match="unknown message type"):
+        decode(_pack(d))
+
+
+def test_ext_types_refused():
+    d = _raw(_samples())
+    d["sampler"] = msgpack.ExtType(5, b"xx")
+    with pytest.raises(ProtocolError):
+        decode(_pack(d))
+
+
+@pytest.mark.parametrize("mutate,reason", [
+    (lambda c: c.update(dtype="float64"), "bad_dtype"),
+    (lambda c: c.update(dtype="object"), "bad_dtype"),
+    (lambda c: c.update(shape=[4, 7, 1]), "bad_shape"),
+    (lambda c: c.update(shape=[5, 7]), "bad_array"),  # bytes do not match the shape
+    (lambda c: c.update(shape=[10**9, 10**9]), "bad_shape"),  # huge declared shape
+    (lambda c: c.update(shape=[4096, 4096]), "too_large"),  # over the element cap
+    (lambda c: c.update(shape=[-4, -7]), "bad_shape"),
+    (lambda c: c.update(shape=[4, 7.0]), "bad_shape"),
+    (lambda c: c.update(data="notbytes"), "bad_array"),
+    (lambda c: c.update(shape=[0, 7], data=b""), "bad_shape"),  # empty batch
+    (lambda c: c.update(shape=[1, 0], data=b""), "bad_shape"),  # zero dof
+    (lambda c: c.pop("dtype"), "bad_array"),
+])
+def test_bad_arrays_rejected(mutate, reason):
+    d = _raw(_samples(4))
+    mutate(d["configs"])
+    with pytest.raises(ProtocolError) as ei:
+        decode(_pack(d), limits=Limits(max_array_elements=1 << 20))
+    assert ei.value.reason == reason
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_rejected(bad):
+    m = _samples(4)
+    m.configs[2, 3] = bad
+    with pytest.raises(ProtocolError) as ei:
+        decode(encode(m))
+    assert ei.value.reason == "not_finite"
+    r = _request()
+    r.start[1] = bad
+    with pytest.raises(ProtocolError):
+        decode(encode(r))
+    d = _raw(_request())
+    d["budget_s"] = float(bad)
+    with pytest.raises(ProtocolError):
+        decode(_pack(d))
+
+
+def test_oversize_rejected_on_both_sides():
+    lim = Limits(max_message_bytes=1000)
+    with pytest.raises(ProtocolError) as ei:
+        encode(_samples(64), lim)
+    assert ei.value.reason == "oversize"
+    with pytest.raises(ProtocolError) as ei:
+        decode(b"\x00" * 1001, limits=lim)
+    assert ei.value.reason == "oversize"
+    big = MapWeights(map_id="m", version=1, weights=b"x" * 2000)
+    with pytest.raises(ProtocolError) as ei:
+        decode(encode(big), limits=Limits(max_weights_bytes=1000))
+    assert ei.value.reason == "too_large"
+
+
+@pytest.mark.parametrize("field,value", [
+    ("request_id", ""), ("request_id", "a/b"), ("request_id", 5), ("robot", "pan*da"), ("robot", "a/b"),
+    ("scene", "$x"), ("planner", "**"), ("budget_s", 0.0), ("budget_s", 1e9), ("budget_s", "5"),
+    ("sampler", "magic"), ("simplify", 1), ("seed", -1), ("seed", 1.5), ("map_id", "x/y"),
+])
+def test_bad_request_fields_rejected(field, value):
+    d = _raw(_request())
+    d[field] = value
+    with pytest.raises(ProtocolError):
+        decode(_pack(d), PlanRequest)
+
+
+def test_request_missing_fields_and_dof_mismatch():
+    for f in ("request_id", "robot", "start", "goal", "budget_s"):
+        d = _raw(_request())
+        del d[f]
+        with pytest.raises(ProtocolError):
+            decode(_pack(d))
+    with pytest.raises(ProtocolError, match="start"):
+        decode(encode(_request(goal=np.zeros(6))))
+    with pytest.raises(ProtocolError, match="scene"):
+        decode(encode(_request(scene="")))
+
+
+def test_inline_scene_must_be_plain_and_bounded():
+    with pytest.raises(ProtocolError):
+        decode(encode(_request(scene="", scene_inline={"o": [float("nan")]})))
+    deep: dict = {}
+    cur = deep
+    for _ in range(20):
+        cur["x"] = {}
+        cur = cur["x"]
+    with pytest.raises(ProtocolError, match="deeper"):
+        decode(encode(_request(scene="", scene_inline=deep)))
+    with pytest.raises(ProtocolError, match="items"):
+        decode(encode(_request(scene="", scene_inline={"o": list(range(30000))})))
+
+
+def test_points_and_weights_field_checks():
+    xyz = np.zeros((5, 3), np.float32)
+    with pytest.raises(ProtocolError):
+        decode(encode(PointBatch(map_id="m", xyz=xyz, labels=np.full(5, 2, np.uint8))))
+    with pytest.raises(ProtocolError):
+        decode(encode(PointBatch(map_id="m", xyz=xyz, labels=np.zeros(4, np.uint8))))
+    with pytest.raises(ProtocolError):
+        decode(encode(PointBatch(map_id="m", xyz=np.zeros((5, 2), np.float32), labels=np.zeros(5, np.uint8))))
+    for bad in (dict(version=0), dict(weights=b""), dict(metrics={"acc": float("nan")})):
+        kw = dict(map_id="m", version=1, weights=b"w", metrics={})
+        kw.update(bad)
+        with pytest.raises(ProtocolError):
+            decode(encode(MapWeights(**kw)))
+
+
+def test_keys_layout_and_parsing():
+    k = Keys("lab1")
+    assert k.samples("panda", "divider") == "pdmp/lab1/samples/panda/divider"
+    assert k.plan("p1") == "pdmp/lab1/plan/p1"
+    assert k.maps("m") == "pdmp/lab1/maps/m" and k.points_all == "pdmp/lab1/points/*"
+    assert k.alive("planner", "p1") == "pdmp/lab1/alive/planner/p1"
+    assert k.alive_all("planner") == "pdmp/lab1/alive/planner/*"
+    assert k.stats("sampler", "s") == "pdmp/lab1/stats/sampler/s"
+    assert k.parse_samples("pdmp/lab1/samples/ur5/cupboard") == ("ur5", "cupboard")
+    assert k.parse_alive("pdmp/lab1/alive/planner/p-2") == ("planner", "p-2")
+    assert Keys().prefix == "pdmp/default"
+    for bad in ("pdmp/other/samples/ur5/c", "pdmp/lab1/samples/ur5", "pdmp/lab1/points/a/b", "x"):
+        with pytest.raises(ProtocolError):
+            k.parse_samples(bad)
+
+
+@pytest.mark.parametrize("bad", ["", "*", "**", "a*", "a/b", "$x", "a$*", "a#b", "..", "a..b", "-a", "x" * 65,
+                                 "a b", "é", 5, None])
+def test_ids_refuse_injection(bad):
+    with pytest.raises(ProtocolError):
+        validate_id(bad)
+    with pytest.raises(ProtocolError):
+        Keys().samples("panda", bad)
+
+
+def test_sanitize_id_is_valid():
+    for s in ("my host.local", "--x", "a/b*c", "é", "...", "h" * 100):
+        validate_id(sanitize_id(s))
