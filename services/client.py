@@ -88,7 +88,8 @@ class PlannerClient:
         self.accept_window = float(accept_window)
         self._lock = threading.Lock()
         self._alive: set[str] = set()
-        self._load: dict[str, float] = {}
+        self._load: dict[str, tuple[float, float]] = {}  # instance -> (queue + in flight, stats stamp)
+        self._last_reply: dict[str, float] = {}  # instance -> wall time of our last reply from it
         self._outstanding: dict[str, int] = {}
         self._rr = itertools.count()
         self._entities: list[Any] = []
@@ -141,7 +142,7 @@ class PlannerClient:
         except ProtocolError:
             return
         with self._lock:
-            self._load[st.instance] = st.gauges.get("queue_depth", 0.0) + st.gauges.get("in_flight", 0.0)
+            self._load[st.instance] = (st.gauges.get("queue_depth", 0.0) + st.gauges.get("in_flight", 0.0), st.stamp)
 
     def planners(self, refresh: bool = True, timeout: float = 1.0) -> list[str]:
         """Instance ids of the live planners (sorted). ``refresh`` asks the liveliness tokens now."""
@@ -176,9 +177,14 @@ class PlannerClient:
                 return None
             k = next(self._rr)
             n = len(cands)
+
+            def reported(c: str) -> float:
+                load, stamp = self._load.get(c, (0.0, 0.0))
+                # stats stamped before our last reply from c may still count that (finished) request
+                return max(0.0, load - 1.0) if stamp <= self._last_reply.get(c, 0.0) else load
+
             # least (reported load + our outstanding), ties broken round-robin
-            return min(((self._load.get(c, 0.0) + self._outstanding.get(c, 0), (i - k) % n, c)
-                        for i, c in enumerate(cands)))[2]
+            return min(((reported(c) + self._outstanding.get(c, 0), (i - k) % n, c) for i, c in enumerate(cands)))[2]
 
     # -- planning
     def plan(self, robot: str, scene: str | dict, start: Any, goal: Any, *, planner: str = "rrtc",
@@ -256,3 +262,4 @@ class PlannerClient:
         finally:
             with self._lock:
                 self._outstanding[inst] -= 1
+                self._last_reply[inst] = time.time()

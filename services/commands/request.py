@@ -72,7 +72,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     pp = sub.add_parser("plan", help="plan one query on a discovered planner")
     pp.add_argument("--robot", default="panda")
     pp.add_argument("--scene", default="divider", help="scene id served by the planners")
-    pp.add_argument("--start", type=_vec, default=None, help="start configuration, e.g. '0,0.1,...' (default: the scene's)")
+    pp.add_argument("--start", type=_vec, default=None, help="start configuration, e.g. --start=0,-0.5,... (use '=' when it begins with '-'; default: the scene's)")
     pp.add_argument("--goal", type=_vec, default=None, help="goal configuration (default: the scene's)")
     pp.add_argument("--planner", default="rrtc")
     pp.add_argument("--budget", type=float, default=5.0, help="planning budget in seconds")

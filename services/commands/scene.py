@@ -33,6 +33,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      help=f"folder of set folders, or one set folder (default {DEFAULT_MBM})")
     mbm.add_argument("--json", type=Path, help="write the counts as JSON to this file")
     mbm.set_defaults(func=cmd_mbm_count)
+    speed = sub.add_parser("check-speed", help="time the exact checker (us per configuration), print and save JSON")
+    speed.add_argument("name", help="built-in scene or YAML file")
+    speed.add_argument("--robot", "-r", default="panda")
+    speed.add_argument("--samples", "-n", type=int, default=2000, help="uniform configurations to check")
+    speed.add_argument("--threads", type=int, default=2, help="threads for the parallel batch timing")
+    speed.add_argument("--seed", type=int, default=0)
+    speed.add_argument("--json", type=Path, help="write the timings as JSON to this file")
+    speed.set_defaults(func=cmd_check_speed)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
@@ -179,5 +187,60 @@ def cmd_mbm_count(args) -> int:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"problems_dir": str(args.problems), "sets": rows}, indent=2))
+        print(f"wrote {args.json}")
+    return 0
+
+
+def check_speed(scene_name: str, robot_name: str, n: int, threads: int, seed: int) -> dict:
+    """Microseconds per configuration of ``is_valid`` (loop), ``is_valid_batch`` (1 and ``threads``
+    threads) and per state of ``motion_valid`` on uniform samples."""
+    from pdmp.collision import CheckerConfig, CollisionChecker
+    from pdmp.robots import load_robot
+    from pdmp.scenes import get_scene
+
+    robot = load_robot(robot_name)
+    scene = get_scene(scene_name, robot.name)
+    rng = np.random.default_rng(seed)
+    Q = robot.space.sample_uniform(rng, n)
+    c1 = CollisionChecker(robot, scene)
+    t = time.perf_counter()
+    single = np.array([c1.is_valid(q) for q in Q])
+    t_single = time.perf_counter() - t
+    t = time.perf_counter()
+    b1 = c1.is_valid_batch(Q)
+    t_b1 = time.perf_counter() - t
+    cn = CollisionChecker(robot, scene, CheckerConfig(num_threads=threads))
+    cn.is_valid_batch(Q[:threads * 8])  # build the pool outside the timing
+    t = time.perf_counter()
+    bn = cn.is_valid_batch(Q)
+    t_bn = time.perf_counter() - t
+    pairs = Q[single][: 2 * (min(200, int(single.sum())) // 2)].reshape(-1, 2, robot.dof)
+    c1.reset_counts()
+    t = time.perf_counter()
+    edges_ok = sum(c1.motion_valid(a, b) for a, b in pairs)
+    t_m = time.perf_counter() - t
+    return {
+        "scene": scene.name, "robot": robot.name, "samples": n, "seed": seed,
+        "valid_fraction": float(single.mean()),
+        "batch_matches_single": bool((b1 == single).all() and (bn == single).all()),
+        "us_per_check_single": 1e6 * t_single / n,
+        "us_per_check_batch_1thread": 1e6 * t_b1 / n,
+        f"us_per_check_batch_{threads}threads": 1e6 * t_bn / n,
+        "motion_edges": len(pairs), "motion_edges_valid": int(edges_ok),
+        "motion_states_checked": c1.checks,
+        "us_per_motion_state": 1e6 * t_m / max(c1.checks, 1),
+    }
+
+
+def cmd_check_speed(args) -> int:
+    import torch
+
+    torch.set_num_threads(1)
+    info = check_speed(str(args.name), args.robot, args.samples, args.threads, args.seed)
+    for k, v in info.items():
+        print(f"{k:>32}: {v:.2f}" if isinstance(v, float) else f"{k:>32}: {v}")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(info, indent=2))
         print(f"wrote {args.json}")
     return 0

@@ -22,7 +22,8 @@ from collections.abc import Callable
 from typing import Any
 
 import zenoh
-from pdmp.protocol import Keys, ProtocolError, Stats, encode, sanitize_id, validate_id
+from pdmp.errors import PdmpError
+from pdmp.protocol import DEFAULT_LIMITS, Keys, ProtocolError, Stats, encode, sanitize_id, validate_id
 
 log = logging.getLogger("pdmp_services")
 
@@ -57,9 +58,27 @@ def _env_list(name: str) -> list[str] | None:
     return [x.strip() for x in v.split(",") if x.strip()] or None
 
 
+class ServiceConfigError(PdmpError, ValueError):
+    """The zenoh flags / configuration file are unusable (bad endpoint, unreadable file, ...)."""
+
+
 def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
-    """A ``zenoh.Config`` from the common flags (file first, then flags override)."""
-    conf = zenoh.Config.from_file(args.config) if getattr(args, "config", None) else zenoh.Config()
+    """A ``zenoh.Config`` from the common flags (file first, then flags override).
+
+    Raises :class:`ServiceConfigError` naming the flag that zenoh refused."""
+    try:
+        return _zenoh_config(args)
+    except zenoh.ZError as exc:
+        raise ServiceConfigError(f"zenoh configuration refused (--mode/--connect/--listen/--config): {exc}") from None
+
+
+def _zenoh_config(args: argparse.Namespace) -> zenoh.Config:
+    if getattr(args, "config", None):
+        conf = zenoh.Config.from_file(args.config)
+    else:
+        conf = zenoh.Config()
+        # zenoh's own reassembly cap (default 1 GiB) bounded to just above our message cap
+        conf.insert_json5("transport/link/rx/max_message_size", str(DEFAULT_LIMITS.max_message_bytes + (1 << 20)))
     mode = getattr(args, "mode", None)
     if mode:
         conf.insert_json5("mode", json.dumps(mode))

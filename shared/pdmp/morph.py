@@ -4,11 +4,15 @@ Cost. The occupancy net gives log-odds ``l(x)`` of a workspace point being occup
 cost is the mean over the robot's body points ``x_i(q)`` (:class:`~pdmp.kinematics.TorchKinematics`)
 of a point cost, plus optional user terms (the paper's "user specified biases")::
 
-    c(q) = 1/P sum_i phi(l(x_i(q))) + sum_u c_u(x(q), q),   phi = identity ("logit") or sigmoid ("prob").
+    c(q) = 1/P sum_i phi(l(x_i(q))) + sum_u c_u(x(q), q),
+    phi = identity ("logit"), softplus = -log(1 - p) ("softplus") or sigmoid = p ("prob").
 
 ``"logit"`` is the default and the authors' runtime choice: the sigmoid saturates deep inside
 obstacles, so the gradient of ``p`` vanishes exactly where samples most need to move, while the
-log-odds keep a gradient pointing out of the obstacle.
+log-odds keep a gradient pointing out of the obstacle. Its gradient never vanishes in free space
+either, so free samples drift too. ``"softplus"`` (the negative log-probability of being free)
+keeps the log-odds gradient inside obstacles and fades it out in free space (free samples stay put),
+at the price of smaller moves for configurations with only a few body points in collision.
 
 Gradient (paper eq. 4). ``grad c(q) = 1/P sum_i J_i(q)^T phi'(l) grad_x l(x_i)``. The point gradients
 ``grad_x l`` come from one batched pass over all ``B x P`` points (for :class:`~pdmp.occupancy.
@@ -19,8 +23,12 @@ Morph (paper eq. 5). ``T`` explicit Euler steps of the negative gradient flow::
 
     q_{k+1} = B(q_k - eta * clip(grad c(q_k))),   clip(g) = g * min(1, max_grad_norm / |g|),
 
-so one step moves a sample at most ``eta * max_grad_norm`` radians (the log-odds of a sharp net have
-gradients of hundreds per metre: unclipped, eta has no fixed meaning). ``B`` keeps the joint limits:
+so one step moves a sample at most ``eta * max_grad_norm`` radians (1 rad by default). The clip is a
+safety cap, not a normalisation: the gradient's size says how deep a sample sits in an obstacle, and
+clipping it hard (to unit norm, say) moved colliding and free samples alike and cut the gain (on
+``pdmp bench feasibility`` with learned maps, panda/divider: infeasible ratio 0.65 with
+eta 0.3, clip 1, T 2 against 0.43 with the defaults eta 0.05, clip 20, T 3; jaco/cupboard: 0.52
+against 0.35, coverage ratio >= 1 in both). ``B`` keeps the joint limits:
 ``"clamp"`` or ``"reflect"`` on bounded joints; continuous joints wrap to [-pi, pi). Each step is a
 diffeomorphism when ``eta * Lip(clip(grad c)) < 1`` (the step is then a perturbation of the identity
 with an invertible Jacobian), which a small ``eta`` and a smooth net give.
@@ -64,18 +72,19 @@ _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 class MorphConfig:
     """Settings of the morph.
 
-    ``steps`` T Euler steps of size ``eta`` (radians per unit of clipped gradient); ``max_grad_norm``
-    clips each sample's gradient (``None``: no clipping, the authors' raw step); ``epsilon`` share of
-    prior samples kept unmorphed; ``cost`` ``"logit"`` | ``"prob"``; ``reduction`` ``"mean"`` | ``"sum"``
+    ``steps`` T Euler steps of size ``eta`` (a gain on the joint-space gradient); ``max_grad_norm``
+    clips each sample's gradient norm, capping a step at ``eta * max_grad_norm`` radians (``None``:
+    no cap, the authors' raw step); ``epsilon`` share of
+    prior samples kept unmorphed; ``cost`` ``"logit"`` | ``"softplus"`` | ``"prob"``; ``reduction`` ``"mean"`` | ``"sum"``
     over body points; ``boundary`` ``"clamp"`` | ``"reflect"``; ``device`` ``"auto"`` | ``"cpu"`` |
     ``"cuda"``; ``dtype`` ``"float32"`` (hot path) | ``"float64"``; ``chunk`` body points per network
     pass (2048 keeps each layer's activations in cache: measured fastest on one CPU core); ``inverse_tol`` / ``inverse_max_iter`` for :meth:`Morpher.inverse`;
     ``analytic`` uses the closed-form MLP gradient when the net allows it.
     """
 
-    steps: int = 2
-    eta: float = 0.3
-    max_grad_norm: float | None = 1.0
+    steps: int = 3
+    eta: float = 0.05
+    max_grad_norm: float | None = 20.0
     epsilon: float = 0.1
     cost: str = "logit"
     reduction: str = "mean"
@@ -260,8 +269,9 @@ class Morpher:
             raise ConfigurationError(f"Morpher: MorphConfig.device {cfg.device!r} but kinematics on {self.device}")
         if self.dtype != cfg.torch_dtype:
             raise ConfigurationError(f"Morpher: MorphConfig.dtype {cfg.dtype!r} but kinematics uses {self.dtype}")
-        if kinematics.robot is not robot and kinematics.dof != robot.dof:
-            raise ConfigurationError("Morpher: kinematics built for a different robot")
+        if kinematics.dof != robot.dof:
+            raise ConfigurationError(f"Morpher: kinematics has {kinematics.dof} joints, robot "
+                                     f"{robot.name!r} has {robot.dof}")
         self.kin = kinematics
         for c in extra_costs:
             if not isinstance(c, UserCost):

@@ -26,18 +26,19 @@ MAX_FACES = 1500  # meshes above this many triangles are drawn as their convex h
 
 
 @lru_cache(maxsize=256)
-def _local_mesh(mesh_path: str, scale: tuple[float, ...]):
+def _bvh_mesh(key: int, geometry):
+    """A trimesh of a coal BVH model (its vertices and triangles; the hull when it is large)."""
     import trimesh
 
-    m = trimesh.load(mesh_path, force="mesh")
-    m.apply_scale(np.asarray(scale))
-    if len(m.faces) > MAX_FACES:
-        m = m.convex_hull
-    return m
+    V = np.asarray(geometry.vertices(), dtype=float).reshape(-1, 3)
+    if geometry.num_tris > MAX_FACES:
+        return trimesh.Trimesh(V).convex_hull
+    F = np.array([[t[0], t[1], t[2]] for t in (geometry.tri_indices(i) for i in range(geometry.num_tris))])
+    return trimesh.Trimesh(V, F, process=False)
 
 
 def _geometry_mesh(go: pin.GeometryObject):
-    """A trimesh of one pinocchio geometry object in its parent-joint-free local frame, or None."""
+    """A trimesh of one pinocchio geometry object in its local frame, or None."""
     import coal
     import trimesh
 
@@ -50,8 +51,9 @@ def _geometry_mesh(go: pin.GeometryObject):
         return trimesh.creation.cylinder(radius=g.radius, height=2.0 * g.halfLength, sections=16)
     if isinstance(g, coal.Capsule):
         return trimesh.creation.capsule(height=2.0 * g.halfLength, radius=g.radius, count=[8, 8])
-    if go.meshPath and Path(go.meshPath).is_file():
-        return _local_mesh(go.meshPath, tuple(float(s) for s in go.meshScale))
+    if hasattr(g, "vertices") and hasattr(g, "num_tris") and g.num_tris > 0:
+        # coal already holds the (scaled) mesh: no second mesh loader (DAE needs pycollada in trimesh)
+        return _bvh_mesh(id(g), g)
     log.debug("render: skipping geometry %s (no drawable shape)", go.name)
     return None
 

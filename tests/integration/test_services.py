@@ -242,7 +242,9 @@ def test_busy_overflow_is_answered_not_dropped(system, query):
         assert len(got) == 1  # exactly one reply each, none dropped
         replies.append(got[0])
     kinds = [r.error_kind for r in replies]
-    assert ErrorKind.BUSY in kinds and kinds.count(ErrorKind.NONE) >= 2, kinds
+    # one runs, at most one waits (when the worker took the first before the second arrived): the rest are busy
+    assert ErrorKind.BUSY in kinds and 1 <= kinds.count(ErrorKind.NONE) <= 2, kinds
+    assert set(kinds) <= {ErrorKind.BUSY, ErrorKind.NONE}, kinds
     assert sorted(r.request_id for r in replies) == [f"busy-{i}" for i in range(4)]
 
 
@@ -324,3 +326,56 @@ def test_sensor_feeds_map_trainer_with_persistence(tmp_path):
             sub.undeclare()
         procs.stop_all(timeout=10)
         router.close()
+
+
+def test_client_timeout_and_no_planner_are_typed_errors():
+    """A planner that accepts and never answers -> PlannerTimeoutError after budget + grace, not a hang;
+    no planner at all -> NoPlannerError."""
+    from pdmp_services.client import NoPlannerError, PlannerTimeoutError
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    a = loopback_session(ep, mode="peer", listen=True)
+    b = loopback_session(ep, mode="peer")
+    held = []
+    entities = []
+    try:
+        with PlannerClient(b, namespace=NS, grace=0.5) as client:
+            with pytest.raises(NoPlannerError):
+                client.plan(ROBOT, SCENE, np.zeros(7), np.zeros(7), budget=0.2)
+            entities.append(a.declare_queryable(KEYS.plan("mute"), held.append))  # holds queries, never replies
+            entities.append(a.liveliness().declare_token(KEYS.alive("planner", "mute")))
+            assert client.wait_for_planners(1, timeout=10) == ["mute"]
+            t0 = time.monotonic()
+            with pytest.raises(PlannerTimeoutError):
+                client.plan(ROBOT, SCENE, np.zeros(7), np.zeros(7), budget=0.5)
+            assert time.monotonic() - t0 < 0.5 + 0.5 + 2.0
+            assert len(held) == 1  # sent once, not resent elsewhere
+    finally:
+        for q in held:
+            q.drop()
+        for e in entities:
+            e.undeclare()
+        b.close()
+        a.close()
+
+
+@pytest.mark.slow
+def test_demo_exits_cleanly_without_orphans(tmp_path):
+    """``pdmp demo``: a table row per built-in scene, exit 0, and no service process left behind."""
+    import subprocess
+    import sys
+
+    import psutil
+
+    out = subprocess.run([sys.executable, "-m", "pdmp_services.cli", "demo", "--work-dir", str(tmp_path)],
+                         capture_output=True, text=True, timeout=300, start_new_session=True)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    rows = [ln.split() for ln in out.stdout.splitlines() if ln.split()[:1] in (["divider"], ["cupboard"], ["lab"])]
+    assert [r[0] for r in rows] == ["divider", "cupboard", "lab"]
+    assert all(r[3] in ("solved", "timeout") for r in rows), out.stdout
+    assert "cleanly" in out.stdout
+    import re
+
+    ep = re.search(r"router on (tcp/127\.0\.0\.1:\d+)", out.stdout).group(1)  # every service's --connect/--listen
+    leftovers = [p for p in psutil.process_iter(["cmdline"]) if ep in " ".join(p.info["cmdline"] or [])]
+    assert not leftovers, leftovers

@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
 from pdmp.space import JointSpace
 from pdmp.types import SampleSource
 
@@ -33,24 +32,30 @@ class BoxWorld:
                 return name
         return None
 
+    def _free(self, Q):
+        """``(B, dof)`` -> ``(B,)`` inside the box and outside every obstacle (vectorised)."""
+        ok = self.space.within_limits(Q)
+        for _, a, b in self.obstacles:
+            ok &= ~(np.all(Q > a, axis=1) & np.all(Q < b, axis=1))
+        return ok
+
     def is_valid(self, q) -> bool:
         self.checks += 1
-        q = np.asarray(q, float)
-        return bool(self.space.within_limits(q[None])[0]) and self._hit(q) is None
+        return bool(self._free(np.asarray(q, float)[None])[0])
 
     def is_valid_batch(self, Q):
-        return np.array([self.is_valid(q) for q in np.atleast_2d(Q)], dtype=bool)
+        Q = np.atleast_2d(np.asarray(Q, float))
+        self.checks += len(Q)
+        return self._free(Q)
 
     def motion_valid(self, q1, q2, resolution=None) -> bool:
+        """Counts the states a checker at ``resolution`` would test, but tests the segment at a fixed
+        2e-4 step (near exact), so planner tests do not hinge on corner cutting between steps."""
         r = resolution or self.resolution
-        d = self.space.difference(q1, q2)
-        n = int(math.ceil(np.abs(d).max() / r)) if np.abs(d).max() > 0 else 1
-        if n <= 1:
-            return True
-        for t in np.arange(1, n) / n:
-            if not self.is_valid(self.space.interpolate(q1, q2, t)):
-                return False
-        return True
+        span = float(np.abs(self.space.difference(q1, q2)).max())
+        self.checks += max(0, int(math.ceil(span / r)) - 1)
+        n = max(2, int(math.ceil(span / 2e-4)))
+        return bool(self._free(self.space.interpolate(q1, q2, np.arange(1, n) / n)).all())
 
     def first_collision(self, q):
         name = self._hit(np.asarray(q, float))

@@ -4,6 +4,7 @@ endpoint, and the CUDA variant reserves a GPU for the sampler. No docker engine 
 
 from __future__ import annotations
 
+import os
 import re
 from pathlib import Path
 
@@ -34,7 +35,7 @@ def _merged(*files: str) -> dict:
 
 
 def _parse(svc: dict, monkeypatch) -> object:
-    for k in list(__import__("os").environ):
+    for k in list(os.environ):
         if k.startswith("PDMP_"):
             monkeypatch.delenv(k)
     for k, v in (svc.get("environment") or {}).items():
@@ -64,8 +65,8 @@ def test_every_command_parses_and_endpoints_agree(files, monkeypatch):
         svc = services[name]
         assert "router" in svc.get("depends_on", []), name
         args = _parse(svc, monkeypatch)
-        assert args.command == "serve" and args.service == name.split("-")[0] if name.startswith("planner") \
-            else args.service == name
+        expected = "planner" if name.startswith("planner") else name
+        assert args.command == "serve" and args.service == expected, name
         assert args.mode == "client", name
         assert args.no_multicast_scouting, name
         connect = svc["environment"]["PDMP_ZENOH_CONNECT"].split(",")

@@ -80,7 +80,7 @@ def _fd_grad(m, Q, h=1e-6):
     return G
 
 
-@pytest.mark.parametrize("cost", ["logit", "prob"])
+@pytest.mark.parametrize("cost", ["logit", "softplus", "prob"])
 def test_grad_matches_finite_differences(panda, cost):
     extra = [KeepAwaySphere((0.3, 0.2, 0.6), 0.4, weight=3.0),
              JointRegionBias(tuple([-0.5] * 7), tuple([0.5] * 7), weight=0.7)]
@@ -268,3 +268,36 @@ def test_bad_inputs(panda):
         m.set_net(nn.Linear(3, 1))
     with pytest.raises(ConfigurationError, match="dtype"):
         Morpher(panda, SphereNet(), TorchKinematics(panda, device="cpu"), MorphConfig(device="cpu", dtype="float64"))
+
+
+def test_analytic_mlp_relu_layers_match_autograd():
+    from pdmp.morph import _AnalyticMLP
+
+    g = torch.Generator().manual_seed(5)
+    ws = [(torch.randn(8, 3, generator=g, dtype=torch.float64), torch.randn(8, generator=g, dtype=torch.float64)),
+          (torch.randn(8, 8, generator=g, dtype=torch.float64), torch.randn(8, generator=g, dtype=torch.float64)),
+          (torch.randn(1, 8, generator=g, dtype=torch.float64), torch.randn(1, generator=g, dtype=torch.float64))]
+    mlp = _AnalyticMLP(ws, ["relu", "tanh"])
+    x = torch.randn(500, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    h = torch.tanh(torch.relu(x @ ws[0][0].t() + ws[0][1]) @ ws[1][0].t() + ws[1][1])
+    ref = (h @ ws[2][0].t() + ws[2][1]).squeeze(-1)
+    (gref,) = torch.autograd.grad(ref.sum(), x)
+    lg, gx = mlp(x.detach())
+    assert torch.allclose(lg, ref.detach(), atol=1e-12) and torch.allclose(gx, gref, atol=1e-12)
+
+
+@pytest.mark.gpu
+def test_morph_on_cuda_matches_cpu(panda):
+    if not torch.cuda.is_available():
+        pytest.skip("CUDA not available")
+    from pdmp.occupancy import OccupancyNet
+
+    torch.manual_seed(6)
+    net = OccupancyNet([-1.0, -1.0, -0.3], [1.0, 1.0, 1.4])
+    Q = panda.space.sample_uniform(np.random.default_rng(6), 512)
+    cpu = Morpher(panda, net, config=MorphConfig(device="cpu"))
+    gpu = Morpher(panda, net, config=MorphConfig(device="cuda"))
+    assert gpu.device.type == "cuda"
+    assert np.abs(gpu.morph(Q) - cpu.morph(Q)).max() < 1e-3
+    Qs, src = gpu.sample(1000, np.random.default_rng(0))
+    assert panda.space.within_limits(Qs).all() and src.shape == (1000,)

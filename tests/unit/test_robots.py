@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-
 from pdmp.errors import ConfigurationError, RobotError
 from pdmp.robots import PANDA_FINGER_LIMIT, load_robot, load_robot_from_urdf
 

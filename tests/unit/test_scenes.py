@@ -7,7 +7,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
-
 from pdmp.collision import CollisionChecker
 from pdmp.errors import SceneError
 from pdmp.robots import load_robot

@@ -75,7 +75,7 @@ def make_planner(name: str, checker, sampler=None, config=None, **kw: Any):
         return OMPLPlanner(name[5:], checker, config, sampler=None, **kw)
     from .stomp import Stomp
 
-    return Stomp(checker, config=config, **kw)
+    return Stomp(checker, kw.pop("cost", None), config=config, **kw)
 
 
 __all__ = [

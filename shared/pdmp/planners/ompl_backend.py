@@ -7,8 +7,9 @@ so OMPL interpolates continuous joints the short way round exactly as
 :meth:`pdmp.space.JointSpace.interpolate` does (OMPL's compound metric is then the sum of the
 per-joint distances, an L1 metric: it only shapes OMPL's neighbour search, not validity).
 
-Validity: a ``StateValidityChecker`` callback calls our ``validator.is_valid``; the motion
-resolution is ``setStateValidityCheckingResolution(r / maxExtent)`` for the checker's per-joint
+Validity: a ``StateValidityChecker`` callback calls our ``validator.is_valid`` and a Python
+``MotionValidator`` our ``validator.motion_valid`` (the same edges as our planners); the fallback
+resolution (used only with ``use_our_motion_check=False``) is ``setStateValidityCheckingResolution(r / maxExtent)`` for the checker's per-joint
 resolution ``r``, so OMPL's longest valid segment is ``r`` in its metric -- at least as dense as our
 checker's per-joint (L-inf) step, as ``|d|_inf <= |d|_2 <= |d|_1``.
 
@@ -72,9 +73,15 @@ def seed_ompl(seed: int) -> bool:
 
 
 class OMPLSpace:
-    """An OMPL ``SpaceInformation`` over ``space`` whose validity is ``validator.is_valid``."""
+    """An OMPL ``SpaceInformation`` over ``space`` whose validity is ``validator.is_valid``.
 
-    def __init__(self, space: JointSpace, validator: StateValidator, resolution: float | None = None) -> None:
+    ``use_our_motion_check`` (default): OMPL's motion checks go to ``validator.motion_valid`` (plus
+    the end state, as OMPL's DiscreteMotionValidator), so OMPL and our planners accept exactly the
+    same edges; otherwise OMPL discretises at the matched resolution itself.
+    """
+
+    def __init__(self, space: JointSpace, validator: StateValidator, resolution: float | None = None,
+                 use_our_motion_check: bool = True) -> None:
         ob, og, _ = _ompl()
         self.space = space
         self.validator = validator
@@ -103,8 +110,12 @@ class OMPLSpace:
         self.si.setStateValidityChecker(self._is_valid)
         self.resolution = float(resolution or validator_resolution(validator))
         self.si.setStateValidityCheckingResolution(min(1.0, self.resolution / ss.getMaximumExtent()))
-        self.si.setup()
         self._keep: list[object] = []  # Python objects OMPL holds raw pointers to
+        if use_our_motion_check:
+            mv = _make_motion_validator_class()(self.si, self)
+            self._keep.append(mv)
+            self.si.setMotionValidator(mv)
+        self.si.setup()
 
     def to_array(self, s) -> np.ndarray:
         """OMPL state -> ``(dof,)``."""
@@ -144,6 +155,24 @@ class OMPLSpace:
         return np.array([self.to_array(p.getState(i)) for i in range(p.getStateCount())]).reshape(-1, self.space.dof)
 
 
+def _make_motion_validator_class():
+    ob, _, _ = _ompl()
+
+    class OurMotionValidator(ob.MotionValidator):
+        """OMPL MotionValidator calling our checker: end state valid and ``motion_valid`` between."""
+
+        def __init__(self, si, osp: OMPLSpace) -> None:
+            super().__init__(si)
+            self.osp = osp
+
+        def checkMotion(self, s1, s2) -> bool:  # noqa: N802 (OMPL's name)
+            a, b = self.osp.to_array(s1), self.osp.to_array(s2)
+            v = self.osp.validator
+            return bool(v.is_valid(b)) and bool(v.motion_valid(a, b, self.osp.resolution))
+
+    return OurMotionValidator
+
+
 def _make_valid_sampler_class():
     ob, _, _ = _ompl()
 
@@ -181,7 +210,7 @@ class OMPLConfig(CommonConfig):
 
     range: float | None = None
     sampler_attempts: int = 100
-    anytime: bool = True
+    anytime: bool = False
 
 
 class OMPLPlanner:
@@ -253,23 +282,18 @@ class OMPLPlanner:
         if cfg.range is not None and hasattr(planner, "setRange"):
             planner.setRange(float(cfg.range))
         ss.setPlanner(planner)
+        # Termination in C++ only: OMPL's PRM checks the condition from a second thread, and a Python
+        # condition there would wait forever for the GIL that solve() holds.
+        remaining = max(1e-3, budget - (time.perf_counter() - t0))
+        ptc = ob.timedPlannerTerminationCondition(remaining)
+        if not cfg.anytime:
+            # Any path satisfies an infinite threshold: RRT* / PRM* return their first solution.
+            obj = ob.PathLengthOptimizationObjective(osp.si)
+            obj.setCostThreshold(ob.Cost(math.inf))
+            ss.setOptimizationObjective(obj)
+            ptc = ob.plannerOrTerminationCondition(ptc, ob.exactSolnPlannerTerminationCondition(ss.getProblemDefinition()))
         ss.setup()
-        # Termination: the budget or, unless anytime (RRT*, PRM*), the first exact solution.
-        found_at = [math.nan]
-        pdef = ss.getProblemDefinition()
-
-        def stop() -> bool:
-            el = time.perf_counter() - t0
-            if el >= budget:
-                return True
-            if pdef.hasExactSolution():
-                if math.isnan(found_at[0]):
-                    found_at[0] = el
-                return not cfg.anytime or self.algorithm == "rrtc"
-            return False
-
-        # Evaluated inline by the planner loop: a periodic ptc would call Python from a second thread.
-        ptc = ob.PlannerTerminationCondition(stop)
+        t_solve = time.perf_counter()
         status = ss.solve(ptc)
         t = time.perf_counter() - t0
         result = PlanResult.failure(PlanStatus.TIMEOUT, self.space.dof, "", planner=self.name,
@@ -284,7 +308,9 @@ class OMPLPlanner:
             path = osp.path_to_array(ss.getSolutionPath())
             result.status = PlanStatus.SOLVED
             result.path = path
-            result.time_to_solution = found_at[0] if not math.isnan(found_at[0]) else t
+            # Anytime runs cannot observe the first solution's time from Python (see above).
+            result.time_to_solution = t if not cfg.anytime or self.algorithm == "rrtc" else math.nan
+            result.extra["solve_time"] = time.perf_counter() - t_solve
             result.message = "solved"
             c = float(self.space.distance(path[:-1], path[1:]).sum())
             result.cost_history = [(result.time_to_solution, c)]

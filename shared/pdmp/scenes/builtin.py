@@ -2,11 +2,12 @@
 
 All geometry is in the robot's base frame (x forward, z up), built from boxes and cylinders and
 placed per robot by a reach scale ``s`` (metres of the Panda's layout times ``s``) and a table
-height ``z``; nothing touches the base link (tables start in front of it).
+height ``z``. Each robot stands on a large table whose top is 1.5 cm below its base link, so no
+obstacle touches the base (the checker would otherwise have to ignore that pair).
 
-- ``divider``: a large divider wall on a cluttered table, across the robot's front; the query
-  reaches from a pre-grasp between the objects on one side to one on the other side (the arm has to
-  be pulled back past the wall's near edge or lifted over it).
+- ``divider``: a 1.3 m divider wall along the robot's y = 0 plane across a cluttered table, open
+  only in a 0.32 m gap around the base; the query reaches from a slot between objects on one side
+  to the mirrored slot on the other (the arm has to gather close to the base axis to pass).
 - ``cupboard``: a cupboard with three compartments in front of the robot; move the hand from the
   bottom compartment into the middle one.
 - ``lab``: pick from a cluttered table on the left, place at the bottom of a cluttered shelf on the
@@ -36,15 +37,21 @@ LAYOUT = {
     "ur5": {"s": 1.0, "z": -0.015},
     "jaco": {"s": 1.0, "z": -0.015},
 }
+# Per (scene, robot) layout changes where a robot's build needs them: the Jaco reaches the low
+# cupboard better closer in; the UR5's shoulder offset (0.14 m) needs a wider divider opening.
+OVERRIDES: dict[tuple[str, str], dict[str, float]] = {
+    ("cupboard", "jaco"): {"s": 0.9},
+    ("divider", "ur5"): {"gap": 0.26},
+}
 _TABLE_T = 0.05
 
 
 def _box(name: str, size, center, quat=(0.0, 0.0, 0.0, 1.0)) -> Obstacle:
-    return Obstacle(name, "box", tuple(float(v) for v in size), Pose(tuple(float(v) for v in center), quat))
+    return Obstacle(name, "box", tuple(round(float(v), 9) for v in size), Pose(tuple(round(float(v), 9) for v in center), quat))
 
 
 def _cyl(name: str, radius: float, length: float, center) -> Obstacle:
-    return Obstacle(name, "cylinder", (float(radius), float(length)), Pose(tuple(float(v) for v in center)))
+    return Obstacle(name, "cylinder", (float(radius), float(length)), Pose(tuple(round(float(v), 9) for v in center)))
 
 
 def _table(s: float, z: float, name: str = "table") -> Obstacle:
@@ -52,18 +59,19 @@ def _table(s: float, z: float, name: str = "table") -> Obstacle:
     return _box(name, (1.65 * s, 1.90 * s, _TABLE_T), (0.225 * s, 0.0, z - _TABLE_T / 2))
 
 
-def divider_obstacles(s: float = 1.0, z: float = -0.015) -> tuple[Obstacle, ...]:
+def divider_obstacles(s: float = 1.0, z: float = -0.015, gap: float = 0.16) -> tuple[Obstacle, ...]:
     """A 1.3 m high divider along y = 0 across the whole table, open only around the robot.
 
-    The divider runs x -0.60..-0.20 (behind) and 0.20..1.05 (in front), too high to reach over and
-    too long to reach around; the only way from one side to the other is through the 0.40 m
-    opening around the base axis, with the arm gathered close to it (a narrow passage). The default
+    The divider runs x -0.60..-gap (behind) and gap..1.05 (in front), too high to reach over and
+    too long to reach around; the only way from one side to the other is through the opening of
+    ``2 gap`` (0.32 m by default) around the base axis, with the arm gathered close to it (a narrow
+    passage). The default
     query reaches into a slot between objects on one side and into the mirrored slot on the other.
     """
     obs = [
         _table(s, z),
-        _box("divider", (0.85 * s, 0.04, 1.30), (0.625 * s, 0.0, z + 0.65)),
-        _box("divider_back", (0.40 * s, 0.04, 1.30), (-0.40 * s, 0.0, z + 0.65)),
+        _box("divider", (1.05 * s - gap, 0.04, 1.30), (0.5 * (1.05 * s + gap), 0.0, z + 0.65)),
+        _box("divider_back", (0.60 * s - gap, 0.04, 1.30), (-0.5 * (0.60 * s + gap), 0.0, z + 0.65)),
     ]
     for side, sy in (("left", 1.0), ("right", -1.0)):
         obs += [
@@ -146,7 +154,43 @@ _DESCRIPTIONS = {
 _WORKSPACE = ((-1.0, -1.0, -0.3), (1.2, 1.0, 1.3))
 
 # (scene, robot) -> (start, goal), planning joints; found offline (see the module docstring).
-QUERIES: dict[tuple[str, str], tuple[tuple[float, ...], tuple[float, ...]]] = {}
+QUERIES: dict[tuple[str, str], tuple[tuple[float, ...], tuple[float, ...]]] = {
+    # OMPL RRT-Connect (uniform, Python checks, 2 seeds): 108 vertices/2.5 s, 104 vertices/1.8 s
+    ("divider", "panda"): (
+        (-1.6968, -1.3768, 1.5987, -1.6372, 1.3789, 1.6109, -2.542),
+        (-1.1769, 0.7271, 0.877, -1.6994, -0.64, 2.1145, -2.4336),
+    ),
+    # OMPL RRT-Connect (uniform, Python checks, 2 seeds): 18 vertices/0.7 s, 19 vertices/1.1 s
+    ("divider", "ur5"): (
+        (-5.9975, -0.1675, -0.3893, 2.1276, 1.5708, 5.8242),
+        (2.8414, -3.0704, 0.4875, 1.0121, 4.7124, 3.089),
+    ),
+    # OMPL RRT-Connect (uniform, Python checks, 2 seeds): 187 vertices/1.4 s, 397 vertices/2.8 s
+    ("divider", "jaco"): (
+        (-2.391, 4.7474, 3.517, 1.6791, 5.0085, 1.9274),
+        (-0.8563, 3.9139, 1.3283, -2.3934, 4.285, -0.3672),
+    ),
+    # OMPL RRT-Connect (uniform, Python checks, 2 seeds): 571 vertices/5.6 s, 278 vertices/7.5 s
+    ("cupboard", "panda"): (
+        (-1.4073, 1.7403, 1.2635, -1.989, 2.5879, 2.4762, -0.4487),
+        (-1.3322, 0.5988, 1.5329, -2.0912, -2.8845, 2.4697, -0.0246),
+    ),
+    # OMPL RRT-Connect (uniform, Python checks, 2 seeds): 30 vertices/0.5 s, 28 vertices/1.0 s
+    ("cupboard", "ur5"): (
+        (-0.1108, -0.7453, 1.7313, -4.1275, -1.46, -6.2794),
+        (3.2524, -1.9561, -1.5305, 0.345, 1.46, -3.9445),
+    ),
+    # OMPL RRT-Connect (uniform, Python checks, 2 seeds): 55 vertices/2.6 s, 80 vertices/1.9 s
+    ("lab", "panda"): (
+        (-1.9441, -1.4718, 1.7875, -0.6939, 1.3407, 1.6317, 1.3068),
+        (-0.2066, 1.5448, -1.1795, -1.1398, -1.0891, 2.713, 0.1541),
+    ),
+    # OMPL RRT-Connect (uniform, Python checks, 2 seeds): 9 vertices/0.7 s, 8 vertices/0.2 s
+    ("lab", "ur5"): (
+        (-5.6227, 5.4151, 1.0375, -1.7403, 4.7124, -5.1521),
+        (2.5453, 3.6934, -1.2819, 0.7301, 0.5963, 3.4067),
+    ),
+}
 
 
 def _canonical_robot(robot_name: str) -> str:
@@ -164,8 +208,9 @@ def builtin_obstacles(name: str, robot_name: str = "panda") -> tuple[Obstacle, .
     """The obstacles of built-in scene ``name`` laid out for ``robot_name``."""
     if name not in _BUILDERS:
         raise SceneError(f"unknown built-in scene {name!r}; choices: {', '.join(BUILTIN_SCENES)}")
-    lay = LAYOUT[_canonical_robot(robot_name)]
-    return _BUILDERS[name](lay["s"], lay["z"])
+    robot = _canonical_robot(robot_name)
+    kw = {**LAYOUT[robot], **OVERRIDES.get((name, robot), {})}
+    return _BUILDERS[name](**kw)
 
 
 def builtin_scene(name: str, robot_name: str = "panda") -> Scene:

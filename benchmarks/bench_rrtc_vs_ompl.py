@@ -1,0 +1,78 @@
+"""Our uniform RRT-Connect vs OMPL 2.0.1's RRTConnect on the built-in scenes, same exact checker.
+
+For each robot x scene: the scene's query (or a seeded one, ``pdmp.inprocess.resolve_query``),
+``--runs`` runs of each planner (ours seeded 0..runs-1; OMPL's global RNG seeded once), median time to
+solution over all runs (unsolved runs count as the budget), success counts, median checks. Target:
+ours within 2x of OMPL's median. Prints a table and writes JSON.
+
+    .venv/bin/python benchmarks/bench_rrtc_vs_ompl.py --robots jaco panda --runs 10 --json out.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+
+import numpy as np
+import torch
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--robots", nargs="+", default=["jaco", "panda"])
+    ap.add_argument("--scenes", nargs="+", default=None, help="default: all built-in scenes")
+    ap.add_argument("--runs", type=int, default=10)
+    ap.add_argument("--budget", type=float, default=10.0)
+    ap.add_argument("--planners", nargs="+", default=["rrtc", "ompl-rrtc"])
+    ap.add_argument("--json", default="bench_rrtc_vs_ompl.json")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+
+    from pdmp.bucket import UniformSampler
+    from pdmp.collision import CollisionChecker
+    from pdmp.inprocess import resolve_query
+    from pdmp.planners import default_config, make_planner
+    from pdmp.planners.ompl_backend import seed_ompl
+    from pdmp.robots import load_robot
+    from pdmp.scenes.builtin import BUILTIN_SCENES, builtin_scene
+
+    seed_ompl(0)
+    rows = []
+    for rname in args.robots:
+        robot = load_robot(rname)
+        for sname in args.scenes or BUILTIN_SCENES:
+            scene = builtin_scene(sname, robot.name)
+            checker = CollisionChecker(robot, scene)
+            start, goal = resolve_query(scene, robot, checker, seed=0)
+            row = {"robot": rname, "scene": sname, "start": start.tolist(), "goal": goal.tolist()}
+            for pname in args.planners:
+                times, checks, ok = [], [], 0
+                for i in range(args.runs):
+                    cfg = default_config(pname, seed=i)
+                    sampler = None if pname.startswith("ompl-") else UniformSampler(
+                        robot.space, np.random.default_rng(i))
+                    r = make_planner(pname, checker, sampler, cfg).plan(start, goal, args.budget)
+                    ok += r.solved
+                    times.append(r.time_to_solution if r.solved else args.budget)
+                    checks.append(r.checks)
+                row[pname] = {"median_time_s": float(np.median(times)), "solved": ok, "runs": args.runs,
+                              "times_s": times, "median_checks": float(np.median(checks))}
+            if "rrtc" in row and "ompl-rrtc" in row:
+                row["ratio_ours_over_ompl"] = row["rrtc"]["median_time_s"] / max(row["ompl-rrtc"]["median_time_s"], 1e-9)
+            rows.append(row)
+            cells = "  ".join(f"{p}: {row[p]['median_time_s'] * 1e3:8.1f} ms ({row[p]['solved']}/{args.runs}, "
+                              f"{row[p]['median_checks']:.0f} checks)" for p in args.planners)
+            ratio = f"  ratio {row['ratio_ours_over_ompl']:.2f}" if "ratio_ours_over_ompl" in row else ""
+            print(f"{rname:6s} {sname:9s} {cells}{ratio}", flush=True)
+    out = {"benchmark": "rrtc_vs_ompl", "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+           "machine": platform.platform(), "budget_s": args.budget, "runs": args.runs, "rows": rows}
+    with open(args.json, "w") as f:
+        json.dump(out, f, indent=1)
+    print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

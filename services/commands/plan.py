@@ -1,0 +1,59 @@
+"""``pdmp plan``: plan one query in-process and print the result (optionally save it as JSON)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    from pdmp.planners import PLANNER_NAMES
+
+    p = subparsers.add_parser("plan", help="plan one query in-process (no services needed)",
+                              formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--robot", default="jaco", help="built-in robot: panda, ur5, jaco")
+    p.add_argument("--scene", default="cupboard", help="built-in scene name or a pdmp scene YAML")
+    p.add_argument("--planner", default="rrtc", choices=PLANNER_NAMES)
+    p.add_argument("--sampler", default="pdmp", choices=("pdmp", "uniform"),
+                   help="pdmp: the bucket of morphed samples (learns or loads the scene's map); uniform: prior")
+    p.add_argument("--budget", type=float, default=5.0, help="seconds")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--warmup", type=float, default=0.0, help="seconds the bucket fills before planning")
+    p.add_argument("--simplify", action="store_true", help="OMPL shortcutting + smoothing of the path")
+    p.add_argument("--json", type=Path, default=None, help="write the PlanResult fields to FILE")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import torch
+    from pdmp.inprocess import plan_once
+
+    torch.set_num_threads(1)
+    r = plan_once(args.robot, args.scene, planner=args.planner, sampler=args.sampler, budget_s=args.budget,
+                  seed=args.seed, simplify=args.simplify, warmup_s=args.warmup)
+    d = r.to_dict()
+    d["extra"] = {k: v for k, v in d["extra"].items() if k != "unverified_path"}
+    tts = "-" if d["time_to_solution"] is None else f"{d['time_to_solution']:.3f} s"
+    cost = "-" if d["cost"] is None else f"{d['cost']:.3f}"
+    print(f"{r.planner} [{r.sampler}] on {args.robot}/{args.scene}: {r.status.value} -- {r.message}")
+    print(f"  time to solution {tts}, cost {cost}, waypoints {len(r.path)}, iterations {r.iterations}, "
+          f"checks {r.checks}")
+    print(f"  samples morphed {r.samples_morphed} (valid {r.samples_morphed_valid}), prior {r.samples_prior} "
+          f"(valid {r.samples_prior_valid}), morphed share {r.morphed_share:.2f}")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(d, indent=1, default=_jsonable))
+        print(f"  wrote {args.json}", file=sys.stderr)
+    return 0 if r.solved else 1
+
+
+def _jsonable(o):
+    import numpy as np
+
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    return str(o)

@@ -1,0 +1,208 @@
+"""In-process PDMP: robot + scene + exact checker + occupancy map + Morpher + Bucket + producer + planner.
+
+One machine, no transport: the paper's setup (sec. 3.3) where producers morph prior samples
+(eq. 5) into a bounded bucket while the planner pops from it, falling back to the uniform prior
+when the bucket is empty. The producer is started before each query and stopped after it, also on
+exceptions and early returns (a ``try/finally``), and restarts for the next query with a cleared
+bucket and fresh counters -- the two runtime bugs of the original code not repeated.
+
+``producer="thread"`` uses :class:`pdmp.bucket.BucketProducer` (torch releases the GIL in its
+kernels); ``"process"`` uses :class:`pdmp.bucket.ProcessBucketProducer` (spawned workers, built-in
+robots only) for when the GIL starves the planner.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .errors import PlanningError
+from .planners import PLANNER_NAMES, default_config, make_planner
+from .planners.common import max_extent
+from .types import PlanResult
+
+log = logging.getLogger(__name__)
+
+SAMPLERS = ("pdmp", "uniform")
+
+
+def resolve_query(scene, robot, checker, seed: int = 0, min_fraction: float = 0.25,
+                  tries: int = 4000) -> tuple[np.ndarray, np.ndarray]:
+    """The scene's ``start``/``goal``, or (when it has none) a seeded query: two valid configurations
+    at least ``min_fraction x`` the max extent apart whose straight motion collides.
+
+    Raises PlanningError when no such pair turns up in ``tries`` samples.
+    """
+    if scene.start is not None and scene.goal is not None:
+        return np.asarray(scene.start, dtype=float), np.asarray(scene.goal, dtype=float)
+    sp = robot.space
+    rng = np.random.default_rng(seed)
+    Q = sp.sample_uniform(rng, tries)
+    Q = Q[np.asarray(checker.is_valid_batch(Q), dtype=bool)]
+    dmin = min_fraction * max_extent(sp)
+    for i in range(0, len(Q) - 1, 2):
+        a, b = Q[i], Q[i + 1]
+        if float(sp.distance(a, b)) >= dmin and not checker.motion_valid(a, b):
+            return a, b
+    raise PlanningError(f"scene {scene.name!r}: no start/goal given and no seeded query found in {tries} samples")
+
+
+@dataclass(frozen=True)
+class InProcessConfig:
+    """Wiring of one in-process PDMP planner.
+
+    ``planner``: a name of :data:`pdmp.planners.PLANNER_NAMES` (not ``stomp``); ``sampler``: ``pdmp``
+    (bucket) or ``uniform``; ``producer``: ``thread`` | ``process``; ``warmup_s``: wait after
+    starting the producer before planning (the paper's bucket warms in ~0.2 s); ``planner_overrides``:
+    fields of the planner's config (``simplify``, ``max_iterations``...).
+    """
+
+    planner: str = "rrtc"
+    sampler: str = "pdmp"
+    seed: int = 0
+    bucket_capacity: int = 4096
+    batch_size: int = 400
+    producer: str = "thread"
+    n_producers: int = 1
+    torch_threads: int = 1
+    warmup_s: float = 0.0
+    planner_overrides: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.planner not in PLANNER_NAMES or self.planner == "stomp":
+            raise PlanningError(f"InProcessConfig.planner {self.planner!r}: one of "
+                                f"{', '.join(n for n in PLANNER_NAMES if n != 'stomp')}")
+        if self.sampler not in SAMPLERS:
+            raise PlanningError(f"InProcessConfig.sampler {self.sampler!r}: one of {', '.join(SAMPLERS)}")
+        if self.producer not in ("thread", "process"):
+            raise PlanningError(f"InProcessConfig.producer {self.producer!r}: 'thread' or 'process'")
+
+
+class InProcessPDMP:
+    """Plans queries on one scene with the bucket filled by in-process producers.
+
+    ``net``: the occupancy map (an ``OccupancyNet``; None = no map, so the bucket serves prior
+    samples only). ``checker``: a :class:`pdmp.collision.CollisionChecker` (built when None).
+    Use as a context manager or call :meth:`close`.
+    """
+
+    def __init__(self, robot, scene, net=None, config: InProcessConfig | None = None, checker=None,
+                 morph_config=None) -> None:
+        from .bucket import Bucket, BucketSampler, UniformSampler
+        from .collision import CollisionChecker
+
+        self.robot, self.scene, self.net = robot, scene, net
+        self.config = cfg = config or InProcessConfig()
+        self.checker = checker or CollisionChecker(robot, scene)
+        self.bucket = None
+        self.producer = None
+        if cfg.sampler == "pdmp":
+            self.bucket = Bucket(cfg.bucket_capacity, robot.space, np.random.default_rng(cfg.seed))
+            self.sampler = BucketSampler(self.bucket)
+            if cfg.producer == "thread":
+                from .bucket import BucketProducer
+                from .morph import Morpher
+
+                self.morpher = Morpher(robot, net, config=morph_config)
+                self.producer = BucketProducer(self.bucket, self.morpher, batch_size=cfg.batch_size,
+                                               n_threads=cfg.n_producers, torch_threads=cfg.torch_threads,
+                                               seed=cfg.seed)
+            else:
+                from .bucket import ProcessBucketProducer
+
+                self.producer = ProcessBucketProducer(self.bucket, robot.name, net, morph_config=morph_config,
+                                                      batch_size=cfg.batch_size, n_procs=cfg.n_producers,
+                                                      torch_threads=cfg.torch_threads, seed=cfg.seed)
+        else:
+            self.sampler = UniformSampler(robot.space, np.random.default_rng(cfg.seed))
+        pcfg = default_config(cfg.planner, seed=cfg.seed, **cfg.planner_overrides)
+        sampler = None if cfg.planner.startswith("ompl-") else self.sampler
+        self.planner = make_planner(cfg.planner, self.checker, sampler, pcfg)
+        self.queries = 0
+
+    def plan(self, start=None, goal=None, budget_s: float = 5.0) -> PlanResult:
+        """One query (the scene's own / a seeded one when ``start``/``goal`` are None)."""
+        if start is None or goal is None:
+            s, g = resolve_query(self.scene, self.robot, self.checker, seed=self.config.seed)
+            start = s if start is None else start
+            goal = g if goal is None else goal
+        self.queries += 1
+        if self.producer is None:
+            r = self.planner.plan(start, goal, budget_s)
+            r.sampler = self.config.sampler
+            return r
+        self.bucket.clear()
+        self.bucket.reset_counts()
+        self.producer.start()
+        try:
+            if self.config.warmup_s > 0:
+                time.sleep(self.config.warmup_s)
+            r = self.planner.plan(start, goal, budget_s)
+        finally:
+            self.producer.stop()
+        r.sampler = "pdmp"
+        r.extra["bucket"] = self.bucket.stats().to_dict()
+        r.extra["map"] = self.net is not None
+        return r
+
+    def close(self) -> None:
+        if self.producer is not None:
+            self.producer.stop()
+
+    def __enter__(self) -> InProcessPDMP:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def load_map_for(scene, progress: bool = False):
+    """The map engineer's learn-or-load (``pdmp.maps.learn_or_load_map``): ``(net, meta)``."""
+    from .maps import learn_or_load_map
+
+    return learn_or_load_map(scene, progress=progress)
+
+
+def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: str = "uniform",
+              budget_s: float = 5.0, seed: int = 0, simplify: bool = False, net=None,
+              warmup_s: float = 0.0, **overrides: Any) -> PlanResult:
+    """Plan one query on a built-in robot and scene (or a scene YAML path): the ``pdmp plan`` core.
+
+    ``planner='stomp'`` runs the STOMP baseline on the map's cost; the other planners go through
+    :class:`InProcessPDMP` (``sampler='pdmp'`` learns or loads the scene's map when ``net`` is None).
+    """
+    from .robots import load_robot
+    from .scenes.builtin import get_scene
+
+    robot = load_robot(robot_name)
+    scene = get_scene(scene_name, robot.name)
+    if planner not in PLANNER_NAMES:
+        raise PlanningError(f"unknown planner {planner!r}; one of {', '.join(PLANNER_NAMES)}")
+    if sampler not in SAMPLERS:
+        raise PlanningError(f"unknown sampler {sampler!r}; one of {', '.join(SAMPLERS)}")
+    if (sampler == "pdmp" or planner == "stomp") and net is None:
+        net, _ = load_map_for(scene)
+    if planner == "stomp":
+        from .collision import CollisionChecker
+        from .planners.stomp import OccupancyCost, Stomp, StompConfig
+
+        checker = CollisionChecker(robot, scene)
+        s, g = resolve_query(scene, robot, checker, seed=seed)
+        cost = OccupancyCost(robot, net)
+        r = Stomp(checker, cost, StompConfig(seed=seed, simplify=simplify, **overrides)).plan(s, g, budget_s)
+        r.sampler = "none"
+        return r
+    cfg = InProcessConfig(planner=planner, sampler=sampler, seed=seed, warmup_s=warmup_s,
+                          planner_overrides=dict(simplify=simplify, **overrides))
+    with InProcessPDMP(robot, scene, net if sampler == "pdmp" else None, cfg) as pd:
+        r = pd.plan(budget_s=budget_s)
+    r.extra.setdefault("scene", scene.name)
+    r.extra["robot"] = robot.name
+    return r
+
+
+__all__ = ["InProcessConfig", "InProcessPDMP", "load_map_for", "plan_once", "resolve_query"]

@@ -1,0 +1,101 @@
+"""OMPL 2.0.1 baselines on our validator, PDMP-PRM* through a Python ValidStateSampler, simplification."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pdmp.errors import PlanningError
+from pdmp.planners import OMPLConfig, make_planner
+from pdmp.planners.common import path_cost, verify_path
+from pdmp.planners.ompl_backend import OMPLPlanner, OMPLSpace
+from pdmp.planners.simplify import simplify_path
+from pdmp.types import PlanStatus
+from planner_toys import BoxWorld, UniformToySampler, wall_world
+
+
+def _dense_ok(world, path, step=1e-3):
+    sp = world.space
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        n = max(2, int(np.ceil(np.abs(sp.difference(a, b)).max() / step)))
+        if not world._free(sp.interpolate(a, b, np.linspace(0, 1, n + 1))).all():
+            return False
+    return True
+
+
+@pytest.mark.parametrize("name", ["ompl-rrtc", "ompl-rrtstar", "ompl-prmstar"])
+def test_ompl_uniform_baselines_solve_and_revalidate(name):
+    world, s, g = wall_world(2)
+    r = make_planner(name, world, None, OMPLConfig(seed=0)).plan(s, g, 10.0)
+    assert r.status is PlanStatus.SOLVED, r.message
+    assert np.allclose(r.path[0], s) and np.allclose(r.path[-1], g)
+    assert _dense_ok(world, r.path)
+    assert r.path[:, 1].max() > 0.8  # went over the wall
+    assert r.checks > 0 and r.samples_morphed == r.samples_prior == 0
+    assert r.cost == pytest.approx(path_cost(world.space, r.path))
+
+
+def test_pdmp_prmstar_draws_from_our_sampler_and_counts_sources():
+    world, s, g = wall_world(2)
+    sampler = UniformToySampler(world.space, 0, morphed_every=2)
+    r = make_planner("prmstar", world, sampler, OMPLConfig(seed=0)).plan(s, g, 10.0)
+    assert r.status is PlanStatus.SOLVED, r.message
+    assert _dense_ok(world, r.path)
+    n = r.samples_morphed + r.samples_prior
+    assert n == sampler.n > 0  # every draw from our sampler is counted
+    assert abs(r.samples_morphed - r.samples_prior) <= 1
+    assert r.samples_morphed_valid + r.samples_prior_valid <= n
+
+
+def test_continuous_joints_use_so2_and_wrap():
+    world = BoxWorld(2, [("slab", [0.45, -2.5], [0.55, 2.5])], continuous=[False, True])
+    osp = OMPLSpace(world.space, world)
+    assert osp.compound
+    q = np.array([0.3, -3.0])
+    assert np.allclose(osp.to_array(osp.state(q)), q)
+    s, g = np.array([0.1, 3.0]), np.array([0.9, 3.0])
+    r = OMPLPlanner("rrtc", world, OMPLConfig(seed=1)).plan(s, g, 10.0)
+    assert r.status is PlanStatus.SOLVED, r.message
+    assert _dense_ok(world, r.path)  # the slab leaves only the way through the +-pi seam
+
+
+def test_typed_errors_for_unsupported_combinations():
+    world, s, g = wall_world(2)
+    with pytest.raises(PlanningError, match="LazyPRMstar"):
+        OMPLPlanner("lazyprmstar", world)
+    with pytest.raises(PlanningError, match="no sampler hook"):
+        OMPLPlanner("rrtc", world, sampler=UniformToySampler(world.space))
+    r = OMPLPlanner("rrtc", world).plan(np.array([0.5, 0.5]), g, 1.0)
+    assert r.status is PlanStatus.INVALID_START and "wall" in r.message
+    r = OMPLPlanner("rrtc", world).plan(s, np.array([2.0, 0.1]), 1.0)
+    assert r.status is PlanStatus.INVALID_GOAL and "'j0'" in r.message
+
+
+def test_unsolvable_returns_timeout():
+    world = BoxWorld(2, [("left", [0.7, 0.7], [0.8, 1.1]), ("bottom", [0.7, 0.7], [1.1, 0.8])])
+    r = OMPLPlanner("rrtc", world).plan(np.array([0.1, 0.1]), np.array([0.9, 0.9]), 0.3)
+    assert r.status is PlanStatus.TIMEOUT and r.path.shape == (0, 2)
+
+
+@pytest.mark.parametrize("name", ["rrtc", "ompl-rrtc"])
+def test_simplify_option_shortens_and_stays_valid(name):
+    world, s, g = wall_world(2)
+    kw = {"max_iterations": 5000} if name == "rrtc" else {}
+    cfg_cls = OMPLConfig if name.startswith("ompl") else None
+    from pdmp.planners import default_config
+
+    cfg = cfg_cls(seed=0, simplify=True) if cfg_cls else default_config(name, seed=0, simplify=True, **kw)
+    sampler = UniformToySampler(world.space, 0)
+    r = make_planner(name, world, None if name.startswith("ompl") else sampler, cfg).plan(s, g, 10.0)
+    assert r.status is PlanStatus.SOLVED, r.message
+    assert _dense_ok(world, r.path)
+    assert r.cost <= r.extra["cost_unsimplified"] + 1e-9
+
+
+def test_simplify_path_direct():
+    world, s, g = wall_world(2)
+    zigzag = np.array([s, [0.2, 0.5], [0.1, 0.85], [0.3, 0.9], [0.5, 0.95], [0.7, 0.85], [0.9, 0.5], g])
+    assert verify_path(world, world.space, zigzag, 0.002)[0]
+    out = simplify_path(world, world.space, zigzag, max_time=0.5)
+    assert np.allclose(out[0], s) and np.allclose(out[-1], g)
+    assert path_cost(world.space, out) < path_cost(world.space, zigzag)
+    assert _dense_ok(world, out)

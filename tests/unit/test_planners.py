@@ -1,0 +1,216 @@
+"""Our planners (RRT-Connect, RRT*, Lazy-PRM*) and make_planner on toy validators and a real scene."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pdmp.errors import PlanningError
+from pdmp.planners import PLANNER_NAMES, default_config, make_planner
+from pdmp.planners.common import NearestNeighbors, max_extent, verify_path
+from pdmp.space import JointSpace
+from pdmp.types import PlanStatus
+from planner_toys import BoxWorld, UniformToySampler, wall_world
+
+OURS = ("rrtc", "rrtstar", "lazyprmstar")
+CAPS = {"rrtc": 5000, "rrtstar": 600, "lazyprmstar": 3000}
+
+
+def _dense_ok(world: BoxWorld, path: np.ndarray, step: float = 1e-3) -> bool:
+    """Independent re-check: every point every ``step`` along the path is free."""
+    sp = world.space
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        n = max(2, int(np.ceil(np.abs(sp.difference(a, b)).max() / step)))
+        if not world._free(sp.interpolate(a, b, np.linspace(0, 1, n + 1))).all():
+            return False
+    return True
+
+
+def _plan(name, world, start, goal, seed=0, budget=20.0, **cfg):
+    sampler = UniformToySampler(world.space, seed, morphed_every=4)
+    cfg.setdefault("max_iterations", CAPS.get(name))
+    config = default_config(name, seed=seed, **cfg)
+    return make_planner(name, world, sampler, config).plan(start, goal, budget)
+
+
+def test_nearest_neighbours_match_brute_force_with_wrapping():
+    sp = JointSpace(("a", "b", "c"), np.array([-1.0, -np.pi, 0]), np.array([1.0, np.pi, 2]),
+                    np.array([False, True, False]))
+    rng = np.random.default_rng(3)
+    nn = NearestNeighbors(sp, capacity=4)
+    Q = sp.sample_uniform(rng, 300)
+    for q in Q[:100]:
+        nn.add(q)
+    nn.add_batch(Q[100:])  # grows past the initial capacity
+    q = np.array([0.0, 3.1, 1.0])
+    brute = sp.distance(Q, q)
+    i, d = nn.nearest(q)
+    assert i == int(np.argmin(brute)) and d == pytest.approx(brute.min())
+    idx, dist = nn.k_nearest(q, 7)
+    assert list(idx) == list(np.argsort(brute)[:7])
+    assert np.all(np.diff(dist) >= 0)
+    # the wrapped metric: 3.1 and -3.1 are 0.08 apart on the continuous joint
+    assert sp.distance(np.array([0, 3.1, 1.0]), np.array([0, -3.1, 1.0])) == pytest.approx(2 * np.pi - 6.2)
+
+
+@pytest.mark.parametrize("name", OURS)
+def test_solves_wall_world_with_valid_path(name):
+    world, s, g = wall_world(2)
+    r = _plan(name, world, s, g)
+    assert r.status is PlanStatus.SOLVED, r.message
+    assert np.allclose(r.path[0], s) and np.allclose(r.path[-1], g)
+    assert _dense_ok(world, r.path)
+    # the straight line is blocked: the path must go over the wall (y > 0.8)
+    assert r.path[:, 1].max() > 0.8
+    assert r.cost == pytest.approx(float(world.space.distance(r.path[:-1], r.path[1:]).sum()))
+    assert r.cost >= np.linalg.norm(g - s)
+    assert r.time_to_solution > 0 and r.iterations > 0 and r.checks > 0
+    # sample-source counts add up; validity counts are bounded by the counts
+    n = r.samples_morphed + r.samples_prior
+    assert n > 0 and r.samples_morphed == pytest.approx(n / 4, abs=1)
+    assert 0 <= r.samples_morphed_valid <= r.samples_morphed
+    assert 0 <= r.samples_prior_valid <= r.samples_prior
+    assert r.sample_trace[-1][1:] == (r.samples_morphed, r.samples_prior)
+    ts = [t for t, _, _ in r.sample_trace]
+    assert ts == sorted(ts)
+
+
+@pytest.mark.parametrize("name", OURS)
+def test_solves_3d_with_continuous_joint(name):
+    # A slab blocks joint 0 across j1 in [-2.5, 2.5]; the way round is through the +-pi seam of j1.
+    world = BoxWorld(3, [("slab", [0.45, -2.5, -1.0], [0.55, 2.5, 2.0])], continuous=[False, True, False])
+    s, g = np.array([0.1, 3.0, 0.5]), np.array([0.9, 3.0, 0.5])
+    r = _plan(name, world, s, g)
+    assert r.status is PlanStatus.SOLVED, r.message
+    assert _dense_ok(world, r.path)
+
+
+@pytest.mark.parametrize("name", OURS)
+def test_deterministic_with_fixed_seed(name):
+    paths = []
+    for _ in range(2):
+        world, s, g = wall_world(2)
+        r = _plan(name, world, s, g, seed=7, max_iterations=400, budget=60.0)
+        paths.append((r.status, r.path, r.iterations, r.samples_prior, r.checks))
+    assert paths[0][0] == paths[1][0]
+    assert np.array_equal(paths[0][1], paths[1][1])
+    assert paths[0][2:] == paths[1][2:]
+    world, s, g = wall_world(2)
+    other = _plan(name, world, s, g, seed=8, max_iterations=400, budget=60.0)
+    assert not (other.path.shape == paths[0][1].shape and np.array_equal(other.path, paths[0][1]))
+
+
+@pytest.mark.parametrize("name", OURS)
+def test_bad_start_and_goal_get_typed_statuses(name):
+    world, s, g = wall_world(2)
+    cases = [
+        (np.array([0.1]), g, PlanStatus.INVALID_START, "expected 2 joint values"),
+        (np.array([0.1, np.nan]), g, PlanStatus.INVALID_START, "'j1'"),
+        (s, np.array([1.5, 0.1]), PlanStatus.INVALID_GOAL, "'j0'"),
+        (np.array([0.5, 0.5]), g, PlanStatus.INVALID_START, "robot vs wall"),
+        (s, np.array([0.5, 0.2]), PlanStatus.INVALID_GOAL, "robot vs wall"),
+    ]
+    for start, goal, status, text in cases:
+        r = _plan(name, world, start, goal)
+        assert r.status is status
+        assert text in r.message
+        assert r.path.shape == (0, 2)
+
+
+@pytest.mark.parametrize("name", OURS)
+def test_unsolvable_times_out_without_hanging(name):
+    # the goal corner [0.8, 1]^2 is walled off from the rest of the unit square
+    world = BoxWorld(2, [("left", [0.7, 0.7], [0.8, 1.1]), ("bottom", [0.7, 0.7], [1.1, 0.8])])
+    s, g = np.array([0.1, 0.1]), np.array([0.9, 0.9])
+    r = _plan(name, world, s, g, budget=0.3, max_iterations=None)
+    assert r.status is PlanStatus.TIMEOUT
+    assert "budget" in r.message and r.path.shape == (0, 2)
+    assert r.planning_time < 5.0  # stopped near the budget (not a speed goal: a hang guard)
+
+
+def test_rrtstar_is_anytime_and_improves():
+    world, s, g = wall_world(2)
+    r = _plan("rrtstar", world, s, g, max_iterations=1500)
+    assert r.status is PlanStatus.SOLVED
+    costs = [c for _, c in r.cost_history]
+    assert len(costs) >= 2 and costs == sorted(costs, reverse=True) and costs[-1] < costs[0]
+    assert r.cost == pytest.approx(costs[-1])
+    assert r.time_to_solution == pytest.approx(r.cost_history[0][0])
+
+
+def test_range_default_follows_ompl():
+    world, _, _ = wall_world(2)
+    p = make_planner("rrtc", world, UniformToySampler(world.space))
+    assert p.range == pytest.approx(0.2 * np.sqrt(2.0)) == pytest.approx(0.2 * max_extent(world.space))
+
+
+def test_verify_path_names_the_failing_segment():
+    world, s, g = wall_world(2)
+    ok, msg = verify_path(world, world.space, np.stack([s, g]), 0.01)
+    assert not ok and "segment 0->1" in msg
+    ok, msg = verify_path(world, world.space, np.stack([s, [0.5, 0.5], g]), 0.01)
+    assert not ok and "waypoint 1" in msg and "wall" in msg
+
+
+def test_make_planner_rejects_unknown_and_missing_sampler():
+    world, _, _ = wall_world(2)
+    with pytest.raises(PlanningError, match="unknown planner"):
+        make_planner("rrt-foo", world, UniformToySampler(world.space))
+    with pytest.raises(PlanningError, match="Sampler"):
+        make_planner("rrtc", world, None)
+    with pytest.raises(PlanningError, match="LazyPRMstar"):
+        make_planner("ompl-lazyprmstar", world)
+    with pytest.raises(PlanningError, match="budget"):
+        make_planner("rrtc", world, UniformToySampler(world.space)).plan(np.zeros(2), np.ones(2), -1)
+    assert set(OURS) <= set(PLANNER_NAMES)
+
+
+# ---- the real checker on a built-in scene (jaco) ----
+
+def _jaco_query():
+    pytest.importorskip("pdmp.collision")
+    from pdmp.collision import CollisionChecker
+    from pdmp.inprocess import resolve_query
+    from pdmp.robots import load_robot
+    from pdmp.scenes.builtin import builtin_scene
+
+    robot = load_robot("jaco")
+    scene = builtin_scene("cupboard", "jaco")
+    checker = CollisionChecker(robot, scene)
+    s, g = resolve_query(scene, robot, checker, seed=0)
+    return robot, checker, s, g
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", OURS)
+def test_jaco_cupboard_solved_and_rechecked(name):
+    from pdmp.bucket import UniformSampler
+
+    robot, checker, s, g = _jaco_query()
+    cfg = default_config(name, seed=0, **({"stop_on_first": True} if name == "rrtstar" else {}))
+    p = make_planner(name, checker, UniformSampler(robot.space, np.random.default_rng(0)), cfg)
+    r = p.plan(s, g, 60.0)
+    assert r.status is PlanStatus.SOLVED, r.message
+    fine = checker.config.resolution / 10
+    ok, msg = verify_path(checker, robot.space, r.path, fine)
+    assert ok, msg
+    assert r.samples_prior > 0 and r.samples_morphed == 0
+
+
+def test_jaco_start_in_collision_names_the_pair():
+    pytest.importorskip("pdmp.collision")
+    from pdmp.bucket import UniformSampler
+    from pdmp.collision import CollisionChecker
+    from pdmp.robots import load_robot
+    from pdmp.scenes.builtin import builtin_scene
+
+    robot = load_robot("jaco")
+    checker = CollisionChecker(robot, builtin_scene("cupboard", "jaco"))
+    rng = np.random.default_rng(1)
+    Q = robot.space.sample_uniform(rng, 200)
+    bad = Q[~checker.is_valid_batch(Q)][0]
+    good = Q[checker.is_valid_batch(Q)][0]
+    p = make_planner("rrtc", checker, UniformSampler(robot.space, rng))
+    r = p.plan(bad, good, 5.0)
+    assert r.status is PlanStatus.INVALID_START
+    pair = checker.first_collision(bad)
+    assert f"{pair[0]} vs {pair[1]}" in r.message

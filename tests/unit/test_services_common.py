@@ -1,0 +1,86 @@
+"""pdmp_services.common: the zenoh flags (and their environment defaults) become the zenoh config;
+rejection counters; the instance id is always a valid key chunk."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import pytest
+from pdmp.protocol import validate_id
+from pdmp_services.common import (
+    Counters,
+    ServiceConfigError,
+    add_service_args,
+    add_zenoh_args,
+    default_instance,
+    zenoh_config,
+)
+
+
+def _parse(argv, env=None, monkeypatch=None):
+    if monkeypatch is not None:
+        for k, v in (env or {}).items():
+            monkeypatch.setenv(k, v)
+    p = argparse.ArgumentParser()
+    add_zenoh_args(p)
+    return p.parse_args(argv)
+
+
+def _get(conf, key):
+    return json.loads(conf.get_json(key))
+
+
+def test_flags_make_the_zenoh_config():
+    a = _parse(["--mode", "client", "--connect", "tcp/127.0.0.1:7000", "--connect", "tcp/127.0.0.1:7001",
+                "--listen", "tcp/127.0.0.1:7002", "--no-multicast-scouting", "--namespace", "lab1"])
+    c = zenoh_config(a)
+    assert _get(c, "mode") == "client"
+    assert _get(c, "connect/endpoints") == ["tcp/127.0.0.1:7000", "tcp/127.0.0.1:7001"]
+    assert _get(c, "listen/endpoints") == ["tcp/127.0.0.1:7002"]
+    assert _get(c, "scouting/multicast/enabled") is False
+    assert _get(c, "connect/timeout_ms")["client"] == -1  # services wait for their router
+    assert _get(c, "transport/link/rx/max_message_size") < 1 << 30
+    assert a.namespace == "lab1"
+
+
+def test_environment_gives_the_defaults(monkeypatch):
+    a = _parse([], {"PDMP_ZENOH_MODE": "client", "PDMP_ZENOH_CONNECT": "tcp/router:7447,tcp/backup:7447",
+                    "PDMP_NO_MULTICAST_SCOUTING": "1", "PDMP_NAMESPACE": "cell3"}, monkeypatch)
+    c = zenoh_config(a)
+    assert a.mode == "client" and a.no_multicast_scouting and a.namespace == "cell3"
+    assert _get(c, "connect/endpoints") == ["tcp/router:7447", "tcp/backup:7447"]
+
+
+def test_config_file_then_flags(tmp_path):
+    f = tmp_path / "z.json5"
+    f.write_text('{ mode: "peer", listen: { endpoints: ["tcp/127.0.0.1:7100"] } }')
+    c = zenoh_config(_parse(["--config", str(f), "--mode", "client"]))
+    assert _get(c, "mode") == "client" and _get(c, "listen/endpoints") == ["tcp/127.0.0.1:7100"]
+
+
+def test_bad_mode_and_bad_endpoint_are_refused():
+    with pytest.raises(SystemExit):
+        _parse(["--mode", "satellite"])
+    with pytest.raises(ServiceConfigError, match="connect"):  # zenoh validates the endpoint syntax
+        zenoh_config(_parse(["--connect", "not an endpoint"]))
+
+
+def test_counters_count_rejections_by_reason_and_key():
+    c = Counters()
+    for _ in range(3):
+        c.reject("bad_version", "samples", "v=9")
+    c.reject("not_finite", "plan")
+    c.inc("requests", 2)
+    c.set("queue_depth", 4)
+    counts, rejected, gauges, _ = c.snapshot()
+    assert rejected == {"bad_version": 3, "on_samples": 3, "not_finite": 1, "on_plan": 1}
+    assert counts == {"requests": 2} and gauges == {"queue_depth": 4.0}
+
+
+def test_service_args_and_instance_id():
+    p = argparse.ArgumentParser()
+    add_service_args(p, "planner")
+    a = p.parse_args(["--instance", "p-1", "--stats-period", "0.5"])
+    assert a.instance == "p-1" and a.stats_period == 0.5
+    validate_id(default_instance("map-trainer"))
