@@ -3,8 +3,9 @@
     .venv/bin/python benchmarks/bench_transport.py [--seconds 5] [--batch 4096] [--json out.json]
 
 1. Throughput: one publisher process encodes ``SampleBatch`` es ``(batch, 7)`` float32 and puts them
-   as fast as zenoh takes them; 1 and then 2 subscriber processes (RingChannel, drop oldest) decode
-   each batch with full validation and count configurations. Reported: configs/s delivered per
+   as fast as zenoh takes them; 1 and then 2 subscriber processes (the planner's receive path: a
+   callback subscriber into a ``BoundedInbox``, drop oldest) decode each batch with full validation
+   and count configurations. Reported: configs/s delivered per
    subscriber and in total. Goal: >= 1e6 configs/s delivered on loopback.
 2. Round trip: a responder process with a ``plan/<id>`` queryable that decodes the ``PlanRequest``
    and replies with an encoded ``PlanReply`` (a 50-waypoint path) without planning; the client sends
@@ -70,11 +71,13 @@ def _publisher(endpoint: str, batch: int, seconds: float, ready, go, out) -> Non
 
 
 def _subscriber(endpoint: str, name: str, seconds: float, ready, go, out) -> None:
-    import zenoh
     from pdmp.protocol import Keys, SampleBatch, decode
+    from pdmp_services.common import BoundedInbox, Counters
 
     s = _session(endpoint, listen=False)
-    sub = s.declare_subscriber(Keys("bench").samples_all, zenoh.handlers.RingChannel(256))
+    # the planner's receive path: callback subscriber -> bounded inbox (drop oldest) -> decode
+    inbox = BoundedInbox(Counters(), "samples", max_items=256, max_bytes=256 << 20, max_item_bytes=16 << 20)
+    sub = s.declare_subscriber(Keys("bench").samples_all, inbox.on_sample)
     ready.set()
     go.wait()
     n = b = 0
@@ -82,18 +85,17 @@ def _subscriber(endpoint: str, name: str, seconds: float, ready, go, out) -> Non
     t_end = time.perf_counter() + seconds + 1.0
     try:
         while time.perf_counter() < t_end:
-            smp = sub.try_recv()
-            if smp is None:
-                time.sleep(0.0005)
+            item = inbox.pop(timeout=0.05)
+            if item is None:
                 continue
-            m = decode(smp.payload.to_bytes(), SampleBatch)
+            m = decode(item[1], SampleBatch)
             now = time.perf_counter()
             t_first = t_first or now
             t_last = now
             n += m.configs.shape[0]
             b += 1
         dt = (t_last - t_first) if t_first and t_last and t_last > t_first else float("nan")
-        out.put((name, n, dt, b))
+        out.put((name, n, dt, b, inbox.dropped))
     finally:
         sub.undeclare()
         s.close()
@@ -124,8 +126,8 @@ def throughput(n_subs: int, batch: int, seconds: float) -> dict:
                 p.kill()
     pub = next(r for r in res if r[0] == "pub")
     subs = [r for r in res if r[0] != "pub"]
-    per = [{"configs": n, "seconds": dt, "batches": b, "configs_per_s": n / dt if dt == dt and dt > 0 else 0.0}
-           for _, n, dt, b in subs]
+    per = [{"configs": n, "seconds": dt, "batches": b, "dropped_batches": d,
+            "configs_per_s": n / dt if dt == dt and dt > 0 else 0.0} for _, n, dt, b, d in subs]
     return {"subscribers": n_subs, "batch": batch, "published_configs_per_s": pub[1] / pub[2],
             "per_subscriber": per, "delivered_total_configs_per_s": sum(p["configs_per_s"] for p in per),
             "min_per_subscriber_configs_per_s": min(p["configs_per_s"] for p in per)}
@@ -198,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=5.0, help="publishing time per throughput run")
     ap.add_argument("--batch", type=int, default=4096, help="configurations per batch")
     ap.add_argument("--requests", type=int, default=300, help="sequential requests for the round trip")
-    ap.add_argument("--json", default="benchmarks/results/transport.json", help="output JSON path")
+    ap.add_argument("--json", default="out/bench_transport.json", help="output JSON path")
     a = ap.parse_args(argv)
     import torch
 

@@ -17,7 +17,7 @@ import signal
 import socket
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from typing import Any
 
@@ -154,6 +154,56 @@ class Counters:
             return dict(self.counts), dict(self.rejected), dict(self.gauges), dict(self.info)
 
 
+class BoundedInbox:
+    """Receive buffer between a zenoh callback subscriber and a worker thread, bounded in items AND
+    bytes (drop oldest, counted), refusing single payloads over ``max_item_bytes`` before they are
+    queued. Unlike a plain RingChannel a flood of huge payloads cannot hold gigabytes.
+
+    Use ``session.declare_subscriber(key, inbox.on_sample)`` and ``inbox.pop(timeout)`` in the worker.
+    """
+
+    def __init__(self, counters: Counters, where: str, max_items: int = 256, max_bytes: int = 128 << 20,
+                 max_item_bytes: int | None = None) -> None:
+        self.counters, self.where = counters, where
+        self.max_items, self.max_bytes = int(max_items), int(max_bytes)
+        self.max_item_bytes = int(max_item_bytes or DEFAULT_LIMITS.max_message_bytes)
+        self._q: deque[tuple[str, bytes]] = deque()
+        self._bytes = 0
+        self._cv = threading.Condition()
+        self.dropped = 0
+
+    def on_sample(self, sample: Any) -> None:
+        """zenoh callback: size check, then enqueue (dropping the oldest beyond the bounds)."""
+        p = sample.payload
+        n = len(p)
+        if n > self.max_item_bytes:
+            self.counters.reject("oversize", self.where, f"{n} bytes > {self.max_item_bytes}")
+            return
+        item = (str(sample.key_expr), p.to_bytes())
+        with self._cv:
+            self._q.append(item)
+            self._bytes += n
+            while len(self._q) > self.max_items or (self._bytes > self.max_bytes and len(self._q) > 1):
+                _, old = self._q.popleft()
+                self._bytes -= len(old)
+                self.dropped += 1
+                self.counters.inc(f"dropped_{self.where}")
+            self._cv.notify()
+
+    def pop(self, timeout: float = 0.1) -> tuple[str, bytes] | None:
+        """The oldest ``(key, payload)``, waiting up to ``timeout`` s; ``None`` when empty."""
+        with self._cv:
+            if not self._q and not self._cv.wait_for(lambda: bool(self._q), timeout):
+                return None
+            key, data = self._q.popleft()
+            self._bytes -= len(data)
+            return key, data
+
+    def __len__(self) -> int:
+        with self._cv:
+            return len(self._q)
+
+
 class Service:
     """Base of a service process: session, liveliness token, stats publisher, shutdown event.
 
@@ -215,7 +265,10 @@ class Service:
     def _stats_loop(self) -> None:
         pub = self.declare(self.session.declare_publisher(self.keys.stats(self.service, self.instance)))
         while not self.stop.wait(self.stats_period):
-            self.update_gauges()
+            try:
+                self.update_gauges()
+            except Exception:
+                log.exception("updating gauges failed")
             try:
                 pub.put(encode(self.stats_message()))
             except Exception as exc:  # session closing

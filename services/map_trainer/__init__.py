@@ -27,7 +27,7 @@ import zenoh
 from pdmp.errors import MapError
 from pdmp.protocol import MapWeights, PointBatch, encode, validate_id
 
-from ..common import Service, add_service_args, payload_bytes
+from ..common import BoundedInbox, Service, add_service_args
 
 log = logging.getLogger("pdmp_services.map_trainer")
 
@@ -60,7 +60,8 @@ class MapTrainerService(Service):
             self.state_dir.mkdir(parents=True, exist_ok=True)
             self._load_state()
         self.pubs: dict[str, Any] = {}
-        self.sub = self.declare(self.session.declare_subscriber(self.keys.points_all, zenoh.handlers.RingChannel(256)))
+        self.inbox = BoundedInbox(self.counters, "points", max_items=256, max_bytes=256 << 20)
+        self.sub = self.declare(self.session.declare_subscriber(self.keys.points_all, self.inbox.on_sample))
         self.queryable = self.declare(self.session.declare_queryable(self.keys.maps_all, self._on_query))
         # announce restored maps so running samplers see the (resumed) current version
         for map_id, md in self.maps.items():
@@ -181,12 +182,9 @@ class MapTrainerService(Service):
 
     def step(self) -> None:
         got = False
-        while True:
-            s = self.sub.try_recv()
-            if s is None:
-                break
+        while (item := self.inbox.pop(timeout=0)) is not None:
             got = True
-            self.on_points(payload_bytes(s))
+            self.on_points(item[1])
         now = time.monotonic()
         for map_id, md in list(self.maps.items()):
             if self._due(md, now) and not self.stop.is_set():

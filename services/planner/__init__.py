@@ -1,7 +1,8 @@
 """Planner service (``pdmp serve planner``): answers :class:`~pdmp.protocol.PlanRequest` s on its own
 queryable ``plan/<instance>`` from local sample buckets fed by ``samples/<robot>/<map_id>``.
 
-Data path: one RingChannel subscriber (drop oldest) on ``samples/*/*``; a drain thread decodes each
+Data path: a callback subscriber on ``samples/*/*`` into a :class:`BoundedInbox` (items and bytes bounded,
+drop oldest, oversize refused before queueing); a drain thread decodes each
 batch, checks it (key agrees with the fields, robot served, dof and joint limits) and pushes it into
 the bounded bucket of its (robot, map) stream (``pdmp.bucket.Bucket``: drop oldest, prior fallback
 when empty, so a planner with no sampler still plans from the prior).
@@ -26,7 +27,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import zenoh
 from pdmp.errors import ConfigurationError, PdmpError, PlanningError, SceneError
 from pdmp.protocol import (
     ErrorKind,
@@ -40,7 +40,7 @@ from pdmp.protocol import (
 )
 from pdmp.types import SampleSource
 
-from ..common import Service, add_service_args, env_list, payload_bytes
+from ..common import BoundedInbox, Service, add_service_args, env_list, payload_bytes
 
 log = logging.getLogger("pdmp_services.planner")
 
@@ -117,8 +117,10 @@ class PlannerService(Service):
         self.in_flight_lock = threading.Lock()
         self.recent_share: deque[float] = deque(maxlen=100)
         self._rate_t0, self._rate_n = time.monotonic(), 0
-        self.sub = self.declare(self.session.declare_subscriber(
-            self.keys.samples_all, zenoh.handlers.RingChannel(max(1, a.ring))))
+        # batches are many and small: bounded inbox, drop oldest; a legit batch is far below 16 MiB
+        self.inbox = BoundedInbox(self.counters, "samples", max_items=max(1, a.ring), max_bytes=256 << 20,
+                                  max_item_bytes=16 << 20)
+        self.sub = self.declare(self.session.declare_subscriber(self.keys.samples_all, self.inbox.on_sample))
         self.start_thread(self._drain_samples, "samples")
         for i in range(max(1, a.concurrency)):
             self.start_thread(self._worker, f"worker{i}")
@@ -133,11 +135,9 @@ class PlannerService(Service):
     # ------------------------------------------------------------------ samples
     def _drain_samples(self) -> None:
         while not self.stop.is_set():
-            s = self.sub.try_recv()
-            if s is None:
-                self.stop.wait(0.002)
-                continue
-            self.on_sample(str(s.key_expr), payload_bytes(s))
+            item = self.inbox.pop(timeout=0.1)
+            if item is not None:
+                self.on_sample(*item)
 
     def on_sample(self, key: str, data: bytes) -> bool:
         """Check one received batch and push it into its stream's bucket; False when rejected."""

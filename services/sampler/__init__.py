@@ -22,9 +22,9 @@ from typing import Any
 import numpy as np
 import zenoh
 from pdmp.errors import MapError, PdmpError
-from pdmp.protocol import MapWeights, SampleBatch, SampleTag, encode, validate_id
+from pdmp.protocol import DEFAULT_LIMITS, MapWeights, SampleBatch, SampleTag, encode, validate_id
 
-from ..common import Service, add_service_args, env_list, payload_bytes
+from ..common import BoundedInbox, Service, add_service_args, env_list, payload_bytes
 
 log = logging.getLogger("pdmp_services.sampler")
 
@@ -96,8 +96,10 @@ class SamplerService(Service):
                     self.keys.samples(rname, validate_id(map_id, "map_id")),
                     congestion_control=zenoh.CongestionControl.DROP))
                 self.streams.append(_Stream(rname, map_id, pub))
-        self.map_sub = self.declare(self.session.declare_subscriber(
-            self.keys.maps_all, zenoh.handlers.RingChannel(8)))
+        # weights are few and large: a short inbox bounded in bytes
+        self.map_inbox = BoundedInbox(self.counters, "maps", max_items=4, max_bytes=96 << 20,
+                                      max_item_bytes=DEFAULT_LIMITS.max_weights_bytes + (1 << 20))
+        self.map_sub = self.declare(self.session.declare_subscriber(self.keys.maps_all, self.map_inbox.on_sample))
         self._fetch_latest_maps()
         self.counters.set_info("device", str(self.device))
         self.counters.set_info("streams", ",".join(f"{s.robot}/{s.map_id}" for s in self.streams))
@@ -155,11 +157,8 @@ class SamplerService(Service):
         return True
 
     def _drain_maps(self) -> None:
-        while True:
-            s = self.map_sub.try_recv()
-            if s is None:
-                return
-            self.on_weights(payload_bytes(s), "maps")
+        while (item := self.map_inbox.pop(timeout=0)) is not None:
+            self.on_weights(item[1], "maps")
 
     def _publish(self, s: _Stream, Q: np.ndarray, tag: SampleTag) -> None:
         s.seq += 1

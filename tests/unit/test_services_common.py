@@ -9,6 +9,7 @@ import json
 import pytest
 from pdmp.protocol import validate_id
 from pdmp_services.common import (
+    BoundedInbox,
     Counters,
     ServiceConfigError,
     add_service_args,
@@ -84,3 +85,35 @@ def test_service_args_and_instance_id():
     a = p.parse_args(["--instance", "p-1", "--stats-period", "0.5"])
     assert a.instance == "p-1" and a.stats_period == 0.5
     validate_id(default_instance("map-trainer"))
+
+
+class _Payload:
+    def __init__(self, b: bytes) -> None:
+        self.b = b
+
+    def __len__(self) -> int:
+        return len(self.b)
+
+    def to_bytes(self) -> bytes:
+        return self.b
+
+
+class _Sample:
+    def __init__(self, key: str, b: bytes) -> None:
+        self.key_expr, self.payload = key, _Payload(b)
+
+
+def test_bounded_inbox_drops_oldest_and_refuses_oversize():
+    c = Counters()
+    box = BoundedInbox(c, "samples", max_items=3, max_bytes=1000, max_item_bytes=600)
+    for i in range(5):
+        box.on_sample(_Sample(f"k/{i}", bytes([i]) * 10))
+    assert len(box) == 3 and box.dropped == 2
+    assert [box.pop(0)[0] for _ in range(3)] == ["k/2", "k/3", "k/4"]  # FIFO of the newest
+    assert box.pop(0.01) is None
+    box.on_sample(_Sample("big", b"x" * 601))  # refused before queueing
+    assert len(box) == 0 and c.snapshot()[1]["oversize"] == 1
+    for i in range(3):  # byte bound: 3 x 400 > 1000 keeps the newest two
+        box.on_sample(_Sample(f"m/{i}", b"y" * 400))
+    assert len(box) == 2 and box.pop(0)[0] == "m/1"
+    assert c.snapshot()[0]["dropped_samples"] == 3

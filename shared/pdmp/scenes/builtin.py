@@ -13,10 +13,12 @@ obstacle touches the base (the checker would otherwise have to ignore that pair)
 - ``lab``: pick from a cluttered table on the left, place at the bottom of a cluttered shelf on the
   right.
 
-Every (scene, robot) pair carries a default start and goal: both collision free, the straight
-joint-space segment between them in collision, and hard enough that uniform RRT-Connect needs
-hundreds of samples. They were found offline by IK to pre-grasp poses with random restarts and
-checked with the exact checker and OMPL's RRT-Connect; the values are hard-coded below.
+Every (scene, robot) pair carries a default start and goal: both collision free and the straight
+joint-space segment between them in collision. They were found offline: IK (scipy least squares on
+pinocchio FK) to pre-grasp poses with random restarts, the exact checker, and OMPL's RRT-Connect
+(uniform sampling, default range) as the measure of hardness; among the colliding pairs the
+hardest one that RRT-Connect still solved within 10 s in every run was kept. The values are
+hard-coded in ``QUERIES`` with the measured RRT-Connect effort beside each.
 """
 
 from __future__ import annotations
