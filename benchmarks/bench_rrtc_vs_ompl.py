@@ -5,7 +5,12 @@ For each robot x scene: the scene's query (or a seeded one, ``pdmp.inprocess.res
 solution over all runs (unsolved runs count as the budget), success counts, median checks. Target:
 ours within 2x of OMPL's median. Prints a table and writes JSON.
 
+``--overhead`` instead measures the in-process PDMP requirement: planner iterations per second with
+the bucket producer morphing in the background vs without (``pdmp.inprocess.producer_overhead``,
+identical searches; target: within 10%), for ``--producer thread|process``.
+
     .venv/bin/python benchmarks/bench_rrtc_vs_ompl.py --robots jaco panda --runs 10 --json out.json
+    .venv/bin/python benchmarks/bench_rrtc_vs_ompl.py --overhead --robots jaco --scenes cupboard
 """
 
 from __future__ import annotations
@@ -27,8 +32,14 @@ def main() -> int:
     ap.add_argument("--budget", type=float, default=10.0)
     ap.add_argument("--planners", nargs="+", default=["rrtc", "ompl-rrtc"])
     ap.add_argument("--json", default="bench_rrtc_vs_ompl.json")
+    ap.add_argument("--overhead", action="store_true", help="measure producer overhead instead")
+    ap.add_argument("--producer", default="thread", choices=("thread", "process"))
+    ap.add_argument("--iterations", type=int, default=300, help="RRT* iterations per overhead run")
+    ap.add_argument("--no-low-water", action="store_true", help="thread producer refills whenever not full")
     args = ap.parse_args()
     torch.set_num_threads(1)
+    if args.overhead:
+        return overhead(args)
 
     from pdmp.bucket import UniformSampler
     from pdmp.collision import CollisionChecker
@@ -46,6 +57,10 @@ def main() -> int:
             scene = builtin_scene(sname, robot.name)
             checker = CollisionChecker(robot, scene)
             start, goal = resolve_query(scene, robot, checker, seed=0)
+            if not (checker.is_valid(start) and checker.is_valid(goal)):
+                print(f"{rname} {sname}: the scene's query is invalid ({checker.explain(goal)[:80]}); "
+                      "using a seeded one", flush=True)
+                start, goal = resolve_query(scene, robot, checker, seed=0, use_scene=False)
             row = {"robot": rname, "scene": sname, "start": start.tolist(), "goal": goal.tolist()}
             for pname in args.planners:
                 times, checks, ok = [], [], 0
@@ -68,6 +83,32 @@ def main() -> int:
             print(f"{rname:6s} {sname:9s} {cells}{ratio}", flush=True)
     out = {"benchmark": "rrtc_vs_ompl", "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
            "machine": platform.platform(), "budget_s": args.budget, "runs": args.runs, "rows": rows}
+    with open(args.json, "w") as f:
+        json.dump(out, f, indent=1)
+    print(f"wrote {args.json}")
+    return 0
+
+
+def overhead(args) -> int:
+    from pdmp.inprocess import load_map_for, producer_overhead
+    from pdmp.robots import load_robot
+    from pdmp.scenes.builtin import BUILTIN_SCENES, builtin_scene
+
+    rows = []
+    for rname in args.robots:
+        robot = load_robot(rname)
+        for sname in args.scenes or BUILTIN_SCENES:
+            scene = builtin_scene(sname, robot.name)
+            net, _ = load_map_for(scene)
+            d = producer_overhead(robot, scene, net, iterations=args.iterations, producer=args.producer,
+                                  repeats=max(1, min(args.runs, 5)), low_water=not args.no_low_water)
+            d.update(robot=rname, scene=sname)
+            rows.append(d)
+            print(f"{rname:6s} {sname:9s} producer={args.producer} low_water={d['low_water']}: {d['median_without']:.1f} it/s without, "
+                  f"{d['median_with']:.1f} it/s with (ratio {d['ratio_with_over_without']:.3f}); "
+                  f"morphed/s during planning {np.median(d['morphed_per_s_during_planning']):.0f}", flush=True)
+    out = {"benchmark": "inprocess_producer_overhead", "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+           "machine": platform.platform(), "cuda": torch.cuda.is_available(), "rows": rows}
     with open(args.json, "w") as f:
         json.dump(out, f, indent=1)
     print(f"wrote {args.json}")

@@ -229,12 +229,12 @@ class PlannerClient:
                 raise PlannerTimeoutError(f"request {req.request_id}: no time left after trying {sorted(tried)}")
             reply, elapsed = self._query(inst, payload, left)
             if reply is None:
-                if elapsed < self.accept_window or inst not in self.planners(refresh=False):
-                    if elapsed < self.accept_window:
-                        log.info("planner %s did not take request %s; trying another", inst, req.request_id)
-                        continue
+                if elapsed < self.accept_window:  # no queryable took it: safe to send elsewhere
+                    log.info("planner %s did not take request %s; trying another", inst, req.request_id)
+                    continue
+                if elapsed < 0.95 * left:  # the query was closed early: the planner's session went away
                     raise PlannerLostError(f"planner {inst} went away while handling request {req.request_id} "
-                                           f"({elapsed:.2f} s)")
+                                           f"(query closed without a reply after {elapsed:.2f} s)")
                 raise PlannerTimeoutError(f"planner {inst} gave no reply to request {req.request_id} within "
                                           f"{total:.1f} s (budget {budget} + grace {self.grace})")
             if reply.error_kind in RETRYABLE:

@@ -192,6 +192,7 @@ def run_demo(args: argparse.Namespace) -> int:
     procs = ProcessGroup(work / "logs")
     session = watcher = client = None
     rows: list[tuple[str, ...]] = []
+    notes: list[str] = []
     ok = True
     try:
         procs.start("router", ["serve", "router", "--listen", ep, "--no-multicast-scouting"])
@@ -233,7 +234,9 @@ def run_demo(args: argparse.Namespace) -> int:
                                       seed=args.seed, raise_errors=False)
                     rows.append((sname, planner, rep.instance, rep.status.value, _fmt(rep.time_to_solution),
                                  f"{rep.morphed_share:.2f}", str(rep.map_version)))
-                    ok &= rep.ok
+                    if rep.status.value != "solved":
+                        notes.append(f"{sname}/{planner}: {rep.error_kind.value or rep.status.value}: {rep.error_message}")
+                    ok &= rep.ok  # a transport/typed error fails the demo; a planner outcome is reported
                 except ClientError as exc:
                     rows.append((sname, planner, "-", f"error: {exc}", "-", "-", "-"))
                     ok = False
@@ -242,6 +245,8 @@ def run_demo(args: argparse.Namespace) -> int:
         print()
         for r in [head, tuple("-" * w for w in widths), *rows]:
             print("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)))
+        for n in notes:
+            print(f"note: {n}")
         print()
     except (RuntimeError, ClientError, zenoh.ZError) as exc:
         print(f"pdmp demo: failed: {exc}", file=sys.stderr)

@@ -28,7 +28,7 @@ from ..common import BoundedInbox, Service, add_service_args, env_list, payload_
 
 log = logging.getLogger("pdmp_services.sampler")
 
-DEFAULT_ROBOTS = ("panda",)
+DEFAULT_ROBOTS = ("panda", "ur5", "jaco")
 DEFAULT_SCENES = ("divider", "cupboard", "lab")
 
 
@@ -221,7 +221,7 @@ class SamplerService(Service):
 
 def register_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robots", nargs="+", default=env_list("PDMP_ROBOTS", list(DEFAULT_ROBOTS)),
-                   help="robots to sample for (default panda; env PDMP_ROBOTS)")
+                   help="robots to sample for (default: the built-in ones; env PDMP_ROBOTS)")
     p.add_argument("--scenes", "--maps", nargs="+", default=env_list("PDMP_SCENES", list(DEFAULT_SCENES)),
                    help="map ids (scene ids) to sample for (default: the built-in scenes; env PDMP_SCENES)")
     p.add_argument("--batch", type=int, default=400, help="configurations per batch (default 400, the authors')")

@@ -76,8 +76,8 @@ class SensorService(Service):
 
 
 def register_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scene", nargs="+", default=env_list("PDMP_SCENES", ["divider"]),
-                   help="scene name(s) or file(s) to observe (default divider; env PDMP_SCENES)")
+    p.add_argument("--scene", "--scenes", nargs="+", default=env_list("PDMP_SCENES", ["divider", "cupboard", "lab"]),
+                   help="scene name(s) or file(s) to observe (default: the built-in scenes; env PDMP_SCENES)")
     p.add_argument("--robot", default=os.environ.get("PDMP_ROBOT", "panda"), help="robot the scene is set up for")
     p.add_argument("--map-id", default=None, help="map id to publish under (default: the scene id)")
     p.add_argument("--period", type=float, default=5.0, help="seconds between rounds (default 5)")

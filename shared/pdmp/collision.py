@@ -38,6 +38,9 @@ from .scenes.model import Scene
 
 log = logging.getLogger(__name__)
 
+_BROADPHASE = "BroadPhaseManager_DynamicAABBTreeCollisionManager"
+_BROADPHASE_POOL = "BroadPhaseManagerPool_DynamicAABBTreeCollisionManager"
+
 
 @dataclass(frozen=True)
 class CheckerConfig:
@@ -47,12 +50,16 @@ class CheckerConfig:
     ``self_collision``: check the robot's self-collision pairs too.
     ``num_threads``: C++ threads for ``is_valid_batch`` (``pin.computeCollisionsInParallel``).
     ``batch_min``: batches smaller than this are checked one by one (the pool has a fixed overhead).
+    ``broadphase``: cull pairs with coal's dynamic AABB tree before the narrow phase (same answers,
+    about 10x faster on the built-in scenes; the active pair list is respected). Off: every active
+    pair goes through the narrow phase.
     """
 
     resolution: float = 0.05
     self_collision: bool = True
     num_threads: int = 1
     batch_min: int = 8
+    broadphase: bool = True
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.resolution) and self.resolution > 0):
@@ -108,6 +115,9 @@ class CollisionChecker:
         self.space = robot.space
         self.dof = robot.dof
         self.checks = 0
+        self._lo = self.space.lower - 1e-9
+        self._hi = self.space.upper + 1e-9
+        self._wrap = bool(self.space.continuous.any())
         self.model = robot.model
         self.gmodel = self._build_geometry()
         self._init_data()
@@ -168,12 +178,20 @@ class CollisionChecker:
 
     def _init_data(self) -> None:
         self.data = self.model.createData()
-        self.gdata = pin.GeometryData(self.gmodel)
+        self.gdata = pin.GeometryData(self.gmodel)  # per-pair results for first_collision / explain
         self._pool = None  # built lazily: only batches need it
+        self._mgr = None
+        if self.config.broadphase and hasattr(pin, _BROADPHASE):
+            self._bp_gdata = pin.GeometryData(self.gmodel)
+            self._mgr = getattr(pin, _BROADPHASE)(self.model, self.gmodel, self._bp_gdata)
 
     def _get_pool(self):
-        if self._pool is None and hasattr(pin, "GeometryPool"):
-            self._pool = pin.GeometryPool(self.model, self.gmodel, self.config.num_threads)
+        if self._pool is None:
+            n = self.config.num_threads
+            if self._mgr is not None and hasattr(pin, _BROADPHASE_POOL):
+                self._pool = getattr(pin, _BROADPHASE_POOL)(self.model, self.gmodel, n)
+            elif hasattr(pin, "GeometryPool"):
+                self._pool = pin.GeometryPool(self.model, self.gmodel, n)
         return self._pool
 
     def clone(self) -> CollisionChecker:
@@ -204,26 +222,33 @@ class CollisionChecker:
         return arr
 
     def _collides(self, q: np.ndarray) -> bool:
-        return bool(
-            pin.computeCollisions(self.model, self.data, self.gmodel, self.gdata, self.robot.to_pin(q), True)
-        )
+        return self._collides_pin(self.robot.to_pin(q))
 
     def is_valid(self, q: np.ndarray) -> bool:
         """``(dof,)`` -> inside the joint limits (continuous joints wrapped) and collision free.
 
         NaN / out-of-limit configurations are invalid (False); a wrong length raises ConfigurationError.
         """
-        q = self.space.normalize(self._as_config(q))
+        q = self._as_config(q)
+        if self._wrap:
+            q = self.space.normalize(q)
         self.checks += 1
-        if not self.space.within_limits(q[None])[0]:
+        # comparisons with NaN are False, so NaN fails here too
+        if not ((q >= self._lo).all() and (q <= self._hi).all()):
             return False
         return not self._collides(q)
+
+    def _collides_pin(self, qp: np.ndarray) -> bool:
+        if self._mgr is not None:
+            return bool(pin.computeCollisions(self.model, self.data, self._mgr, qp, True))
+        return bool(pin.computeCollisions(self.model, self.data, self.gmodel, self.gdata, qp, True))
 
     def is_valid_batch(self, Q: np.ndarray) -> np.ndarray:
         """``(B, dof)`` -> ``(B,)`` bool, equal to ``is_valid`` row by row.
 
         Rows inside the limits are checked in C++ by ``pin.computeCollisionsInParallel`` over a
-        ``GeometryPool`` with ``config.num_threads`` threads (a Python loop for small batches).
+        broad-phase manager pool (or a ``GeometryPool`` without broad phase) with
+        ``config.num_threads`` threads (a Python loop for small batches).
         """
         Q = np.asarray(Q, dtype=float)
         if Q.ndim != 2 or Q.shape[1] != self.dof:
@@ -268,9 +293,14 @@ class CollisionChecker:
         q2 = self._as_config(q2)
         if not (np.isfinite(q1).all() and np.isfinite(q2).all()):
             return False
-        for q in self.motion_states(q1, q2, resolution):
+        states = self.motion_states(q1, q2, resolution)
+        if len(states) == 0:
+            return True
+        inside = self.space.within_limits(states)
+        Qp = self.robot.to_pin(states)  # one conversion for the whole edge
+        for k in range(len(states)):
             self.checks += 1
-            if not self.space.within_limits(q[None])[0] or self._collides(q):
+            if not inside[k] or self._collides_pin(Qp[k]):
                 return False
         return True
 
@@ -297,7 +327,7 @@ class CollisionChecker:
     def first_collision(self, q: np.ndarray) -> tuple[str, str] | None:
         """Names ``(robot geometry, other geometry)`` of one pair in contact at ``q``, or None."""
         q = self.space.normalize(self._as_config(q))
-        if not self._collides(q):
+        if not pin.computeCollisions(self.model, self.data, self.gmodel, self.gdata, self.robot.to_pin(q), True):
             return None
         go = self.gmodel.geometryObjects
         for k, p in enumerate(self.gmodel.collisionPairs):

@@ -31,13 +31,14 @@ SAMPLERS = ("pdmp", "uniform")
 
 
 def resolve_query(scene, robot, checker, seed: int = 0, min_fraction: float = 0.25,
-                  tries: int = 4000) -> tuple[np.ndarray, np.ndarray]:
-    """The scene's ``start``/``goal``, or (when it has none) a seeded query: two valid configurations
-    at least ``min_fraction x`` the max extent apart whose straight motion collides.
+                  tries: int = 4000, use_scene: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """The scene's ``start``/``goal`` (when ``use_scene`` and it has them, unchecked: the planner
+    reports an invalid one), else a seeded query: two valid configurations at least
+    ``min_fraction x`` the max extent apart whose straight motion collides.
 
     Raises PlanningError when no such pair turns up in ``tries`` samples.
     """
-    if scene.start is not None and scene.goal is not None:
+    if use_scene and scene.start is not None and scene.goal is not None:
         return np.asarray(scene.start, dtype=float), np.asarray(scene.goal, dtype=float)
     sp = robot.space
     rng = np.random.default_rng(seed)
@@ -49,6 +50,29 @@ def resolve_query(scene, robot, checker, seed: int = 0, min_fraction: float = 0.
         if float(sp.distance(a, b)) >= dmin and not checker.motion_valid(a, b):
             return a, b
     raise PlanningError(f"scene {scene.name!r}: no start/goal given and no seeded query found in {tries} samples")
+
+
+class _LowWater:
+    """The bucket as its producer sees it: ``full`` once a whole batch no longer fits.
+
+    A producer that morphs whenever the bucket is not quite full works flat out (each pop makes
+    room, each push drops the oldest); with this mark it morphs about as fast as the planner pops,
+    so on a CPU it takes only the time the samples are worth and leaves the cores to the planner.
+    """
+
+    def __init__(self, bucket, batch_size: int) -> None:
+        self._bucket = bucket
+        self._batch = int(batch_size)
+
+    @property
+    def full(self) -> bool:
+        return len(self._bucket) + self._batch > self._bucket.capacity
+
+    def __len__(self) -> int:
+        return len(self._bucket)
+
+    def __getattr__(self, name: str):
+        return getattr(self._bucket, name)
 
 
 @dataclass(frozen=True)
@@ -108,7 +132,8 @@ class InProcessPDMP:
                 from .morph import Morpher
 
                 self.morpher = Morpher(robot, net, config=morph_config)
-                self.producer = BucketProducer(self.bucket, self.morpher, batch_size=cfg.batch_size,
+                self.producer = BucketProducer(_LowWater(self.bucket, cfg.batch_size), self.morpher,
+                                               batch_size=cfg.batch_size,
                                                n_threads=cfg.n_producers, torch_threads=cfg.torch_threads,
                                                seed=cfg.seed)
             else:
@@ -160,6 +185,73 @@ class InProcessPDMP:
         self.close()
 
 
+class _PopThenUniform:
+    """Sampler that pops the bucket (keeping the producer busy, as a real planner does) but returns
+    a seeded uniform sample, so runs with and without the producer search identically."""
+
+    def __init__(self, bucket, space, seed: int) -> None:
+        from .bucket import UniformSampler
+
+        self.bucket, self.dof = bucket, space.dof
+        self.uniform = UniformSampler(space, np.random.default_rng(seed))
+
+    def sample(self):
+        self.bucket.pop()
+        return self.uniform.sample()
+
+
+def producer_overhead(robot, scene, net, iterations: int = 300, seed: int = 0, producer: str = "thread",
+                      batch_size: int = 400, capacity: int = 800, repeats: int = 3,
+                      low_water: bool = True) -> dict[str, Any]:
+    """Planner iterations per second with the producer running vs not (a benchmark, not a test).
+
+    RRT* (anytime, so it never stops early) runs ``iterations`` iterations drawing through
+    :class:`_PopThenUniform`: identical searches, the only difference is the producer morphing in the
+    background (``producer``: thread | process; ``low_water``: the thread producer refills only when a
+    whole batch fits, as :class:`InProcessPDMP` wires it). Returns rates per repeat and their medians.
+    """
+    from .bucket import Bucket, BucketProducer, ProcessBucketProducer
+    from .collision import CollisionChecker
+    from .morph import Morpher
+    from .planners import RRTStar, RRTStarConfig
+
+    checker = CollisionChecker(robot, scene)
+    start, goal = resolve_query(scene, robot, checker, seed=seed, use_scene=False)
+    bucket = Bucket(capacity, robot.space, np.random.default_rng(seed))
+    if producer == "thread":
+        target = _LowWater(bucket, batch_size) if low_water else bucket
+        prod = BucketProducer(target, Morpher(robot, net), batch_size=batch_size, n_threads=1, torch_threads=1,
+                              seed=seed)
+    else:
+        prod = ProcessBucketProducer(bucket, robot.name, net, batch_size=batch_size, n_procs=1, torch_threads=1,
+                                     seed=seed)
+    rates: dict[str, list[float]] = {"without": [], "with": []}
+    produced = []
+    for _ in range(repeats):
+        for mode in ("without", "with"):
+            planner = RRTStar(checker, _PopThenUniform(bucket, robot.space, seed),
+                              RRTStarConfig(seed=seed, max_iterations=iterations))
+            bucket.clear()
+            if mode == "with":
+                prod.start()
+                time.sleep(0.2)  # warm: the producer is busy when planning starts
+            p0 = prod.produced
+            try:
+                r = planner.plan(start, goal, 600.0)
+            finally:
+                if mode == "with":
+                    prod.stop()
+            if r.planning_time <= 0:
+                raise PlanningError(f"producer_overhead: the query failed at once ({r.status.value}: {r.message})")
+            rates[mode].append(r.iterations / r.planning_time)
+            if mode == "with":
+                produced.append((prod.produced - p0) / r.planning_time)
+    med = {k: float(np.median(v)) for k, v in rates.items()}
+    return {"rates": rates, "median_without": med["without"], "median_with": med["with"],
+            "ratio_with_over_without": med["with"] / med["without"], "producer": producer,
+            "morphed_per_s_during_planning": produced, "iterations": iterations, "low_water": low_water}
+
+
 def load_map_for(scene, progress: bool = False):
     """The map engineer's learn-or-load (``pdmp.maps.learn_or_load_map``): ``(net, meta)``."""
     from .maps import learn_or_load_map
@@ -205,4 +297,4 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
     return r
 
 
-__all__ = ["InProcessConfig", "InProcessPDMP", "load_map_for", "plan_once", "resolve_query"]
+__all__ = ["InProcessConfig", "InProcessPDMP", "load_map_for", "plan_once", "producer_overhead", "resolve_query"]

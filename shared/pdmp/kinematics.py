@@ -266,13 +266,7 @@ class TorchKinematics:
                 j = self._parents[j]
         self.ancestors_np = anc
         # (P, J): point i moved by pinocchio joint j (j >= 1), used by the closed-form pullback.
-        anc_j = np.zeros((len(pj), self.njoints))
-        for i, jid in enumerate(pj):
-            j = jid
-            while j > 0:
-                anc_j[i, j] = 1.0
-                j = self._parents[j]
-        self._anc_j = torch.as_tensor(anc_j, device=self.device, dtype=self.dtype)
+        self._anc_j = self.ancestor_matrix(pj)
         # planning column -> pinocchio joint id (for gathering per-joint sums into (B, dof))
         col_to_jid = np.zeros(self.dof, dtype=int)
         for jid in range(1, self.njoints):
@@ -282,6 +276,19 @@ class TorchKinematics:
         self._prismatic_cols = torch.as_tensor(
             [self._kinds[j - 1] == "P" for j in col_to_jid], device=self.device, dtype=torch.bool
         )
+
+    def ancestor_matrix(self, point_joint: Sequence[int] | np.ndarray) -> torch.Tensor:
+        """``(S, J)`` 0/1 tensor: point ``i``, rigidly attached to pinocchio joint ``point_joint[i]``,
+        is moved by joint ``j >= 1`` (for :meth:`pullback` of points other than the body points)."""
+        anc = np.zeros((len(point_joint), self.njoints))
+        for i, jid in enumerate(point_joint):
+            j = int(jid)
+            if not 0 <= j < self.njoints:
+                raise RobotError(f"robot {self.robot.name!r}: joint id {j} out of range [0, {self.njoints})")
+            while j > 0:
+                anc[i, j] = 1.0
+                j = self._parents[j]
+        return torch.as_tensor(anc, device=self.device, dtype=self.dtype)
 
     def _joint_id_of(self, name: str) -> int:
         model = self.robot.model
@@ -397,15 +404,27 @@ class TorchKinematics:
         return self.forward(Q).points
 
     # ---------------------------------------------------------------- Jacobians
-    def pullback(self, state: KinState, G: torch.Tensor) -> torch.Tensor:
+    def pullback(
+        self,
+        state: KinState,
+        G: torch.Tensor,
+        points: torch.Tensor | None = None,
+        ancestors: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """``sum_i J_i(q)^T G_i`` in closed form: ``G (B, P, 3)`` point gradients -> ``(B, dof)``.
 
         Revolute joint k: ``a_k . (sum_i m_ik p_i x G_i - o_k x sum_i m_ik G_i)``; prismatic:
         ``a_k . sum_i m_ik G_i``, with ``m_ik`` = 1 when joint k moves point i (paper eq. 4).
+        By default the points are the body points ``state.points``; other points rigidly attached
+        to joints (e.g. self-collision spheres) pass their world positions ``points (B, S, 3)`` and
+        ``ancestors`` = :meth:`ancestor_matrix` ``(S, J)`` of their joints.
         """
-        P = state.points
-        C = torch.einsum("bpk,pj->bjk", torch.cross(P, G, dim=-1), self._anc_j)  # (B, J, 3)
-        S = torch.einsum("bpk,pj->bjk", G, self._anc_j)  # (B, J, 3)
+        if (points is None) != (ancestors is None):
+            raise ConfigurationError("TorchKinematics.pullback: pass both points and ancestors, or neither")
+        P = state.points if points is None else points
+        anc = self._anc_j if ancestors is None else ancestors
+        C = torch.einsum("bpk,pj->bjk", torch.cross(P, G, dim=-1), anc)  # (B, J, 3)
+        S = torch.einsum("bpk,pj->bjk", G, anc)  # (B, J, 3)
         rot = torch.cross(state.t, S, dim=-1)
         per_joint = torch.where(self._prism_j[None, :, None], S, C - rot)
         gj = (state.axes * per_joint).sum(-1)  # (B, J)

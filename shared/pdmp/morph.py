@@ -59,6 +59,7 @@ from .device import resolve_device
 from .errors import ConfigurationError
 from .kinematics import KinematicsConfig, TorchKinematics
 from .robots import Robot
+from .selfcollision import SelfCollisionConfig, SelfCollisionCost
 from .types import SampleSource
 
 log = logging.getLogger(__name__)
@@ -95,6 +96,7 @@ class MorphConfig:
     inverse_tol: float = 1e-6
     inverse_max_iter: int = 200
     analytic: bool = True
+    self_collision: SelfCollisionConfig | None = SelfCollisionConfig()
 
     def __post_init__(self) -> None:
         def bad(field: str, why: str) -> ConfigurationError:
@@ -116,6 +118,8 @@ class MorphConfig:
             raise bad("boundary", f"expected one of {BOUNDARIES}")
         if self.dtype not in _DTYPES:
             raise bad("dtype", f"expected one of {tuple(_DTYPES)}")
+        if self.self_collision is not None and not isinstance(self.self_collision, SelfCollisionConfig):
+            raise bad("self_collision", "expected a SelfCollisionConfig or None")
         if self.chunk < 1 or self.inverse_max_iter < 1 or not self.inverse_tol > 0:
             raise ConfigurationError("MorphConfig: chunk and inverse_max_iter must be >= 1, inverse_tol > 0")
 
@@ -277,6 +281,12 @@ class Morpher:
             if not isinstance(c, UserCost):
                 raise ConfigurationError(f"Morpher: extra cost {c!r} has no cost(points, Q) method")
         self.extra_costs = tuple(extra_costs)
+        sc = cfg.self_collision
+        self.self_collision = SelfCollisionCost(kinematics, sc) if sc is not None and sc.weight > 0 else None
+        if self.self_collision is not None:
+            # one pullback over body points and sphere centres together
+            self._anc_all = torch.cat([kinematics.ancestor_matrix(kinematics.point_joint),
+                                       self.self_collision.ancestors])
         opts = {"device": self.device, "dtype": self.dtype}
         self._lower = torch.as_tensor(self.space.lower, **opts)
         self._upper = torch.as_tensor(self.space.upper, **opts)
@@ -384,6 +394,10 @@ class Morpher:
             cost = pc.view(B, P).sum(-1) * scale
             G = g.view(B, P, 3) * scale
             gq_extra = None
+            if self.self_collision is not None:
+                centres = self.self_collision.centres(st)
+                c_self, G_self = self.self_collision.cost_and_point_grad(centres)
+                cost = cost + c_self
         if self.extra_costs:
             with torch.enable_grad():
                 pts = st.points.detach().requires_grad_(True)
@@ -394,7 +408,11 @@ class Morpher:
             if gp is not None:
                 G = G + gp
         with torch.no_grad():
-            grad = self.kin.pullback(st, G)
+            if self.self_collision is not None:
+                grad = self.kin.pullback(st, torch.cat([G, G_self], 1), points=torch.cat([st.points, centres], 1),
+                                         ancestors=self._anc_all)
+            else:
+                grad = self.kin.pullback(st, G)
             if gq_extra is not None:
                 grad = grad + gq_extra
         return cost, grad

@@ -20,10 +20,10 @@ def _run(args, tmp_path, timeout=240):
 @pytest.mark.integration
 def test_plan_uniform_rrtc_writes_json(tmp_path):
     out = tmp_path / "r.json"
-    p = _run(["plan", "--robot", "jaco", "--scene", "cupboard", "--planner", "rrtc", "--sampler", "uniform",
+    p = _run(["plan", "--robot", "jaco", "--scene", "lab", "--planner", "rrtc", "--sampler", "uniform",
               "--budget", "30", "--seed", "1", "--json", str(out)], tmp_path)
     assert p.returncode == 0, p.stderr[-2000:]
-    assert "solved" in p.stdout and "rrtc [uniform] on jaco/cupboard" in p.stdout
+    assert "solved" in p.stdout and "rrtc [uniform] on jaco/lab" in p.stdout
     d = json.loads(out.read_text())
     for k in ("status", "time_to_solution", "path", "samples_morphed", "samples_prior", "checks", "cost"):
         assert k in d

@@ -372,10 +372,46 @@ def test_demo_exits_cleanly_without_orphans(tmp_path):
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     rows = [ln.split() for ln in out.stdout.splitlines() if ln.split()[:1] in (["divider"], ["cupboard"], ["lab"])]
     assert [r[0] for r in rows] == ["divider", "cupboard", "lab"]
-    assert all(r[3] in ("solved", "timeout") for r in rows), out.stdout
+    statuses = [r[3] for r in rows]
+    assert set(statuses) <= {"solved", "timeout", "error", "invalid_start", "invalid_goal"}, out.stdout
+    assert "solved" in statuses, out.stdout
+    for r in rows:
+        if r[3] == "solved":  # answered from morphed samples of a trained map
+            assert float(r[5]) > 0.5 and int(r[6]) >= 1, out.stdout
     assert "cleanly" in out.stdout
     import re
 
     ep = re.search(r"router on (tcp/127\.0\.0\.1:\d+)", out.stdout).group(1)  # every service's --connect/--listen
     leftovers = [p for p in psutil.process_iter(["cmdline"]) if ep in " ".join(p.info["cmdline"] or [])]
     assert not leftovers, leftovers
+
+
+def test_client_reports_a_planner_lost_mid_request():
+    """The planner's session goes away while it holds the request: PlannerLostError at once, no hang."""
+    import threading
+
+    from pdmp_services.client import PlannerLostError
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = loopback_session(ep, mode="router", listen=True)
+    planner = loopback_session(ep)
+    me = loopback_session(ep)
+    held = []
+    try:
+        # keep the handles: a dropped zenoh entity is undeclared
+        entities = [planner.declare_queryable(KEYS.plan("doomed"), held.append),
+                    planner.liveliness().declare_token(KEYS.alive("planner", "doomed"))]
+        with PlannerClient(me, namespace=NS, grace=5.0) as client:
+            client.wait_for_planners(1, timeout=10)
+            killer = threading.Timer(1.0, planner.close)  # closing the session undeclares its entities
+            killer.start()
+            t0 = time.monotonic()
+            with pytest.raises(PlannerLostError, match="doomed"):
+                client.plan(ROBOT, SCENE, np.zeros(7), np.zeros(7), budget=5.0)
+            assert time.monotonic() - t0 < 5.0  # well before budget + grace
+            killer.join()
+            assert len(held) == 1 and len(entities) == 2
+    finally:
+        held.clear()
+        me.close()
+        router.close()

@@ -238,3 +238,23 @@ def test_base_touching_obstacle_is_ignored(panda):
     assert ("panda_link0_0", "table") not in set(c.collision_pairs)
     assert c.is_valid(np.array([0.0, -1.0, 0.0, -2.5, 0.0, 1.5, 0.8]))
     assert not c.is_valid(np.array([0.0, 1.7, 0.0, -0.5, 0.0, 2.0, 0.8]))  # hand down into the table
+
+
+@pytest.mark.parametrize("robot_name", ["panda", "jaco"])
+def test_broadphase_matches_narrow_phase(robot_name):
+    from pdmp.scenes import builtin_scene
+
+    robot = load_robot(robot_name)
+    scene = builtin_scene("lab", robot_name)
+    fast = CollisionChecker(robot, scene, CheckerConfig(broadphase=True, num_threads=2))
+    slow = CollisionChecker(robot, scene, CheckerConfig(broadphase=False))
+    assert fast._mgr is not None and slow._mgr is None
+    rng = np.random.default_rng(11)
+    Q = robot.space.sample_uniform(rng, 150)
+    expect = np.array([slow.is_valid(q) for q in Q])
+    assert 0 < expect.sum() < len(Q)
+    np.testing.assert_array_equal(np.array([fast.is_valid(q) for q in Q]), expect)
+    np.testing.assert_array_equal(fast.is_valid_batch(Q), expect)
+    np.testing.assert_array_equal(slow.is_valid_batch(Q), expect)
+    for k in range(0, 10, 2):
+        assert fast.motion_valid(Q[k], Q[k + 1]) == slow.motion_valid(Q[k], Q[k + 1])

@@ -176,7 +176,7 @@ def _jaco_query():
     robot = load_robot("jaco")
     scene = builtin_scene("cupboard", "jaco")
     checker = CollisionChecker(robot, scene)
-    s, g = resolve_query(scene, robot, checker, seed=0)
+    s, g = resolve_query(scene, robot, checker, seed=0, use_scene=False)
     return robot, checker, s, g
 
 

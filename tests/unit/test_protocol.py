@@ -303,3 +303,31 @@ def test_ids_refuse_injection(bad):
 def test_sanitize_id_is_valid():
     for s in ("my host.local", "--x", "a/b*c", "é", "...", "h" * 100):
         validate_id(sanitize_id(s))
+
+
+def test_mutated_messages_raise_only_protocol_error():
+    """Byte flips, truncations and splices of valid messages: decode succeeds (and then validates) or
+    raises ProtocolError -- never another exception type."""
+    rng = np.random.default_rng(11)
+    msgs = [encode(_samples(8)), encode(_request()), encode(PlanReply.error("r", ErrorKind.BUSY, "x")),
+            encode(PointBatch(map_id="m", xyz=np.zeros((4, 3), np.float32), labels=np.zeros(4, np.uint8))),
+            encode(MapWeights(map_id="m", version=1, weights=b"abc")), encode(Stats(service="planner", instance="p"))]
+    ok = bad = 0
+    for _ in range(3000):
+        data = bytearray(msgs[int(rng.integers(len(msgs)))])
+        op = int(rng.integers(3))
+        if op == 0:
+            for i in rng.integers(0, len(data), size=int(rng.integers(1, 4))):
+                data[int(i)] = int(rng.integers(256))
+        elif op == 1:
+            data = data[: int(rng.integers(len(data)))]
+        else:
+            other = msgs[int(rng.integers(len(msgs)))]
+            cut = int(rng.integers(len(data)))
+            data = data[:cut] + other[cut:]
+        try:
+            decode(bytes(data))
+            ok += 1
+        except ProtocolError:
+            bad += 1
+    assert bad > 1000 and ok + bad == 3000

@@ -55,6 +55,27 @@ class LazyPRMStarConfig(CommonConfig):
             raise ValueError(f"LazyPRMStarConfig.batch_size must be >= 1, got {self.batch_size}")
 
 
+class _Edges:
+    """Growing edge arrays ``u, v`` (int), ``w`` (length) and ``state`` (UNKNOWN / VALID / INVALID)."""
+
+    def __init__(self, capacity: int = 4096) -> None:
+        self.u = np.zeros(capacity, dtype=np.int64)
+        self.v = np.zeros(capacity, dtype=np.int64)
+        self.w = np.zeros(capacity)
+        self.state = np.zeros(capacity, dtype=np.int8)
+        self.n = 0
+
+    def add(self, u: int, v: int, w: float) -> int:
+        if self.n == len(self.u):
+            for name in ("u", "v", "w", "state"):
+                a = getattr(self, name)
+                setattr(self, name, np.concatenate([a, np.zeros_like(a)]))
+        e = self.n
+        self.u[e], self.v[e], self.w[e], self.state[e] = u, v, w, UNKNOWN
+        self.n += 1
+        return e
+
+
 class LazyPRMStar:
     """Lazy roadmap planner; see the module docstring."""
 
@@ -91,10 +112,7 @@ class LazyPRMStar:
         nn.add_batch(np.stack([qs, qg]))
         vstate = [VALID, VALID]
         vedges: list[list[int]] = [[], []]  # edge ids per vertex
-        eu: list[int] = []
-        ev: list[int] = []
-        ew: list[float] = []
-        estate: list[int] = []  # UNKNOWN / VALID / INVALID per edge
+        E = _Edges()
         edge_of: dict[tuple[int, int], int] = {}
         best_path: np.ndarray | None = None
         best_cost = math.inf
@@ -133,22 +151,19 @@ class LazyPRMStar:
                 for u, w in zip(nbrs.tolist(), dists.tolist(), strict=True):
                     if vstate[u] == INVALID:
                         continue
-                    edge_of[(u, v)] = len(eu)
-                    vedges[u].append(len(eu))
-                    vedges[v].append(len(eu))
-                    eu.append(u)
-                    ev.append(v)
-                    ew.append(max(w, 1e-12))
-                    estate.append(UNKNOWN)
+                    e = E.add(u, v, max(w, 1e-12))
+                    edge_of[(u, v)] = e
+                    vedges[u].append(e)
+                    vedges[v].append(e)
             if out_of_time:
                 break
             # --- lazy search: shortest path, check it, drop what is invalid, repeat ---
             while not timeout():
                 searches += 1
-                node_path = self._shortest(nn.n, eu, ev, ew, estate)
+                node_path = self._shortest(nn.n, E)
                 if node_path is None:
                     break
-                if not self._check_path(node_path, nn, vstate, estate, edge_of, vedges, timeout):
+                if not self._check_path(node_path, nn, vstate, E.state, edge_of, vedges, timeout):
                     continue
                 path = nn.points[node_path].copy()
                 c = float(sp.distance(path[:-1], path[1:]).sum())
@@ -168,8 +183,8 @@ class LazyPRMStar:
         result.iterations = it
         result.planning_time = t
         result.cost_history = history
-        result.extra.update(vertices=nn.n, edges=len(eu), searches=searches,
-                            edges_checked=sum(1 for s in estate if s != UNKNOWN))
+        result.extra.update(vertices=nn.n, edges=E.n, searches=searches,
+                            edges_checked=int((E.state[: E.n] != UNKNOWN).sum()))
         if best_path is not None:
             result.status = PlanStatus.SOLVED
             result.path = best_path
@@ -182,14 +197,12 @@ class LazyPRMStar:
         return finish(result, val, sp, cfg, checks0, slog)
 
     @staticmethod
-    def _shortest(n: int, eu: list[int], ev: list[int], ew: list[float], estate: list[int]) -> list[int] | None:
+    def _shortest(n: int, E: _Edges) -> list[int] | None:
         """Dijkstra from vertex 0 (start) to vertex 1 (goal) over the edges not known invalid."""
-        if not eu:
+        if E.n == 0:
             return None
-        st = np.asarray(estate)
-        keep = st != INVALID
-        u, v, w = np.asarray(eu)[keep], np.asarray(ev)[keep], np.asarray(ew)[keep]
-        g = csr_matrix((w, (u, v)), shape=(n, n))
+        keep = E.state[: E.n] != INVALID
+        g = csr_matrix((E.w[: E.n][keep], (E.u[: E.n][keep], E.v[: E.n][keep])), shape=(n, n))
         dist, pred = dijkstra(g, directed=False, indices=0, return_predecessors=True)
         if not np.isfinite(dist[1]):
             return None

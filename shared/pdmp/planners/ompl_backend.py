@@ -72,6 +72,34 @@ def seed_ompl(seed: int) -> bool:
     return True
 
 
+def _converters(space: JointSpace):
+    """``(to_array(state) -> (dof,), fill(state, q))`` for our OMPL layout of ``space``.
+
+    Plain closures over the joint layout, so callbacks handed to OMPL never reference the
+    SpaceInformation (a cycle through nanobind objects is never collected)."""
+    dof = space.dof
+    if not np.any(space.continuous):
+        def to_array(s) -> np.ndarray:
+            return np.array([s[i] for i in range(dof)])
+
+        def fill(s, q) -> None:
+            for i in range(dof):
+                s[i] = float(q[i])
+        return to_array, fill
+    cont = [bool(c) for c in space.continuous]
+
+    def to_array_c(s) -> np.ndarray:
+        return np.array([s[i].value if cont[i] else s[i][0] for i in range(dof)])
+
+    def fill_c(s, q) -> None:
+        for i in range(dof):
+            if cont[i]:
+                s[i].value = float(q[i])
+            else:
+                s[i][0] = float(q[i])
+    return to_array_c, fill_c
+
+
 class OMPLSpace:
     """An OMPL ``SpaceInformation`` over ``space`` whose validity is ``validator.is_valid``.
 
@@ -107,42 +135,33 @@ class OMPLSpace:
                     ss.addSubspace(sub, 1.0)
         self.state_space = ss
         self.si = ob.SpaceInformation(ss)
-        self.si.setStateValidityChecker(self._is_valid)
+        self._to_array, self._fill = to_array, fill = _converters(space)
+
+        def is_valid(s) -> bool:
+            return bool(validator.is_valid(to_array(s)))
+
+        self.si.setStateValidityChecker(is_valid)
         self.resolution = float(resolution or validator_resolution(validator))
         self.si.setStateValidityCheckingResolution(min(1.0, self.resolution / ss.getMaximumExtent()))
         self._keep: list[object] = []  # Python objects OMPL holds raw pointers to
         if use_our_motion_check:
-            mv = _make_motion_validator_class()(self.si, self)
+            mv = _make_motion_validator_class()(self.si, validator, to_array, self.resolution)
             self._keep.append(mv)
             self.si.setMotionValidator(mv)
         self.si.setup()
 
     def to_array(self, s) -> np.ndarray:
         """OMPL state -> ``(dof,)``."""
-        if not self.compound:
-            return np.array([s[i] for i in range(self.space.dof)])
-        cont = self.space.continuous
-        return np.array([s[i].value if cont[i] else s[i][0] for i in range(self.space.dof)])
+        return self._to_array(s)
 
     def fill(self, s, q: np.ndarray) -> None:
         """Write ``(dof,)`` ``q`` into OMPL state ``s``."""
-        if not self.compound:
-            for i in range(self.space.dof):
-                s[i] = float(q[i])
-            return
-        for i in range(self.space.dof):
-            if self.space.continuous[i]:
-                s[i].value = float(q[i])
-            else:
-                s[i][0] = float(q[i])
+        self._fill(s, q)
 
     def state(self, q: np.ndarray):
         s = self.state_space.allocState()
         self.fill(s, q)
         return s
-
-    def _is_valid(self, s) -> bool:
-        return bool(self.validator.is_valid(self.to_array(s)))
 
     def path_from_array(self, path: np.ndarray):
         _, og, _ = _ompl()
@@ -161,14 +180,14 @@ def _make_motion_validator_class():
     class OurMotionValidator(ob.MotionValidator):
         """OMPL MotionValidator calling our checker: end state valid and ``motion_valid`` between."""
 
-        def __init__(self, si, osp: OMPLSpace) -> None:
+        def __init__(self, si, validator, to_array, resolution: float) -> None:
             super().__init__(si)
-            self.osp = osp
+            self.validator, self.to_array, self.resolution = validator, to_array, resolution
 
         def checkMotion(self, s1, s2) -> bool:  # noqa: N802 (OMPL's name)
-            a, b = self.osp.to_array(s1), self.osp.to_array(s2)
-            v = self.osp.validator
-            return bool(v.is_valid(b)) and bool(v.motion_valid(a, b, self.osp.resolution))
+            a, b = self.to_array(s1), self.to_array(s2)
+            v = self.validator
+            return bool(v.is_valid(b)) and bool(v.motion_valid(a, b, self.resolution))
 
     return OurMotionValidator
 
@@ -180,19 +199,21 @@ def _make_valid_sampler_class():
         """OMPL ValidStateSampler drawing from a pdmp Sampler (the bucket): up to ``attempts`` draws
         until one is valid; every draw is counted by source and validity."""
 
-        def __init__(self, si, osp: OMPLSpace, sampler: Sampler, slog: SampleLog, attempts: int) -> None:
+        def __init__(self, si, space: JointSpace, validator, sampler: Sampler, slog: SampleLog,
+                     attempts: int) -> None:
             super().__init__(si)
-            self.osp, self.sampler, self.slog, self.attempts = osp, sampler, slog, attempts
+            self.space, self.validator, self.sampler, self.slog = space, validator, sampler, slog
+            self.attempts = attempts
+            self.fill = _converters(space)[1]
             self.setName("pdmp_bucket")
 
         def sample(self, state) -> bool:
-            sp = self.osp.space
             for _ in range(self.attempts):
-                q, src = draw(self.sampler, sp)
-                ok = bool(self.osp.validator.is_valid(q))
+                q, src = draw(self.sampler, self.space)
+                ok = bool(self.validator.is_valid(q))
                 self.slog.record(src, ok)
                 if ok:
-                    self.osp.fill(state, q)
+                    self.fill(state, q)
                     return True
             return False
 
@@ -263,9 +284,12 @@ class OMPLPlanner:
         if self.sampler is not None:
             cls = _make_valid_sampler_class()
 
+            keep = osp._keep
+            space, validator, sampler, attempts = self.space, self.validator, self.sampler, cfg.sampler_attempts
+
             def alloc(si):
-                vs = cls(si, osp, self.sampler, slog, cfg.sampler_attempts)
-                osp._keep.append(vs)
+                vs = cls(si, space, validator, sampler, slog, attempts)
+                keep.append(vs)
                 return vs
 
             osp._keep.append(alloc)

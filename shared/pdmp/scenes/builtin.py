@@ -6,7 +6,7 @@ height ``z``. Each robot stands on a large table whose top is 1.5 cm below its b
 obstacle touches the base (the checker would otherwise have to ignore that pair).
 
 - ``divider``: a 1.3 m divider wall along the robot's y = 0 plane across a cluttered table, open
-  only in a 0.32 m gap around the base; the query reaches from a slot between objects on one side
+  only in a 0.24-0.44 m gap around the base; the query reaches from a slot between objects on one side
   to the mirrored slot on the other (the arm has to gather close to the base axis to pass).
 - ``cupboard``: a cupboard with three compartments in front of the robot; move the hand from the
   bottom compartment into the middle one.
@@ -39,11 +39,16 @@ LAYOUT = {
     "ur5": {"s": 1.0, "z": -0.015},
     "jaco": {"s": 1.0, "z": -0.015},
 }
-# Per (scene, robot) layout changes where a robot's build needs them: the Jaco reaches the low
-# cupboard better closer in; the UR5's shoulder offset (0.14 m) needs a wider divider opening.
+# Per (scene, robot) layout changes where a robot's build needs them: the divider opening (half
+# width ``gap``) is as narrow as each arm still passes through (tuned with RRT-Connect: narrower
+# and it no longer solves within 15 s); the Jaco reaches the low cupboard better closer in, and
+# its slim arm gets extra clutter (``dense``) flanking the pick and place poses.
 OVERRIDES: dict[tuple[str, str], dict[str, float]] = {
-    ("cupboard", "jaco"): {"s": 0.9},
-    ("divider", "ur5"): {"gap": 0.26},
+    ("divider", "panda"): {"gap": 0.13},
+    ("divider", "ur5"): {"gap": 0.22},
+    ("divider", "jaco"): {"gap": 0.12},
+    ("cupboard", "jaco"): {"s": 0.9, "dense": True},
+    ("lab", "jaco"): {"dense": True},
 }
 _TABLE_T = 0.05
 
@@ -66,7 +71,7 @@ def divider_obstacles(s: float = 1.0, z: float = -0.015, gap: float = 0.16) -> t
 
     The divider runs x -0.60..-gap (behind) and gap..1.05 (in front), too high to reach over and
     too long to reach around; the only way from one side to the other is through the opening of
-    ``2 gap`` (0.32 m by default) around the base axis, with the arm gathered close to it (a narrow
+    ``2 gap`` (0.24-0.44 m, per robot) around the base axis, with the arm gathered close to it (a narrow
     passage). The default
     query reaches into a slot between objects on one side and into the mirrored slot on the other.
     """
@@ -85,7 +90,7 @@ def divider_obstacles(s: float = 1.0, z: float = -0.015, gap: float = 0.16) -> t
     return tuple(obs)
 
 
-def cupboard_obstacles(s: float = 1.0, z: float = -0.015) -> tuple[Obstacle, ...]:
+def cupboard_obstacles(s: float = 1.0, z: float = -0.015, dense: bool = False) -> tuple[Obstacle, ...]:
     """Open-front cupboard on the table, x 0.45-0.85, y +-0.40, compartments 0.30 m high.
 
     Boards at z + 0.30 and 0.60, top at 0.90, the table is the floor; objects in the bottom and
@@ -110,10 +115,16 @@ def cupboard_obstacles(s: float = 1.0, z: float = -0.015) -> tuple[Obstacle, ...
         _cyl("jar_middle", 0.04, 0.18, (x0 + 0.24 * s, -0.20 * s, z + 0.30 + 0.09)),
         _box("box_middle", (0.10, 0.12, 0.14), (x0 + 0.26 * s, 0.24 * s, z + 0.30 + 0.07)),
     ]
+    if dense:  # a 0.2 m slot around y = 0 in the bottom and middle compartments
+        for k, zc in ((0, 0.0), (1, 0.30)):
+            obs += [
+                _cyl(f"can{k}_left", 0.035, 0.20, (x0 + 0.12 * s, 0.14 * s, z + zc + 0.10)),
+                _cyl(f"can{k}_right", 0.035, 0.20, (x0 + 0.12 * s, -0.14 * s, z + zc + 0.10)),
+            ]
     return tuple(obs)
 
 
-def lab_obstacles(s: float = 1.0, z: float = -0.015) -> tuple[Obstacle, ...]:
+def lab_obstacles(s: float = 1.0, z: float = -0.015, dense: bool = False) -> tuple[Obstacle, ...]:
     """Clutter on the table front-left; a shelf front-right (x 0.25-0.75, y -0.85..-0.45) open to +y.
 
     The query picks between the objects on the left and places into the bottom compartment of the
@@ -144,6 +155,13 @@ def lab_obstacles(s: float = 1.0, z: float = -0.015) -> tuple[Obstacle, ...]:
         _box("shelf_box", (0.10, 0.12, 0.14), (x1 - 0.09 * s, yc - 0.06 * s, z + 0.07)),
         _cyl("shelf_jar", 0.04, 0.16, (xc, yc - 0.08 * s, z + 0.30 + 0.08)),
     ]
+    if dense:  # objects flanking the pick (0.55, 0.56) and the place (0.50, -0.56) positions
+        obs += [
+            _cyl("jar", 0.035, 0.20, (0.46 * s, 0.45 * s, z + 0.10)),
+            _cyl("can", 0.035, 0.16, (0.52 * s, 0.70 * s, z + 0.08)),
+            _cyl("shelf_can_near", 0.035, 0.20, (0.37 * s, -0.62 * s, z + 0.10)),
+            _cyl("shelf_can_far", 0.035, 0.20, (0.63 * s, -0.62 * s, z + 0.10)),
+        ]
     return tuple(obs)
 
 
@@ -182,6 +200,11 @@ QUERIES: dict[tuple[str, str], tuple[tuple[float, ...], tuple[float, ...]]] = {
         (-0.1108, -0.7453, 1.7313, -4.1275, -1.46, -6.2794),
         (3.2524, -1.9561, -1.5305, 0.345, 1.46, -3.9445),
     ),
+    # OMPL RRT-Connect (uniform, Python checks, 2 seeds): 16 vertices/0.2 s, 689 vertices/5.0 s
+    ("cupboard", "jaco"): (
+        (1.5353, 1.9518, 5.4361, 3.1039, 1.2283, 0.7147),
+        (1.6896, 2.923, 5.3296, 0.1596, 3.9837, -1.3341),
+    ),
     # OMPL RRT-Connect (uniform, Python checks, 2 seeds): 55 vertices/2.6 s, 80 vertices/1.9 s
     ("lab", "panda"): (
         (-1.9441, -1.4718, 1.7875, -0.6939, 1.3407, 1.6317, 1.3068),
@@ -191,6 +214,11 @@ QUERIES: dict[tuple[str, str], tuple[tuple[float, ...], tuple[float, ...]]] = {
     ("lab", "ur5"): (
         (-5.6227, 5.4151, 1.0375, -1.7403, 4.7124, -5.1521),
         (2.5453, 3.6934, -1.2819, 0.7301, 0.5963, 3.4067),
+    ),
+    # OMPL RRT-Connect (uniform, Python checks, 2 seeds): 62 vertices/1.5 s, 19 vertices/0.4 s
+    ("lab", "jaco"): (
+        (0.7639, 2.1504, 4.6825, 3.1415, 2.1803, 3.1414),
+        (-1.0309, 4.3828, 1.8034, -1.1015, 1.8484, -0.9937),
     ),
 }
 

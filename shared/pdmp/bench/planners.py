@@ -1,0 +1,449 @@
+"""``pdmp bench planners``: the paper's Tables 1 and 2 and its success-rate / pct-of-morphed figures.
+
+For each built-in scene and each planner, the **uniform** variant (every sample from the uniform
+prior over the joint box) and the **PDMP** variant (samples popped from the in-process bucket that a
+producer thread fills with morphed prior samples, paper sec. 3.3 and eq. 5, falling back to the
+prior when the bucket is empty) answer the scene's query ``runs`` times; STOMP (the trajectory
+optimiser of the paper's Table 2, on the map's cost) runs once per scene. Run ``i`` uses seed
+``seed + i`` for the planner, the bucket's fallback prior and the producer, so uniform and PDMP
+run ``i`` share their seeds. The map of each scene is learned (or loaded from the
+:mod:`pdmp.maps` cache) once and reused by every PDMP run and STOMP; the producer is started before
+and stopped after each run (:class:`pdmp.inprocess.InProcessPDMP`), so no run inherits a full
+bucket from the previous one.
+
+Per variant it reports (means and standard deviations over runs):
+
+- Table 1: samples drawn, their feasible share (checked once each by the exact checker, paper
+  Table 1), and for PDMP the split into from-prior (epsilon-mixture and empty-bucket fallback) and
+  from-morphed samples with their own feasible shares;
+- Table 2: time to first solution (mean, std, median over the solved runs) and the success
+  percentage within the budget;
+- per run the cumulative ``(t, morphed, prior)`` sample trace (``PlanResult.sample_trace``) for the
+  pct-of-morphed figure, and the time to solution for the success-rate-vs-time figure
+  (:mod:`pdmp.bench.report` draws both).
+
+Targets of issue 6 (jaco): PDMP time to solution at most half of uniform's for RRT-Connect and RRT*,
+PDMP success rate at least uniform's for every planner, median PDMP-RRT-Connect time under 1 s.
+``transport='zenoh'`` (the sampler as a separate process) is not implemented here: PlanningError.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import os
+import platform
+import shlex
+import sys
+import time
+from dataclasses import asdict, replace
+from typing import Any
+
+import numpy as np
+
+from ..errors import PlanningError
+
+log = logging.getLogger(__name__)
+
+HELP = "paper Tables 1-2: uniform vs PDMP planners on built-in scenes (success, time, samples)"
+PLANNERS = ("rrtc", "rrtstar", "lazyprmstar", "prmstar", "stomp")
+PLANNER_LABELS = {"rrtc": "RRT-Connect", "rrtstar": "RRT*", "lazyprmstar": "Lazy-PRM*", "prmstar": "PRM*",
+                  "stomp": "STOMP"}
+TRANSPORTS = ("inproc", "zenoh")
+# Time to *first* solution is what the tables measure: the anytime RRT* stops there (its default
+# would spend the whole budget refining, which changes neither its time to solution nor success).
+PLANNER_OVERRIDES: dict[str, dict[str, Any]] = {"rrtstar": {"stop_on_first": True}}
+TRACE_POINTS = 200  # sample-trace points kept per run (downsampled, endpoints kept)
+
+
+# ------------------------------------------------------------------------------- statistics
+
+
+def stats(values, keys: tuple[str, ...] = ("mean", "std", "median")) -> dict[str, float]:
+    """``{mean, std, median, ...}`` of the finite values (nan when there are none). ``std`` is the
+    population standard deviation (ddof 0, defined for one run); ``p95`` the 95th percentile."""
+    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], dtype=float)
+    out = {}
+    for k in keys:
+        if len(v) == 0:
+            out[k] = float("nan")
+        elif k == "mean":
+            out[k] = float(v.mean())
+        elif k == "std":
+            out[k] = float(v.std())
+        elif k == "median":
+            out[k] = float(np.median(v))
+        elif k == "p95":
+            out[k] = float(np.percentile(v, 95))
+        else:
+            raise ValueError(f"unknown statistic {k!r}")
+    return out
+
+
+def downsample_trace(trace, n: int = TRACE_POINTS) -> list[list[float]]:
+    """At most ``n`` points of a ``(t, morphed, prior)`` trace, evenly by index, first and last kept."""
+    tr = [[float(t), int(m), int(p)] for t, m, p in trace]
+    if len(tr) <= n:
+        return tr
+    idx = np.unique(np.linspace(0, len(tr) - 1, n).round().astype(int))
+    return [tr[i] for i in idx]
+
+
+def run_record(r, seed: int) -> dict[str, Any]:
+    """The per-run fields the tables and plots need, from a :class:`pdmp.types.PlanResult`."""
+    tts = r.time_to_solution if r.solved else float("nan")
+    return {
+        "seed": seed,
+        "status": r.status.value,
+        "solved": bool(r.solved),
+        "time_to_solution": float(tts),
+        "planning_time": float(r.planning_time),
+        "cost": float(r.cost) if r.solved else float("nan"),
+        "iterations": int(r.iterations),
+        "checks": int(r.checks),
+        "morphed": int(r.samples_morphed),
+        "prior": int(r.samples_prior),
+        "morphed_valid": int(r.samples_morphed_valid),
+        "prior_valid": int(r.samples_prior_valid),
+        "trace": downsample_trace(r.sample_trace),
+        "bucket": r.extra.get("bucket"),
+        "message": r.message,
+    }
+
+
+def _frac(num: int, den: int) -> float:
+    return num / den if den else float("nan")
+
+
+def aggregate(scene: str, planner: str, sampler: str, runs: list[dict[str, Any]], budget: float) -> dict[str, Any]:
+    """One ``results`` entry of the JSON from the per-run records of one (scene, planner, sampler).
+
+    ``samples``: mean per run of the total / morphed / prior samples drawn (``samples_std`` their
+    standard deviations); ``feasible_fraction``: mean per run of valid / drawn for each source (runs
+    that drew none of a source are left out of that mean).
+    """
+    tot = [r["morphed"] + r["prior"] for r in runs]
+    tot_v = [r["morphed_valid"] + r["prior_valid"] for r in runs]
+    f_tot = [_frac(v, n) for v, n in zip(tot_v, tot, strict=True)]
+    f_m = [_frac(r["morphed_valid"], r["morphed"]) for r in runs]
+    f_p = [_frac(r["prior_valid"], r["prior"]) for r in runs]
+    succ = sum(r["solved"] for r in runs)
+    ms = stats
+    return {
+        "scene": scene,
+        "planner": planner,
+        "sampler": sampler,
+        "label": f"{'PDMP-' if sampler == 'pdmp' else ''}{PLANNER_LABELS.get(planner, planner)}",
+        "budget_s": budget,
+        "runs": len(runs),
+        "successes": int(succ),
+        "success_rate": succ / len(runs) if runs else float("nan"),
+        "time_to_solution": ms([r["time_to_solution"] for r in runs]),
+        "samples": {"total": ms(tot)["mean"], "morphed": ms([r["morphed"] for r in runs])["mean"],
+                    "prior": ms([r["prior"] for r in runs])["mean"]},
+        "samples_std": {"total": ms(tot)["std"], "morphed": ms([r["morphed"] for r in runs])["std"],
+                        "prior": ms([r["prior"] for r in runs])["std"]},
+        "feasible_fraction": {"total": ms(f_tot)["mean"], "morphed": ms(f_m)["mean"], "prior": ms(f_p)["mean"]},
+        "feasible_fraction_std": {"total": ms(f_tot)["std"], "morphed": ms(f_m)["std"], "prior": ms(f_p)["std"]},
+        "path_cost": ms([r["cost"] for r in runs]),
+        "per_run": runs,
+    }
+
+
+# ------------------------------------------------------------------------------- machine info
+
+
+def machine_info() -> dict[str, Any]:
+    """Cores, CPU model, memory, torch version and device (``"no GPU"`` when CUDA is absent), load."""
+    import torch
+
+    from ..device import resolve_device
+
+    model = platform.processor() or ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    model = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    info: dict[str, Any] = {
+        "cores": os.cpu_count(),
+        "cpu_model": model,
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "torch_device": str(resolve_device("auto")),
+        "gpu": torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU",
+    }
+    try:
+        import psutil
+
+        info["memory_gb"] = round(psutil.virtual_memory().total / 2**30, 1)
+        info["physical_cores"] = psutil.cpu_count(logical=False)
+    except Exception:  # psutil is optional here
+        pass
+    if hasattr(os, "getloadavg"):
+        info["load_average_at_start"] = [round(x, 2) for x in os.getloadavg()]
+    return info
+
+
+def command_line() -> str:
+    """The command that is running, as a shell line (``pdmp ...`` for the console script)."""
+    argv = list(sys.argv)
+    if argv and os.path.basename(argv[0]) == "pdmp":
+        argv[0] = "pdmp"
+    return shlex.join(argv)
+
+
+# ------------------------------------------------------------------------------- the benchmark
+
+
+def _progress(total: int, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="run", disable=not enabled, file=sys.stderr, dynamic_ncols=True,
+                desc="bench planners")
+
+
+def run_planners(
+    robot: str = "jaco",
+    scenes: tuple[str, ...] = ("divider", "cupboard", "lab"),
+    planners: tuple[str, ...] = PLANNERS,
+    runs: int = 30,
+    budget: float = 20.0,
+    seed: int = 0,
+    transport: str = "inproc",
+    morph_config: Any = None,
+    occupancy_config: Any = None,
+    warmup_s: float = 0.0,
+    producer: str = "thread",
+    bucket_capacity: int = 4096,
+    batch_size: int = 400,
+    cache: Any = True,
+    progress: bool = False,
+) -> dict[str, Any]:
+    """Run the benchmark of the module docstring; returns the JSON-able result dict.
+
+    ``scenes``: built-in names or scene files; ``planners``: names of :data:`PLANNERS`;
+    ``morph_config``: a :class:`pdmp.morph.MorphConfig` (None: its defaults); ``occupancy_config``: the
+    maps' :class:`pdmp.occupancy.OccupancyConfig` (None: its defaults); ``warmup_s``: the bucket
+    fills this long before each PDMP run (not counted in its time); ``cache``: the map cache of
+    :func:`pdmp.maps.learn_or_load_map`.
+    """
+    import torch
+
+    from ..collision import CollisionChecker
+    from ..inprocess import InProcessConfig, InProcessPDMP, resolve_query
+    from ..maps import learn_or_load_map
+    from ..morph import MorphConfig
+    from ..robots import load_robot
+    from ..scenes.builtin import get_scene
+
+    if transport not in TRANSPORTS:
+        raise PlanningError(f"bench planners: transport {transport!r}: one of {', '.join(TRANSPORTS)}")
+    if transport == "zenoh":
+        raise PlanningError("bench planners: --transport zenoh is not implemented yet (the sampler-process "
+                            "path over zenoh is a known gap); use --transport inproc")
+    bad = [p for p in planners if p not in PLANNERS]
+    if bad:
+        raise PlanningError(f"bench planners: unknown planner(s) {bad}; choose from {', '.join(PLANNERS)}")
+    if runs < 1 or not (math.isfinite(budget) and budget > 0):
+        raise PlanningError(f"bench planners: runs ({runs}) must be >= 1 and budget ({budget}) positive")
+    torch.set_num_threads(1)
+    mcfg = morph_config or MorphConfig()
+    rob = load_robot(robot)
+    n_variants = sum(1 if p == "stomp" else 2 for p in planners)
+    total_runs = len(scenes) * n_variants * runs
+    bar = _progress(total_runs, progress)
+    results: list[dict[str, Any]] = []
+    maps: dict[str, Any] = {}
+    t_start = time.perf_counter()
+    try:
+        for scene_name in scenes:
+            sc = get_scene(scene_name, rob.name)
+            checker = CollisionChecker(rob, sc)
+            start, goal = resolve_query(sc, rob, checker, seed=seed)
+            # every variant but uniform needs the map (PDMP morphs with it, STOMP's cost is it): learn once
+            t0 = time.perf_counter()
+            net, meta = learn_or_load_map(sc, config=occupancy_config, cache=cache, progress=False)
+            maps[sc.name] = {"seconds": time.perf_counter() - t0, "cached": bool(meta.get("cached")),
+                             "train_seconds": meta.get("seconds"), "accuracy": meta.get("accuracy"),
+                             "occupied_recall": meta.get("occupied_recall")}
+            for planner in planners:
+                variants = ("none",) if planner == "stomp" else ("uniform", "pdmp")
+                for sampler in variants:
+                    bar.set_postfix_str(f"{sc.name}/{planner}/{sampler}")
+                    recs = []
+                    for i in range(runs):
+                        s = seed + i
+                        if planner == "stomp":
+                            r = _run_stomp(rob, checker, net, start, goal, budget, s)
+                        else:
+                            cfg = InProcessConfig(planner=planner, sampler=sampler, seed=s, warmup_s=warmup_s,
+                                                  producer=producer, bucket_capacity=bucket_capacity,
+                                                  batch_size=batch_size,
+                                                  planner_overrides=PLANNER_OVERRIDES.get(planner, {}))
+                            with InProcessPDMP(rob, sc, net if sampler == "pdmp" else None, cfg, checker=checker,
+                                               morph_config=mcfg) as pd:
+                                r = pd.plan(start, goal, budget)
+                        recs.append(run_record(r, s))
+                        bar.update(1)
+                    results.append(aggregate(sc.name, planner, sampler, recs, budget))
+                    e = results[-1]
+                    log.info("%s %s: success %.2f, median tts %.3f s", sc.name, e["label"], e["success_rate"],
+                             e["time_to_solution"]["median"])
+    finally:
+        bar.close()
+    out = {
+        "benchmark": "planners",
+        "robot": rob.name,
+        "scenes": [get_scene(s, rob.name).name for s in scenes],
+        "planners": list(planners),
+        "runs": runs,
+        "budget_s": budget,
+        "seed": seed,
+        "transport": transport,
+        "producer": producer,
+        "warmup_s": warmup_s,
+        "bucket_capacity": bucket_capacity,
+        "batch_size": batch_size,
+        "morph_config": asdict(mcfg),
+        "planner_overrides": PLANNER_OVERRIDES,
+        "maps": maps,
+        "machine": machine_info(),
+        "command": command_line(),
+        "wall_seconds": time.perf_counter() - t_start,
+        "results": results,
+    }
+    out["targets"] = evaluate_targets(out)
+    return out
+
+
+_STOMP_COST: dict[int, Any] = {}
+
+
+def _run_stomp(rob, checker, net, start, goal, budget: float, seed: int):
+    """One STOMP run on the map's cost (the cost's kinematics built once per net)."""
+    from ..planners.stomp import OccupancyCost, Stomp, StompConfig
+
+    if net is None:
+        raise PlanningError("STOMP needs the scene's map")
+    key = id(net)
+    if key not in _STOMP_COST:
+        _STOMP_COST.clear()
+        _STOMP_COST[key] = OccupancyCost(rob, net)
+    r = Stomp(checker, _STOMP_COST[key], StompConfig(seed=seed)).plan(start, goal, budget)
+    r.sampler = "none"
+    return r
+
+
+def evaluate_targets(result: dict[str, Any]) -> dict[str, Any]:
+    """Issue 6's targets per scene: PDMP/uniform mean time ratio <= 0.5 for rrtc and rrtstar, PDMP
+    success >= uniform for every planner, median PDMP-rrtc time < 1 s. Each check names its numbers."""
+    by = {(e["scene"], e["planner"], e["sampler"]): e for e in result["results"]}
+    checks = []
+    for scene in result["scenes"]:
+        for planner in result["planners"]:
+            if planner == "stomp":
+                continue
+            u, p = by.get((scene, planner, "uniform")), by.get((scene, planner, "pdmp"))
+            if u is None or p is None:
+                continue
+            checks.append({"scene": scene, "planner": planner, "check": "success_pdmp >= success_uniform",
+                           "pdmp": p["success_rate"], "uniform": u["success_rate"],
+                           "met": bool(p["success_rate"] >= u["success_rate"])})
+            if planner in ("rrtc", "rrtstar"):
+                tu, tp = u["time_to_solution"]["mean"], p["time_to_solution"]["mean"]
+                ratio = tp / tu if (math.isfinite(tu) and math.isfinite(tp) and tu > 0) else float("nan")
+                checks.append({"scene": scene, "planner": planner, "check": "mean_tts_pdmp / mean_tts_uniform <= 0.5",
+                               "ratio": ratio, "met": bool(math.isfinite(ratio) and ratio <= 0.5)})
+            if planner == "rrtc":
+                med = p["time_to_solution"]["median"]
+                checks.append({"scene": scene, "planner": planner, "check": "median_tts_pdmp < 1 s",
+                               "median": med, "met": bool(math.isfinite(med) and med < 1.0)})
+    return {"checks": checks, "met": bool(checks) and all(c["met"] for c in checks)}
+
+
+# ------------------------------------------------------------------------------- summary / CLI
+
+
+def _fmt(x: float, spec: str = ".3f") -> str:
+    return "-" if x is None or not math.isfinite(x) else format(x, spec)
+
+
+def format_summary(r: dict[str, Any]) -> str:
+    """Table 2 in short plus the targets, as printed by ``pdmp bench planners``."""
+    lines = [f"bench planners: robot {r['robot']}, {r['runs']} runs x {r['budget_s']:g} s budget, "
+             f"transport {r['transport']}, device {r['machine']['torch_device']} ({r['machine']['gpu']})"]
+    for e in r["results"]:
+        t = e["time_to_solution"]
+        lines.append(f"  {e['scene']:<9} {e['label']:<17} success {100 * e['success_rate']:5.1f}%  "
+                     f"tts mean {_fmt(t['mean'])} std {_fmt(t['std'])} median {_fmt(t['median'])} s  "
+                     f"samples {_fmt(e['samples']['total'], '.0f')} feasible {_fmt(e['feasible_fraction']['total'])}")
+    tg = r.get("targets", {})
+    for c in tg.get("checks", []):
+        nums = ", ".join(f"{k} {_fmt(v)}" for k, v in c.items() if k in ("pdmp", "uniform", "ratio", "median"))
+        lines.append(f"  target {c['scene']}/{c['planner']}: {c['check']} ({nums}): {'met' if c['met'] else 'MISSED'}")
+    lines.append(f"  all targets met: {'yes' if tg.get('met') else 'no'}")
+    return "\n".join(lines)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of ``pdmp bench planners``."""
+    p.add_argument("--robot", default="jaco", help="panda, ur5 or jaco (default jaco)")
+    p.add_argument("--scenes", default="divider,cupboard,lab", help="comma-separated built-in scenes or files")
+    p.add_argument("--planners", default=",".join(PLANNERS), help=f"comma-separated, of {', '.join(PLANNERS)}")
+    p.add_argument("--runs", type=int, default=30, help="runs per variant; run i uses seed base+i (default 30)")
+    p.add_argument("--budget", type=float, default=20.0, help="seconds per run (default 20)")
+    p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
+    p.add_argument("--transport", choices=TRANSPORTS, default="inproc",
+                   help="inproc: producer thread in this process (zenoh: not implemented yet)")
+    p.add_argument("--producer", choices=("thread", "process"), default="thread",
+                   help="in-process producer kind (default thread)")
+    p.add_argument("--warmup", type=float, default=0.0, help="seconds the bucket fills before each PDMP run")
+    p.add_argument("--steps", type=int, default=None, help="override MorphConfig.steps")
+    p.add_argument("--eta", type=float, default=None, help="override MorphConfig.eta")
+    p.add_argument("--map-epochs", type=int, default=None,
+                   help="override OccupancyConfig.epochs of the scene maps (fewer: faster, coarser)")
+    p.add_argument("--no-cache", action="store_true", help="learn the maps afresh (no map cache)")
+    p.add_argument("--report", metavar="DIR", default=None, help="write the Markdown report and PNG plots here")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _split(s: str) -> tuple[str, ...]:
+    return tuple(x.strip() for x in s.split(",") if x.strip())
+
+
+def morph_config_from_args(args: argparse.Namespace):
+    """MorphConfig defaults with the ``--steps`` / ``--eta`` overrides (None when neither is given)."""
+    over = {k: v for k, v in (("steps", args.steps), ("eta", args.eta)) if v is not None}
+    if not over:
+        return None
+    from ..morph import MorphConfig
+
+    return replace(MorphConfig(), **over)
+
+
+def occupancy_config_from_args(args: argparse.Namespace):
+    """OccupancyConfig defaults with the ``--map-epochs`` override (None when not given)."""
+    if getattr(args, "map_epochs", None) is None:
+        return None
+    from ..occupancy import OccupancyConfig
+
+    return OccupancyConfig(epochs=args.map_epochs)
+
+
+def run_from_args(args: argparse.Namespace) -> dict[str, Any]:
+    result = run_planners(
+        robot=args.robot, scenes=_split(args.scenes), planners=_split(args.planners), runs=args.runs,
+        budget=args.budget, seed=args.seed, transport=args.transport, morph_config=morph_config_from_args(args),
+        occupancy_config=occupancy_config_from_args(args), warmup_s=args.warmup, producer=args.producer, cache=not args.no_cache, progress=not args.no_progress,
+    )
+    if args.report:
+        from .report import write_planners_report
+
+        result["report"] = str(write_planners_report(result, args.report))
+    return result

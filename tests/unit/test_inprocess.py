@@ -1,0 +1,81 @@
+"""In-process PDMP wiring: producer lifecycle per query, morphed samples reach the planner."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from pdmp.errors import PlanningError
+from pdmp.inprocess import InProcessConfig, InProcessPDMP, resolve_query
+from pdmp.types import PlanStatus
+
+
+@pytest.fixture(scope="module")
+def jaco_cupboard():
+    from pdmp.robots import load_robot
+    from pdmp.scenes.builtin import builtin_scene
+
+    return load_robot("jaco"), builtin_scene("cupboard", "jaco")
+
+
+def _random_net(scene, seed=0):
+    from pdmp.occupancy import OccupancyNet
+
+    torch.manual_seed(seed)
+    lo, hi = scene.workspace
+    return OccupancyNet(np.array(lo), np.array(hi), hidden=(16, 16))
+
+
+def test_resolve_query_is_seeded_valid_and_nontrivial(jaco_cupboard):
+    from pdmp.collision import CollisionChecker
+
+    robot, scene = jaco_cupboard
+    checker = CollisionChecker(robot, scene)
+    a = resolve_query(scene, robot, checker, seed=3, use_scene=False)
+    b = resolve_query(scene, robot, checker, seed=3, use_scene=False)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    s, g = a
+    assert checker.is_valid(s) and checker.is_valid(g) and not checker.motion_valid(s, g)
+
+
+def test_producer_runs_only_during_queries_and_restarts(jaco_cupboard):
+    robot, scene = jaco_cupboard
+    cfg = InProcessConfig(planner="rrtc", sampler="pdmp", seed=0, warmup_s=0.3, batch_size=64,
+                          bucket_capacity=512)
+    with InProcessPDMP(robot, scene, _random_net(scene), cfg) as pd:
+        assert not pd.producer.running
+        shares = []
+        s, g = resolve_query(scene, robot, pd.checker, seed=0, use_scene=False)
+        for _ in range(2):
+            r = pd.plan(s, g, budget_s=30.0)
+            assert not pd.producer.running  # stopped after the query
+            assert r.status is PlanStatus.SOLVED, r.message
+            assert r.samples_morphed + r.samples_prior == r.extra["bucket"]["popped_morphed"] + \
+                r.extra["bucket"]["popped_prior"]
+            shares.append(r.morphed_share)
+        # the producer restarted for the second query: its samples reached the planner both times
+        assert min(shares) > 0.5
+
+
+def test_producer_stopped_when_the_planner_raises(jaco_cupboard):
+    robot, scene = jaco_cupboard
+    cfg = InProcessConfig(planner="rrtc", sampler="pdmp", seed=0, batch_size=32, bucket_capacity=64)
+    pd = InProcessPDMP(robot, scene, _random_net(scene), cfg)
+
+    def boom(*a, **k):
+        assert pd.producer.running
+        raise RuntimeError("planner failed")
+
+    pd.planner.plan = boom
+    with pytest.raises(RuntimeError, match="planner failed"):
+        pd.plan(budget_s=1.0)
+    assert not pd.producer.running
+    pd.close()
+
+
+def test_config_rejects_unknown_names():
+    with pytest.raises(PlanningError, match="planner"):
+        InProcessConfig(planner="nope")
+    with pytest.raises(PlanningError, match="sampler"):
+        InProcessConfig(sampler="gaussian")
