@@ -59,6 +59,8 @@ def build_morpher(robot: Any, net: Any, kinematics: Any, args: argparse.Namespac
         kw["steps"] = int(args.steps)
     if getattr(args, "eta", None):
         kw["eta"] = float(args.eta)
+    if getattr(args, "epsilon", None) is not None:
+        kw["epsilon"] = float(args.epsilon)
     return Morpher(robot, net, kinematics, MorphConfig(**kw))
 
 
@@ -228,6 +230,8 @@ def register_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default="auto", help="torch device: auto (CUDA else CPU), cpu, cuda")
     p.add_argument("--steps", type=int, default=None, help="morph Euler steps (default: MorphConfig's)")
     p.add_argument("--eta", type=float, default=None, help="morph step size (default: MorphConfig's)")
+    p.add_argument("--epsilon", type=float, default=None,
+                   help="share of each batch left unmorphed and published tagged prior (default: MorphConfig's)")
     p.add_argument("--max-rate", type=float, default=0.0,
                    help="cap on configurations published per second over all streams (0 = unlimited)")
     p.add_argument("--publish-prior", action="store_true",

@@ -276,6 +276,8 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
         raise PlanningError(f"unknown planner {planner!r}; one of {', '.join(PLANNER_NAMES)}")
     if sampler not in SAMPLERS:
         raise PlanningError(f"unknown sampler {sampler!r}; one of {', '.join(SAMPLERS)}")
+    if planner.startswith("ompl-"):
+        sampler = "uniform"  # OMPL's own sampling: no bucket, no map
     if (sampler == "pdmp" or planner == "stomp") and net is None:
         net, _ = load_map_for(scene)
     if planner == "stomp":

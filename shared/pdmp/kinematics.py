@@ -57,12 +57,20 @@ class KinematicsConfig:
     authors' 6-point stencil). ``points_per_link``: points per moving joint for ``"mesh"`` (a link with
     fewer candidate points gets all of them). ``stencil_offset``: half-size of the stencil in metres.
     ``links``: restrict points to these joints (joint or link names); ``None`` = every moving joint.
+    ``min_lever`` (``"mesh"``, when ``links`` is ``None``): candidate points that lie within this many
+    metres of the axis of every joint that moves them (at the middle of the joint limits) are not
+    used, and a link left with none gets no points. Such points (the first link of Panda, UR5 and
+    Jaco spinning about the vertical base axis, the shoulder end of the upper arm) move less than
+    ``min_lever`` metres per radian: their map gradient is mostly the map's error near the robot's
+    base and only dilutes the mean cost (the authors' runtime likewise skipped the base link).
+    ``0`` keeps every candidate.
     """
 
     points: str = "mesh"
     points_per_link: int = 4
     stencil_offset: float = 0.05
     links: tuple[str, ...] | None = None
+    min_lever: float = 0.15
 
     def __post_init__(self) -> None:
         if self.points not in POINT_MODES:
@@ -71,6 +79,8 @@ class KinematicsConfig:
             raise ConfigurationError(f"KinematicsConfig.points_per_link = {self.points_per_link}: must be >= 1")
         if not self.stencil_offset > 0:
             raise ConfigurationError(f"KinematicsConfig.stencil_offset = {self.stencil_offset}: must be > 0")
+        if not (np.isfinite(self.min_lever) and self.min_lever >= 0):
+            raise ConfigurationError(f"KinematicsConfig.min_lever = {self.min_lever}: must be a finite number >= 0")
 
 
 @dataclass
@@ -241,6 +251,12 @@ class TorchKinematics:
                 C, G, L = np.vstack(cands), np.concatenate(gids), np.vstack(glocal)
                 _, first = np.unique(C.round(9), axis=0, return_index=True)  # drop duplicate vertices
                 first = np.sort(first)
+                if wanted is None and cfg.min_lever > 0:
+                    first = first[self._levers(jid, C[first]) >= cfg.min_lever]
+                    if len(first) == 0:
+                        log.debug("joint %s: every candidate within min_lever of its axes, no body points",
+                                  model.names[jid])
+                        continue
                 sel = first[farthest_point_sampling(C[first], cfg.points_per_link)]
                 pts = C[sel]
                 pg += G[sel].tolist()
@@ -276,6 +292,25 @@ class TorchKinematics:
         self._prismatic_cols = torch.as_tensor(
             [self._kinds[j - 1] == "P" for j in col_to_jid], device=self.device, dtype=torch.bool
         )
+
+    def _levers(self, jid: int, X: np.ndarray) -> np.ndarray:
+        """Lever arm ``(N,)`` of points ``X (N, 3)`` of joint ``jid``'s frame: the largest distance from
+        the axis of any joint that moves them, at the middle of the limits (metres per radian)."""
+        if not hasattr(self, "_mid_data"):
+            model, sp = self.robot.model, self.robot.space
+            self._mid_data = model.createData()
+            mid = np.where(sp.continuous, 0.0, 0.5 * (np.asarray(sp.lower) + np.asarray(sp.upper)))
+            pin.forwardKinematics(model, self._mid_data, self.robot.to_pin(mid))
+        oMi = self._mid_data.oMi
+        W = X @ oMi[jid].rotation.T + oMi[jid].translation
+        lever, j = np.zeros(len(X)), jid
+        while j > 0:
+            if self._kinds[j - 1] == "P":
+                return np.full(len(X), np.inf)  # a prismatic joint moves points one-for-one
+            a = oMi[j].rotation @ self._axes_np[j - 1]
+            lever = np.maximum(lever, np.linalg.norm(np.cross(a, W - oMi[j].translation), axis=1))
+            j = self._parents[j]
+        return lever
 
     def ancestor_matrix(self, point_joint: Sequence[int] | np.ndarray) -> torch.Tensor:
         """``(S, J)`` 0/1 tensor: point ``i``, rigidly attached to pinocchio joint ``point_joint[i]``,

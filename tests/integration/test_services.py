@@ -248,6 +248,18 @@ def test_busy_overflow_is_answered_not_dropped(system, query):
     assert sorted(r.request_id for r in replies) == [f"busy-{i}" for i in range(4)]
 
 
+def test_namespaces_isolate_deployments(system, query):
+    """A client in another namespace on the same router sees no planner and reaches none."""
+    from pdmp_services.client import NoPlannerError
+
+    with PlannerClient(system["router"], namespace="elsewhere") as other:
+        assert other.planners(refresh=True, timeout=1.0) == []
+        with pytest.raises(NoPlannerError):
+            other.plan(ROBOT, SCENE, *query, budget=1.0, instance="pA")
+    with PlannerClient(system["router"], namespace=NS) as mine:
+        assert "pA" in mine.planners(refresh=True, timeout=2.0)
+
+
 def test_late_planner_gets_current_map_and_two_planners_share_load(system, query):
     w, procs, ep = system["watcher"], system["procs"], system["ep"]
     system["maps_pub"].put(_weights(3, seed=2))

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-
 from pdmp.errors import PlanningError
 from pdmp.inprocess import InProcessConfig, InProcessPDMP, resolve_query
 from pdmp.types import PlanStatus

@@ -116,7 +116,10 @@ def test_analytic_occupancy_net_gradient_matches_autograd(panda):
 
 @pytest.mark.parametrize("boundary", ["clamp", "reflect"])
 def test_inverse_undoes_morph(panda, boundary):
-    m = _morpher(panda, SphereNet(k=5.0), steps=3, eta=0.1, boundary=boundary, inverse_tol=1e-12)
+    # The map term only: the default self-collision hinge is stiff (not a contraction in self-contact);
+    # its own inverse test is in test_selfcollision.py.
+    m = _morpher(panda, SphereNet(k=5.0), steps=3, eta=0.1, boundary=boundary, inverse_tol=1e-12,
+                 self_collision=None)
     Q = _interior(panda, 64, margin=0.5)
     Qm = m.morph(Q)
     moved = np.abs(Qm - Q).max(-1)
@@ -127,7 +130,8 @@ def test_inverse_undoes_morph(panda, boundary):
 
 
 def test_inverse_continuous_joints(jaco):
-    m = _morpher(jaco, SphereNet(center=(0.3, 0.0, 0.4), radius=0.3, k=5.0), eta=0.1, inverse_tol=1e-12)
+    m = _morpher(jaco, SphereNet(center=(0.3, 0.0, 0.4), radius=0.3, k=5.0), eta=0.1, inverse_tol=1e-12,
+                 self_collision=None)
     Q = _interior(jaco, 32, margin=0.4, seed=4)
     Qi = m.inverse(m.morph(Q))
     assert np.abs(jaco.space.difference(Q, Qi)).max() < 1e-8

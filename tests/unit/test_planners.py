@@ -214,3 +214,22 @@ def test_jaco_start_in_collision_names_the_pair():
     assert r.status is PlanStatus.INVALID_START
     pair = checker.first_collision(bad)
     assert f"{pair[0]} vs {pair[1]}" in r.message
+
+
+class _CoarseOnlyWorld(BoxWorld):
+    """Motion checks at the planner's resolution see nothing; only fine re-validation sees the wall."""
+
+    def motion_valid(self, q1, q2, resolution=None):
+        if resolution is None or resolution >= self.resolution:
+            return True
+        return super().motion_valid(q1, q2, resolution)
+
+
+@pytest.mark.parametrize("name", OURS)
+def test_path_failing_dense_revalidation_is_never_solved(name):
+    world = _CoarseOnlyWorld(2, [("thin", [0.49, -1.0], [0.51, 2.0])], resolution=0.01)
+    s, g = np.array([0.1, 0.5]), np.array([0.9, 0.5])
+    r = _plan(name, world, s, g, max_iterations=300)
+    assert r.status is PlanStatus.ERROR
+    assert "dense re-validation" in r.message and r.path.shape == (0, 2)
+    assert r.extra["post_checks"] > 0

@@ -17,6 +17,18 @@ from torch import nn
 WORKSPACE = ((-2.0, -2.0, -1.0), (2.0, 2.0, 3.0))
 
 
+class SphereNet(nn.Module):
+    """Analytic stand-in map: log-odds ``k * (r - |x - c|)`` (positive inside a ball)."""
+
+    def __init__(self, center=(0.45, 0.0, 0.45), radius=0.25, k=20.0):
+        super().__init__()
+        self.register_buffer("c", torch.tensor(center, dtype=torch.float32))
+        self.r, self.k = radius, k
+
+    def logits(self, x):
+        return self.k * (self.r - (x - self.c).norm(dim=-1))
+
+
 class ZeroNet(nn.Module):
     """A map with no obstacles: only the self-collision term moves samples."""
 
@@ -120,3 +132,21 @@ def test_bad_config():
         SelfCollisionConfig(radius_quantile=0.0)
     with pytest.raises(ConfigurationError, match="self_collision"):
         MorphConfig(self_collision="yes")
+
+
+def test_inverse_with_self_term():
+    """Exact where the step is a contraction: everywhere at a soft weight, and at the stiff default
+    for samples whose morph never enters self-contact (the hinge is flat there)."""
+    panda = load_robot("panda")
+    sp = panda.space
+    Q = sp.lower + 0.5 + np.random.default_rng(0).random((64, sp.dof)) * (sp.upper - sp.lower - 1.0)
+    for w in (100.0, SelfCollisionConfig().weight):
+        cfg = MorphConfig(device="cpu", dtype="float64", steps=3, eta=0.1, inverse_tol=1e-12,
+                          self_collision=SelfCollisionConfig(weight=w))
+        m = Morpher(panda, SphereNet(k=5.0), TorchKinematics(panda, device="cpu", dtype=torch.float64), cfg)
+        Qm = m.morph(Q)
+        contact = m.self_collision.in_collision(Q) | m.self_collision.in_collision(Qm)
+        assert contact.sum() >= 2  # the term is active on some samples
+        err = np.abs(m.inverse(Qm) - Q).max(-1)
+        sel = np.ones(len(Q), bool) if w == 100.0 else ~contact
+        assert err[sel].max() < 1e-8

@@ -263,7 +263,8 @@ class OMPLPlanner:
         self.config = config or OMPLConfig()
         self.sampler = sampler
         self.space = space_of(validator, space)
-        self.name = ("pdmp-" if sampler is not None else "ompl-") + algorithm
+        # With our sampler this is make_planner's 'prmstar' (PDMP-PRM* when the sampler is the bucket).
+        self.name = "prmstar" if sampler is not None else "ompl-" + algorithm
 
     def plan(self, start: np.ndarray, goal: np.ndarray, budget_s: float) -> PlanResult:
         """Plan with OMPL within ``budget_s`` seconds; the path is re-validated densely by our checker."""
@@ -321,13 +322,13 @@ class OMPLPlanner:
         status = ss.solve(ptc)
         t = time.perf_counter() - t0
         result = PlanResult.failure(PlanStatus.TIMEOUT, self.space.dof, "", planner=self.name,
-                                    sampler="pdmp" if self.sampler is not None else "uniform")
+                                    sampler="" if self.sampler is not None else "uniform")
         result.planning_time = t
         result.extra["ompl_status"] = str(status)
         pd = ob.PlannerData(osp.si)
         planner.getPlannerData(pd)
         result.extra["nodes"] = int(pd.numVertices())
-        result.iterations = int(pd.numVertices())
+        result.iterations = int(pd.numVertices())  # OMPL exposes no iteration count: its graph size
         if ss.haveExactSolutionPath():
             path = osp.path_to_array(ss.getSolutionPath())
             result.status = PlanStatus.SOLVED

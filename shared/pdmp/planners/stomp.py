@@ -31,7 +31,7 @@ import torch
 from ..errors import PlanningError
 from ..space import JointSpace
 from ..types import PlanResult, PlanStatus, StateValidator
-from .common import CommonConfig, check_budget, check_query, checks_of, finish, space_of
+from .common import CommonConfig, check_budget, check_query, checks_of, collision_message, finish, space_of
 
 log = logging.getLogger(__name__)
 
@@ -67,10 +67,11 @@ class StompConfig(CommonConfig):
     ``noise_decay`` per iteration down to ``noise_min``; ``h`` the softmax sensitivity (STOMP: 10);
     ``limit_weight`` penalty per rad outside the joint box; ``check_every`` exact-checker period."""
 
-    waypoints: int = 40
+    # Defaults from a small sweep on jaco/lab: constant noise beat a decaying one (cost 2 vs 20 in 15 s).
+    waypoints: int = 24
     rollouts: int = 32
-    noise: float = 0.4
-    noise_decay: float = 0.97
+    noise: float = 0.3
+    noise_decay: float = 1.0
     noise_min: float = 0.05
     h: float = 10.0
     limit_weight: float = 10.0
@@ -180,10 +181,19 @@ class Stomp:
             result.path = path
             result.time_to_solution = tt
             result.message = "solved"
-        elif cfg.max_iterations is not None and it >= cfg.max_iterations:
-            result.message = f"trajectory still in collision after the iteration cap of {cfg.max_iterations}"
         else:
-            result.message = f"trajectory still in collision after the budget of {budget:g} s"
+            if cfg.max_iterations is not None and it >= cfg.max_iterations:
+                result.message = f"trajectory still in collision after the iteration cap of {cfg.max_iterations}"
+            else:
+                result.message = f"trajectory still in collision after the budget of {budget:g} s"
+            last = sp.normalize(np.vstack([qs, theta, qg_u]))
+            bad = ~np.asarray(self.validator.is_valid_batch(last), dtype=bool)
+            result.extra["invalid_waypoints"] = int(bad.sum())
+            result.extra["invalid_segments"] = int(sum(
+                not self.validator.motion_valid(a, b) for a, b in zip(last[:-1], last[1:], strict=True)))
+            if bad.any():
+                result.message += "; " + collision_message(self.validator, last[int(np.flatnonzero(bad)[0])],
+                                                           f"waypoint {int(np.flatnonzero(bad)[0])}")
         return finish(result, self.validator, sp, cfg, checks0, None)
 
     def _state_cost(self, Q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:

@@ -42,12 +42,15 @@ LAYOUT = {
 # Per (scene, robot) layout changes where a robot's build needs them: the divider opening (half
 # width ``gap``) is as narrow as each arm still passes through (tuned with RRT-Connect: narrower
 # and it no longer solves within 15 s); the Jaco reaches the low cupboard better closer in, and
-# its slim arm gets extra clutter (``dense``) flanking the pick and place poses.
+# the cupboard and lab scenes get extra clutter (``dense``) flanking the pick and place poses
+# for the slimmer arms that found them too easy (the Panda's wide hand no longer fits; the UR5's
+# lab query stays easy: see QUERIES).
 OVERRIDES: dict[tuple[str, str], dict[str, float]] = {
-    ("divider", "panda"): {"gap": 0.13},
+    ("divider", "panda"): {"gap": 0.13, "gap_back": 0.17},  # the Panda's base reaches x = -0.154
     ("divider", "ur5"): {"gap": 0.22},
     ("divider", "jaco"): {"gap": 0.12},
     ("cupboard", "jaco"): {"s": 0.9, "dense": True},
+    ("cupboard", "ur5"): {"dense": True},
     ("lab", "jaco"): {"dense": True},
 }
 _TABLE_T = 0.05
@@ -66,19 +69,23 @@ def _table(s: float, z: float, name: str = "table") -> Obstacle:
     return _box(name, (1.65 * s, 1.90 * s, _TABLE_T), (0.225 * s, 0.0, z - _TABLE_T / 2))
 
 
-def divider_obstacles(s: float = 1.0, z: float = -0.015, gap: float = 0.16) -> tuple[Obstacle, ...]:
+def divider_obstacles(
+    s: float = 1.0, z: float = -0.015, gap: float = 0.16, gap_back: float | None = None
+) -> tuple[Obstacle, ...]:
     """A 1.3 m high divider along y = 0 across the whole table, open only around the robot.
 
-    The divider runs x -0.60..-gap (behind) and gap..1.05 (in front), too high to reach over and
+    The divider runs x -0.60..-gap_back (behind; ``gap_back`` defaults to ``gap`` and clears the
+    base link) and gap..1.05 (in front), too high to reach over and
     too long to reach around; the only way from one side to the other is through the opening of
     ``2 gap`` (0.24-0.44 m, per robot) around the base axis, with the arm gathered close to it (a narrow
     passage). The default
     query reaches into a slot between objects on one side and into the mirrored slot on the other.
     """
+    gb = gap if gap_back is None else gap_back
     obs = [
         _table(s, z),
         _box("divider", (1.05 * s - gap, 0.04, 1.30), (0.5 * (1.05 * s + gap), 0.0, z + 0.65)),
-        _box("divider_back", (0.60 * s - gap, 0.04, 1.30), (-0.5 * (0.60 * s + gap), 0.0, z + 0.65)),
+        _box("divider_back", (0.60 * s - gb, 0.04, 1.30), (-0.5 * (0.60 * s + gb), 0.0, z + 0.65)),
     ]
     for side, sy in (("left", 1.0), ("right", -1.0)):
         obs += [
@@ -175,47 +182,47 @@ _WORKSPACE = ((-1.0, -1.0, -0.3), (1.2, 1.0, 1.3))
 
 # (scene, robot) -> (start, goal), planning joints; found offline (see the module docstring).
 QUERIES: dict[tuple[str, str], tuple[tuple[float, ...], tuple[float, ...]]] = {
-    # OMPL RRT-Connect (uniform, Python checks, 2 seeds): 108 vertices/2.5 s, 104 vertices/1.8 s
+    # OMPL RRT-Connect, uniform, 3 runs (3 solved): 68/102/43 tree states, 3929/5677/2533 checks, 0.34/0.45/0.15 s
     ("divider", "panda"): (
         (-1.6968, -1.3768, 1.5987, -1.6372, 1.3789, 1.6109, -2.542),
         (-1.1769, 0.7271, 0.877, -1.6994, -0.64, 2.1145, -2.4336),
     ),
-    # OMPL RRT-Connect (uniform, Python checks, 2 seeds): 18 vertices/0.7 s, 19 vertices/1.1 s
+    # OMPL RRT-Connect, uniform, 3 runs (3 solved): 105/112/145 tree states, 15586/15914/18838 checks, 1.09/1.25/1.91 s
     ("divider", "ur5"): (
         (-5.9975, -0.1675, -0.3893, 2.1276, 1.5708, 5.8242),
         (2.8414, -3.0704, 0.4875, 1.0121, 4.7124, 3.089),
     ),
-    # OMPL RRT-Connect (uniform, Python checks, 2 seeds): 187 vertices/1.4 s, 397 vertices/2.8 s
+    # OMPL RRT-Connect, uniform, 3 runs (3 solved): 22/1874/972 tree states, 1324/78134/44571 checks, 0.10/3.36/2.57 s
     ("divider", "jaco"): (
         (-2.391, 4.7474, 3.517, 1.6791, 5.0085, 1.9274),
         (-0.8563, 3.9139, 1.3283, -2.3934, 4.285, -0.3672),
     ),
-    # OMPL RRT-Connect (uniform, Python checks, 2 seeds): 571 vertices/5.6 s, 278 vertices/7.5 s
+    # OMPL RRT-Connect, uniform, 3 runs (3 solved): 46/19/23 tree states, 3369/1292/1441 checks, 0.16/0.07/0.07 s
     ("cupboard", "panda"): (
         (-1.4073, 1.7403, 1.2635, -1.989, 2.5879, 2.4762, -0.4487),
         (-1.3322, 0.5988, 1.5329, -2.0912, -2.8845, 2.4697, -0.0246),
     ),
-    # OMPL RRT-Connect (uniform, Python checks, 2 seeds): 30 vertices/0.5 s, 28 vertices/1.0 s
+    # OMPL RRT-Connect, uniform, 3 runs (3 solved): 184/242/102 tree states, 20324/25783/14640 checks, 1.63/1.95/0.87 s
     ("cupboard", "ur5"): (
         (-0.1108, -0.7453, 1.7313, -4.1275, -1.46, -6.2794),
         (3.2524, -1.9561, -1.5305, 0.345, 1.46, -3.9445),
     ),
-    # OMPL RRT-Connect (uniform, Python checks, 2 seeds): 16 vertices/0.2 s, 689 vertices/5.0 s
+    # OMPL RRT-Connect, uniform, 3 runs (3 solved): 67/79/220 tree states, 4853/4391/11533 checks, 0.22/0.30/0.82 s
     ("cupboard", "jaco"): (
         (1.5353, 1.9518, 5.4361, 3.1039, 1.2283, 0.7147),
         (1.6896, 2.923, 5.3296, 0.1596, 3.9837, -1.3341),
     ),
-    # OMPL RRT-Connect (uniform, Python checks, 2 seeds): 55 vertices/2.6 s, 80 vertices/1.9 s
+    # OMPL RRT-Connect, uniform, 3 runs (3 solved): 16/20/19 tree states, 835/1047/1011 checks, 0.04/0.05/0.05 s
     ("lab", "panda"): (
         (-1.9441, -1.4718, 1.7875, -0.6939, 1.3407, 1.6317, 1.3068),
         (-0.2066, 1.5448, -1.1795, -1.1398, -1.0891, 2.713, 0.1541),
     ),
-    # OMPL RRT-Connect (uniform, Python checks, 2 seeds): 9 vertices/0.7 s, 8 vertices/0.2 s
+    # OMPL RRT-Connect, uniform, 3 runs (3 solved): 12/15/8 tree states, 1208/1631/715 checks, 0.07/0.08/0.04 s
     ("lab", "ur5"): (
         (-5.6227, 5.4151, 1.0375, -1.7403, 4.7124, -5.1521),
         (2.5453, 3.6934, -1.2819, 0.7301, 0.5963, 3.4067),
     ),
-    # OMPL RRT-Connect (uniform, Python checks, 2 seeds): 62 vertices/1.5 s, 19 vertices/0.4 s
+    # OMPL RRT-Connect, uniform, 3 runs (3 solved): 47/32/33 tree states, 2653/1888/1958 checks, 0.21/0.08/0.14 s
     ("lab", "jaco"): (
         (0.7639, 2.1504, 4.6825, 3.1415, 2.1803, 3.1414),
         (-1.0309, 4.3828, 1.8034, -1.1015, 1.8484, -0.9937),
