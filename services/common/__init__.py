@@ -28,6 +28,8 @@ from pdmp.protocol import DEFAULT_LIMITS, Keys, ProtocolError, Stats, encode, sa
 log = logging.getLogger("pdmp_services")
 
 MODES = ("peer", "client", "router")
+# zenoh's connect retry schedule for --connect endpoints (unless a --config file sets its own)
+RECONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 1.5}
 
 
 def add_zenoh_args(parser: argparse.ArgumentParser, connect_timeout: float = -1.0) -> argparse.ArgumentParser:
@@ -90,6 +92,9 @@ def _zenoh_config(args: argparse.Namespace) -> zenoh.Config:
         conf.insert_json5("connect/timeout_ms", json.dumps({"router": ms, "peer": ms, "client": ms}))
         # keep trying (and reconnecting after a router restart) instead of exiting
         conf.insert_json5("connect/exit_on_failure", json.dumps({"router": False, "peer": False, "client": False}))
+        if conf.get_json("connect/retry") in ("null", ""):
+            # retry every <= 1 s (zenoh's default backs off to 4 s): back within ~1 s of a router restart
+            conf.insert_json5("connect/retry", json.dumps(RECONNECT_RETRY))
     listen = getattr(args, "listen", None) or _env_list("PDMP_ZENOH_LISTEN")
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))

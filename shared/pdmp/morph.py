@@ -2,17 +2,30 @@
 
 Cost. The occupancy net gives log-odds ``l(x)`` of a workspace point being occupied. A configuration's
 cost is the mean over the robot's body points ``x_i(q)`` (:class:`~pdmp.kinematics.TorchKinematics`)
-of a point cost, plus optional user terms (the paper's "user specified biases")::
+of a point cost, plus a self-collision term (our addition, :mod:`pdmp.selfcollision`) and optional
+user terms (the paper's "user specified biases")::
 
-    c(q) = 1/P sum_i phi(l(x_i(q))) + sum_u c_u(x(q), q),
-    phi = identity ("logit"), softplus = -log(1 - p) ("softplus") or sigmoid = p ("prob").
+    c(q) = 1/P sum_i phi(l(x_i(q))) + c_self(q) + sum_u c_u(x(q), q),
+    phi = identity ("logit"), softplus(l + b) ("softplus", default) or sigmoid = p ("prob").
 
-``"logit"`` is the default and the authors' runtime choice: the sigmoid saturates deep inside
-obstacles, so the gradient of ``p`` vanishes exactly where samples most need to move, while the
-log-odds keep a gradient pointing out of the obstacle. Its gradient never vanishes in free space
-either, so free samples drift too. ``"softplus"`` (the negative log-probability of being free)
-keeps the log-odds gradient inside obstacles and fades it out in free space (free samples stay put),
-at the price of smaller moves for configurations with only a few body points in collision.
+The sigmoid saturates deep inside obstacles, so the gradient of ``p`` vanishes exactly where samples
+most need to move; the log-odds (``"logit"``, the authors' runtime choice) keep a gradient pointing out
+of the obstacle, but never vanish in free space either, so free samples drift toward the deepest
+free regions and coverage suffers. ``"softplus"`` with shift ``b`` (``softplus_shift``) interpolates:
+``softplus(l + b) ~ l + b`` (the log-odds gradient) wherever ``l > -b``, and its gradient
+``sigmoid(l + b) grad l`` fades out only for points already deep in free space (``l < -b``). ``b = 0``
+is the negative log-probability of being free. Measured with ``pdmp bench feasibility`` (2000
+samples, learned maps, infeasible ratio / coverage ratio): ``logit`` panda/divider 0.23 / 1.51 but
+jaco/lab 0.11 / 0.87 (coverage below 0.9); ``b = 0`` panda/divider 0.52; ``b = 4`` 0.41 (jaco/divider
+0.28); ``b = 12`` all six (robot, scene) pairs pass, panda/divider 0.30 / 1.58; ``b = 14`` (default)
+panda/divider 0.28 / 1.59, jaco/divider 0.18 / 1.40, jaco/lab 0.11 / 1.07.
+
+Self-collision. The map models the scene only, so ~7 % of uniform Panda and Jaco samples
+self-collide whatever the map says. ``c_self`` is a squared hinge on the overlap of sphere pairs
+fitted to the links of the SRDF's collision pairs, pulled back by the same ``J^T`` (see
+:mod:`pdmp.selfcollision`); enabled by default (``MorphConfig.self_collision``), it brought the
+morphed self-collision fraction from ~6 % to ~1 % and was what let cupboard and lab meet the
+one-third target.
 
 Gradient (paper eq. 4). ``grad c(q) = 1/P sum_i J_i(q)^T phi'(l) grad_x l(x_i)``. The point gradients
 ``grad_x l`` come from one batched pass over all ``B x P`` points (for :class:`~pdmp.occupancy.
@@ -23,12 +36,15 @@ Morph (paper eq. 5). ``T`` explicit Euler steps of the negative gradient flow::
 
     q_{k+1} = B(q_k - eta * clip(grad c(q_k))),   clip(g) = g * min(1, max_grad_norm / |g|),
 
-so one step moves a sample at most ``eta * max_grad_norm`` radians (1 rad by default). The clip is a
-safety cap, not a normalisation: the gradient's size says how deep a sample sits in an obstacle, and
-clipping it hard (to unit norm, say) moved colliding and free samples alike and cut the gain (on
-``pdmp bench feasibility`` with learned maps, panda/divider: infeasible ratio 0.65 with
-eta 0.3, clip 1, T 2 against 0.43 with the defaults eta 0.05, clip 20, T 3; jaco/cupboard: 0.52
-against 0.35, coverage ratio >= 1 in both). ``B`` keeps the joint limits:
+so one step moves a sample at most ``eta * max_grad_norm`` radians (1.25 rad by default). The clip is
+a safety cap, not a normalisation: the gradient's size says how deep a sample sits in an obstacle, and
+clipping it hard (to unit norm, say) moved colliding and free samples alike and cut the gain
+(panda/divider, earlier scene: infeasible ratio 0.65 with eta 0.3, clip 1, T 2 against 0.43 with eta
+0.05, clip 20, T 3). With the self term and more steps, a cap of 25 beat 20 (jaco/divider 0.37 against
+0.42 at T 3) and 30-50 lost again (overshoot across thin walls). ``T`` defaults to a fixed budget of
+body-point evaluations per sample (``point_budget`` 100: Panda's 24 points give T 4, Jaco's 20 T 5):
+panda/divider went 0.30 (T 3) -> 0.23 (T 4) and jaco/divider 0.35 (T 4) -> 0.30 (T 5) with the logit
+cost. ``B`` keeps the joint limits:
 ``"clamp"`` or ``"reflect"`` on bounded joints; continuous joints wrap to [-pi, pi). Each step is a
 diffeomorphism when ``eta * Lip(clip(grad c)) < 1`` (the step is then a perturbation of the identity
 with an invertible Jacobian), which a small ``eta`` and a smooth net give.
@@ -36,7 +52,9 @@ with an invertible Jacobian), which a small ``eta`` and a smooth net give.
 Inverse. Backward integration of each implicit step: solve ``q_k = q_{k+1} + eta * clip(grad c(q_k))``
 by fixed-point iteration from ``q_{k+1}`` (a contraction under the same condition). Exact up to
 ``inverse_tol`` for samples whose forward steps did not touch a bounded limit (clamping loses
-information there; reflection is undone only when the fold is not crossed).
+information there; reflection is undone only when the fold is not crossed). The default self-collision
+hinge is stiff (``eta * w`` large): in self-contact the step is no contraction and the inverse may
+land on another pre-image; away from self-contact the hinge is flat and the inverse is exact.
 
 Mixture (sec. 3.4). :meth:`Morpher.sample` keeps each prior sample unmorphed with probability
 ``epsilon``, so the sampler's support stays the whole box (probabilistic completeness).
@@ -73,21 +91,25 @@ _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 class MorphConfig:
     """Settings of the morph.
 
-    ``steps`` T Euler steps of size ``eta`` (a gain on the joint-space gradient); ``max_grad_norm``
+    ``steps`` T Euler steps of size ``eta`` (a gain on the joint-space gradient); ``None`` (default)
+    picks ``T = round(point_budget / P)`` for the robot's ``P`` body points, clamped to
+    ``[1, max_auto_steps]``: a fixed morph cost of about ``point_budget`` network evaluations per sample
+    whatever the robot (Panda: 24 points, T = 4; Jaco and UR5: 20 points, T = 5); ``max_grad_norm``
     clips each sample's gradient norm, capping a step at ``eta * max_grad_norm`` radians (``None``:
     no cap, the authors' raw step); ``epsilon`` share of
     prior samples kept unmorphed; ``cost`` ``"logit"`` | ``"softplus"`` | ``"prob"``; ``reduction`` ``"mean"`` | ``"sum"``
     over body points; ``boundary`` ``"clamp"`` | ``"reflect"``; ``device`` ``"auto"`` | ``"cpu"`` |
     ``"cuda"``; ``dtype`` ``"float32"`` (hot path) | ``"float64"``; ``chunk`` body points per network
     pass (2048 keeps each layer's activations in cache: measured fastest on one CPU core); ``inverse_tol`` / ``inverse_max_iter`` for :meth:`Morpher.inverse`;
-    ``analytic`` uses the closed-form MLP gradient when the net allows it.
+    ``analytic`` uses the closed-form MLP gradient when the net allows it; ``self_collision`` the
+    sphere-model self-collision term (:mod:`pdmp.selfcollision`, our addition; ``None`` disables it).
     """
 
-    steps: int = 3
+    steps: int | None = None
     eta: float = 0.05
-    max_grad_norm: float | None = 20.0
+    max_grad_norm: float | None = 25.0
     epsilon: float = 0.1
-    cost: str = "logit"
+    cost: str = "softplus"
     reduction: str = "mean"
     boundary: str = "reflect"
     device: str = "auto"
@@ -97,13 +119,19 @@ class MorphConfig:
     inverse_max_iter: int = 200
     analytic: bool = True
     self_collision: SelfCollisionConfig | None = SelfCollisionConfig()
+    point_budget: int = 100
+    softplus_shift: float = 14.0
+    max_auto_steps: int = 10
 
     def __post_init__(self) -> None:
         def bad(field: str, why: str) -> ConfigurationError:
             return ConfigurationError(f"MorphConfig.{field} = {getattr(self, field)!r}: {why}")
 
-        if int(self.steps) < 0:
-            raise bad("steps", "must be >= 0")
+        if self.steps is not None and int(self.steps) < 0:
+            raise bad("steps", "must be >= 0 or None")
+        if self.point_budget < 1 or self.max_auto_steps < 1:
+            raise ConfigurationError(f"MorphConfig: point_budget ({self.point_budget}) and max_auto_steps "
+                                     f"({self.max_auto_steps}) must be >= 1")
         if not (np.isfinite(self.eta) and self.eta >= 0):
             raise bad("eta", "must be a finite number >= 0")
         if self.max_grad_norm is not None and not self.max_grad_norm > 0:
@@ -297,6 +325,14 @@ class Morpher:
         self._net_version = 0
         self.set_net(net)
 
+    @property
+    def steps(self) -> int:
+        """The number of Euler steps T in use (``config.steps``, or the point-budget choice when None)."""
+        cfg = self.config
+        if cfg.steps is not None:
+            return int(cfg.steps)
+        return int(min(max(round(cfg.point_budget / max(self.kin.n_points, 1)), 1), cfg.max_auto_steps))
+
     # ---------------------------------------------------------------- net management
     def set_net(self, net: nn.Module | None) -> None:
         """Swap the occupancy net (thread-safe; in-flight morphs finish on the previous one).
@@ -379,6 +415,7 @@ class Morpher:
             g = g * (p * (1 - p))[:, None]
             lg = p
         elif self.config.cost == "softplus":
+            lg = lg + self.config.softplus_shift
             g = g * torch.sigmoid(lg)[:, None]
             lg = nn.functional.softplus(lg)
         return lg, g
@@ -467,7 +504,7 @@ class Morpher:
 
     def _morph(self, Qt: torch.Tensor, net: nn.Module, steps: int | None = None) -> torch.Tensor:
         fn = self._value_and_grad_fn(net)
-        T = self.config.steps if steps is None else int(steps)
+        T = self.steps if steps is None else int(steps)
         with torch.no_grad():
             for _ in range(T):
                 Qt = self._bound(Qt - self._step(Qt, net, fn))
@@ -483,7 +520,7 @@ class Morpher:
         net = self._require_net()
         fn = self._value_and_grad_fn(net)
         cfg = self.config
-        T = cfg.steps if steps is None else int(steps)
+        T = self.steps if steps is None else int(steps)
         converged = torch.ones(Qt.shape[0], dtype=torch.bool, device=self.device)
         with torch.no_grad():
             for _ in range(T):

@@ -52,7 +52,7 @@ class SelfCollisionConfig:
     """
 
     weight: float = 3000.0
-    spheres_per_link: int = 4
+    spheres_per_link: int = 3
     radius_quantile: float = 0.8
     radius_scale: float = 1.0
     margin: float = 0.0

@@ -225,7 +225,7 @@ class _CoarseOnlyWorld(BoxWorld):
         return super().motion_valid(q1, q2, resolution)
 
 
-@pytest.mark.parametrize("name", OURS)
+@pytest.mark.parametrize("name", ["rrtc", "rrtstar"])
 def test_path_failing_dense_revalidation_is_never_solved(name):
     world = _CoarseOnlyWorld(2, [("thin", [0.49, -1.0], [0.51, 2.0])], resolution=0.01)
     s, g = np.array([0.1, 0.5]), np.array([0.9, 0.5])
@@ -233,3 +233,15 @@ def test_path_failing_dense_revalidation_is_never_solved(name):
     assert r.status is PlanStatus.ERROR
     assert "dense re-validation" in r.message and r.path.shape == (0, 2)
     assert r.extra["post_checks"] > 0
+
+
+def test_lazyprmstar_drops_edges_failing_the_fine_check_and_still_solves():
+    # thin wall with a gap above y = 0.8: invisible to coarse checks, so only the fine pass prunes
+    world = _CoarseOnlyWorld(2, [("thin", [0.49, -1.0], [0.51, 0.8])], resolution=0.01)
+    s, g = np.array([0.1, 0.5]), np.array([0.9, 0.5])
+    r = _plan("lazyprmstar", world, s, g, max_iterations=3000)
+    assert r.status is PlanStatus.SOLVED, r.message
+    assert _dense_ok(world, r.path) and r.path[:, 1].max() > 0.8
+    wall = _CoarseOnlyWorld(2, [("thin", [0.49, -1.0], [0.51, 2.0])], resolution=0.01)
+    r = _plan("lazyprmstar", wall, s, g, max_iterations=300)
+    assert r.status is PlanStatus.TIMEOUT and r.path.shape == (0, 2)

@@ -102,19 +102,21 @@ def _to_numpy(Q) -> np.ndarray:
     return np.asarray(Q, dtype=float)
 
 
-def _timed_morph(morpher, Q: np.ndarray, device: torch.device) -> tuple[np.ndarray, float]:
+def _timed_morph(morpher, Q: np.ndarray, device: torch.device) -> tuple[np.ndarray, float, float]:
+    """Morph ``Q`` once (after a warm-up): ``(morphed, wall seconds, CPU seconds of this thread)``.
+    The thread's CPU time is what one core spent, unaffected by other processes sharing the machine."""
     prev = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         _to_numpy(morpher.morph(Q[: min(len(Q), 256)]))  # warm-up (allocations, CUDA kernels)
         if device.type == "cuda":
             torch.cuda.synchronize()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         out = _to_numpy(morpher.morph(Q))  # to numpy: includes the device sync
-        dt = time.perf_counter() - t0
+        dt, ct = time.perf_counter() - t0, time.thread_time() - c0
     finally:
         torch.set_num_threads(prev)
-    return out, dt
+    return out, dt, ct
 
 
 def _map_quality_from_meta(meta: dict[str, Any]) -> dict[str, Any]:
@@ -206,7 +208,7 @@ def run_feasibility(
     rng = np.random.default_rng(seed)
     space = rob.space
     Q_prior = space.sample_uniform(rng, samples)
-    Q_morph, dt = _timed_morph(morpher, Q_prior, dev)
+    Q_morph, dt, ct = _timed_morph(morpher, Q_prior, dev)
     if Q_morph.shape != Q_prior.shape:
         raise MapError(f"morph returned shape {Q_morph.shape} for a batch of shape {Q_prior.shape}")
     v_prior = checker.is_valid_batch(Q_prior)
@@ -240,7 +242,12 @@ def run_feasibility(
         "coverage_ratio": cov["ratio"],
         "coverage": cov,
         "throughput_per_s": samples / dt if dt > 0 else float("inf"),
-        "throughput": {"seconds": dt, "batch": samples, "threads": 1 if dev.type == "cpu" else None},
+        "throughput": {"seconds": dt, "batch": samples, "threads": 1 if dev.type == "cpu" else None,
+                       "thread_cpu_seconds": ct,
+                       "per_s_thread_cpu": samples / ct if ct > 0 else float("inf")},
+        "morph": {"steps": int(getattr(morpher, "steps", mcfg.steps)), "body_points": int(kin.n_points),
+                  "self_collision_spheres": (int(morpher.self_collision.n_spheres)
+                                             if getattr(morpher, "self_collision", None) is not None else 0)},
         "map": quality,
         "morph_config": asdict(mcfg) if is_dataclass(mcfg) else str(mcfg),
         "targets": {
@@ -273,7 +280,8 @@ def format_summary(r: dict[str, Any]) -> str:
         f"morphed {r['morphed']['self_collision_fraction']:.3f} (the map does not model the robot)",
         f"  coverage ratio {r['coverage_ratio']:.3f} (target >= {COVERAGE_RATIO_MIN}; "
         f"{r['coverage']['references']} refs, r = {r['coverage']['radius']:.3f})",
-        f"  throughput {r['throughput_per_s']:,.0f} morphed configs/s",
+        f"  throughput {r['throughput_per_s']:,.0f} morphed configs/s (wall), "
+        f"{r['throughput'].get('per_s_thread_cpu', float('nan')):,.0f} per thread-CPU second",
         f"  targets met: {'yes' if r['targets']['met'] else 'no'}",
     ]
     return "\n".join(lines)

@@ -5,7 +5,9 @@ The roadmap grows in rounds of ``batch_size`` Sampler samples; each new vertex i
 constant), *without* checking the edges. Then, repeatedly: Dijkstra (``scipy.sparse.csgraph``) finds
 the shortest start-goal path in the roadmap; its unchecked vertices and then its unchecked edges
 are checked (edges from both ends inwards, as OMPL's LazyPRM); invalid ones are removed and the
-search repeats until a path survives (solution) or start and goal come apart (next round).
+search repeats until a path survives (solution) or start and goal come apart (next round). A
+surviving path's edges are checked once more at the re-validation resolution (roadmap edges are
+long, and a coarse check can miss a corner); edges failing that are removed as well.
 
 With ``record_sample_validity`` (default) each vertex is checked once when inserted -- one state
 check per sample, which gives the feasible shares by source and keeps invalid vertices from
@@ -36,11 +38,12 @@ from .common import (
     draw,
     finish,
     space_of,
+    validator_resolution,
 )
 
 log = logging.getLogger(__name__)
 
-UNKNOWN, VALID, INVALID = 0, 1, -1
+UNKNOWN, VALID, INVALID, VALID_FINE = 0, 1, -1, 2
 
 
 @dataclass(frozen=True)
@@ -125,6 +128,8 @@ class LazyPRMStar:
         def timeout() -> bool:
             return time.perf_counter() - t0 >= budget
 
+        fine = cfg.verify_resolution or validator_resolution(val) / 5.0
+
         while not out_of_time:
             if cfg.max_iterations is not None and it >= cfg.max_iterations:
                 break
@@ -164,6 +169,10 @@ class LazyPRMStar:
                 if node_path is None:
                     break
                 if not self._check_path(node_path, nn, vstate, E.state, edge_of, vedges, timeout):
+                    continue
+                # Long roadmap edges can clip a corner between coarse steps: accept a path only when
+                # its edges also pass at the re-validation resolution (failures leave the roadmap).
+                if not self._check_fine(node_path, nn, E.state, edge_of, fine, timeout):
                     continue
                 path = nn.points[node_path].copy()
                 c = float(sp.distance(path[:-1], path[1:]).sum())
@@ -239,6 +248,20 @@ class LazyPRMStar:
                 estate[e] = VALID if val.motion_valid(nn.points[a], nn.points[b]) else INVALID
             if estate[e] == INVALID:
                 return False
+        return True
+
+    def _check_fine(self, node_path, nn, estate, edge_of, fine: float, timeout) -> bool:
+        """Check the path's edges at resolution ``fine``; marks failures INVALID."""
+        for a, b in zip(node_path[:-1], node_path[1:], strict=True):
+            if timeout():
+                return False
+            e = self._edge(edge_of, a, b)
+            if estate[e] == VALID_FINE:
+                continue
+            if not self.validator.motion_valid(nn.points[a], nn.points[b], resolution=fine):
+                estate[e] = INVALID
+                return False
+            estate[e] = VALID_FINE
         return True
 
     @staticmethod

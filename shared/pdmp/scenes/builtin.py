@@ -51,7 +51,9 @@ OVERRIDES: dict[tuple[str, str], dict[str, float]] = {
     ("divider", "jaco"): {"gap": 0.12},
     ("cupboard", "jaco"): {"s": 0.9, "dense": True},
     ("cupboard", "ur5"): {"dense": True},
-    ("lab", "jaco"): {"dense": True},
+    ("lab", "jaco"): {"dense": True, "entrance_clutter": True},
+    ("lab", "panda"): {"pick_clutter": True, "entrance_clutter": True},
+    ("lab", "ur5"): {"pick_clutter": True},
 }
 _TABLE_T = 0.05
 
@@ -131,11 +133,18 @@ def cupboard_obstacles(s: float = 1.0, z: float = -0.015, dense: bool = False) -
     return tuple(obs)
 
 
-def lab_obstacles(s: float = 1.0, z: float = -0.015, dense: bool = False) -> tuple[Obstacle, ...]:
+def lab_obstacles(
+    s: float = 1.0, z: float = -0.015, dense: bool = False, pick_clutter: bool = False,
+    entrance_clutter: bool = False,
+) -> tuple[Obstacle, ...]:
     """Clutter on the table front-left; a shelf front-right (x 0.25-0.75, y -0.85..-0.45) open to +y.
 
-    The query picks between the objects on the left and places into the bottom compartment of the
-    shelf (0.30 m high, the table is its floor), next to the objects stored there.
+    The query picks low between the objects on the left and places deep in the bottom compartment
+    of the shelf (0.30 m high, the table is its floor, the board above is the narrow passage),
+    between the objects stored there. ``dense`` adds objects flanking both the pick and the place
+    positions; ``pick_clutter`` only those around the pick (for the Panda, whose wide hand no
+    longer fits between the flanking shelf objects); ``entrance_clutter`` a can just inside the
+    shelf's opening, on the far side, which the hand has to pass close by.
     """
     obs = [
         _table(s, z),
@@ -162,12 +171,19 @@ def lab_obstacles(s: float = 1.0, z: float = -0.015, dense: bool = False) -> tup
         _box("shelf_box", (0.10, 0.12, 0.14), (x1 - 0.09 * s, yc - 0.06 * s, z + 0.07)),
         _cyl("shelf_jar", 0.04, 0.16, (xc, yc - 0.08 * s, z + 0.30 + 0.08)),
     ]
-    if dense:  # objects flanking the pick (0.55, 0.56) and the place (0.50, -0.56) positions
+    if dense or pick_clutter:  # objects flanking the pick (0.55, 0.56)
         obs += [
             _cyl("jar", 0.035, 0.20, (0.46 * s, 0.45 * s, z + 0.10)),
             _cyl("can", 0.035, 0.16, (0.52 * s, 0.70 * s, z + 0.08)),
+        ]
+    if dense:  # and the place (0.50, -0.62) position
+        obs += [
             _cyl("shelf_can_near", 0.035, 0.20, (0.37 * s, -0.62 * s, z + 0.10)),
             _cyl("shelf_can_far", 0.035, 0.20, (0.63 * s, -0.62 * s, z + 0.10)),
+        ]
+    if entrance_clutter:
+        obs += [
+            _cyl("shelf_can_entrance", 0.035, 0.18, (0.66 * s, -0.52 * s, z + 0.09)),
         ]
     return tuple(obs)
 
@@ -199,8 +215,8 @@ QUERIES: dict[tuple[str, str], tuple[tuple[float, ...], tuple[float, ...]]] = {
     ),
     # OMPL RRT-Connect, uniform, 3 runs (3 solved): 46/19/23 tree states, 3369/1292/1441 checks, 0.16/0.07/0.07 s
     ("cupboard", "panda"): (
-        (-1.4073, 1.7403, 1.2635, -1.989, 2.5879, 2.4762, -0.4487),
-        (-1.3322, 0.5988, 1.5329, -2.0912, -2.8845, 2.4697, -0.0246),
+        (-1.0504, 1.6691, 1.2557, -1.5863, 2.5855, 2.5015, 2.8958),
+        (-1.0118, 1.4013, 1.5959, -1.48, -2.8973, 2.6664, 2.2689),
     ),
     # OMPL RRT-Connect, uniform, 3 runs (3 solved): 184/242/102 tree states, 20324/25783/14640 checks, 1.63/1.95/0.87 s
     ("cupboard", "ur5"): (
@@ -214,8 +230,8 @@ QUERIES: dict[tuple[str, str], tuple[tuple[float, ...], tuple[float, ...]]] = {
     ),
     # OMPL RRT-Connect, uniform, 3 runs (3 solved): 16/20/19 tree states, 835/1047/1011 checks, 0.04/0.05/0.05 s
     ("lab", "panda"): (
-        (-1.9441, -1.4718, 1.7875, -0.6939, 1.3407, 1.6317, 1.3068),
-        (-0.2066, 1.5448, -1.1795, -1.1398, -1.0891, 2.713, 0.1541),
+        (-2.5764, -1.038, -2.7666, -1.1483, -0.3791, 2.1209, 1.7533),
+        (-0.4482, 1.623, -1.1601, -0.8568, -1.0704, 2.6929, 0.099),
     ),
     # OMPL RRT-Connect, uniform, 3 runs (3 solved): 12/15/8 tree states, 1208/1631/715 checks, 0.07/0.08/0.04 s
     ("lab", "ur5"): (
