@@ -70,7 +70,7 @@ DEEP_CUPBOARD = (  # from deep inside the bottom compartment to deep inside the 
     [((0.70, 0.0, 0.43), FWD, Y), ((0.72, -0.03, 0.44), FWD, Y), ((0.68, 0.03, 0.42), FWD, Y)],
 )
 # the UR5's bulky forearm and wrist reach only the front of the low compartment
-MID_LAB = (DEEP_LAB[0], [((0.50, -0.57, 0.15), MY, X), ((0.48, -0.56, 0.16), MY, X), ((0.52, -0.58, 0.14), MY, X)])
+MID_LAB = (DEEP_LAB[0], [((0.50, -0.58, 0.15), MY, X), ((0.48, -0.57, 0.16), MY, X), ((0.52, -0.59, 0.14), MY, X)])
 TARGET_OVERRIDES: dict[tuple[str, str], tuple[list, list]] = {
     ("cupboard", "panda"): DEEP_CUPBOARD,
     ("lab", "panda"): DEEP_LAB,

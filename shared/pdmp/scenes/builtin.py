@@ -53,7 +53,7 @@ OVERRIDES: dict[tuple[str, str], dict[str, float]] = {
     ("cupboard", "ur5"): {"dense": True},
     ("lab", "jaco"): {"dense": True, "entrance_clutter": True},
     ("lab", "panda"): {"pick_clutter": True, "entrance_clutter": True},
-    ("lab", "ur5"): {"pick_clutter": True},
+    ("lab", "ur5"): {"dense": True, "entrance_clutter": True},
 }
 _TABLE_T = 0.05
 
@@ -240,8 +240,8 @@ QUERIES: dict[tuple[str, str], tuple[tuple[float, ...], tuple[float, ...]]] = {
     ),
     # OMPL RRT-Connect, uniform, 3 runs (3 solved): 47/32/33 tree states, 2653/1888/1958 checks, 0.21/0.08/0.14 s
     ("lab", "jaco"): (
-        (0.7639, 2.1504, 4.6825, 3.1415, 2.1803, 3.1414),
-        (-1.0309, 4.3828, 1.8034, -1.1015, 1.8484, -0.9937),
+        (1.0977, 1.7524, 3.8807, -1.6835, 1.7493, 2.1384),
+        (-0.9001, 4.572, 2.1792, -1.0443, 2.0077, -1.6546),
     ),
 }
 
