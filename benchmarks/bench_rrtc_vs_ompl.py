@@ -35,7 +35,7 @@ def main() -> int:
     ap.add_argument("--overhead", action="store_true", help="measure producer overhead instead")
     ap.add_argument("--producer", default="thread", choices=("thread", "process"))
     ap.add_argument("--iterations", type=int, default=300, help="RRT* iterations per overhead run")
-    ap.add_argument("--no-low-water", action="store_true", help="thread producer refills whenever not full")
+    ap.add_argument("--no-low-water", action="store_true", help="the producer refills whenever the bucket is not full (no low-water mark)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     if args.overhead:

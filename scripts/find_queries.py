@@ -32,11 +32,10 @@ import pinocchio as pin  # noqa: E402
 from ompl import base as ob  # noqa: E402
 from ompl import geometric as og  # noqa: E402
 from ompl import util as ou  # noqa: E402
-from scipy.optimize import least_squares  # noqa: E402
-
 from pdmp.collision import CollisionChecker  # noqa: E402
 from pdmp.robots import load_robot  # noqa: E402
 from pdmp.scenes.builtin import BUILTIN_SCENES, LAYOUT, OVERRIDES, builtin_scene  # noqa: E402
+from scipy.optimize import least_squares  # noqa: E402
 
 ou.setLogLevel(ou.LOG_WARN)
 
@@ -65,17 +64,16 @@ DEEP_LAB = (  # pick low between the table objects; place deep in the bottom she
     [((0.55, 0.56, 0.18), DOWN, Y), ((0.53, 0.55, 0.20), DOWN, Y), ((0.56, 0.57, 0.17), DOWN, Y)],
     [((0.48, -0.63, 0.13), MY, X), ((0.47, -0.62, 0.14), MY, X), ((0.49, -0.64, 0.12), MY, X)],
 )
+DEEPER_LAB = (DEEP_LAB[0], [  # the slim Jaco reaches further in
+    ((0.49, -0.68, 0.12), MY, X), ((0.48, -0.67, 0.13), MY, X), ((0.50, -0.69, 0.12), MY, X)])
 DEEP_CUPBOARD = (  # from deep inside the bottom compartment to deep inside the middle one
     [((0.70, 0.0, 0.13), FWD, Y), ((0.72, 0.03, 0.14), FWD, Y), ((0.68, -0.03, 0.12), FWD, Y)],
     [((0.70, 0.0, 0.43), FWD, Y), ((0.72, -0.03, 0.44), FWD, Y), ((0.68, 0.03, 0.42), FWD, Y)],
 )
-# the UR5's bulky forearm and wrist reach only the front of the low compartment
-MID_LAB = (DEEP_LAB[0], [((0.50, -0.58, 0.15), MY, X), ((0.48, -0.57, 0.16), MY, X), ((0.52, -0.59, 0.14), MY, X)])
 TARGET_OVERRIDES: dict[tuple[str, str], tuple[list, list]] = {
     ("cupboard", "panda"): DEEP_CUPBOARD,
     ("lab", "panda"): DEEP_LAB,
-    ("lab", "ur5"): MID_LAB,
-    ("lab", "jaco"): DEEP_LAB,
+    ("lab", "jaco"): DEEPER_LAB,
 }
 FINGER_AXIS_ROBOTS = ("panda",)  # only the Panda's hand has a preferred roll (its wide fingers)
 Z_OFFSET = {("divider", "jaco"): 0.08}
@@ -158,10 +156,11 @@ def search(scene_name, robot_name, seed=0, screen=12, budget=10.0, confirm=3):
     for _, a, b in pairs[:: max(1, len(pairs) // screen)][:screen]:
         r = rrt_connect(ch, a, b, 1, budget=4.0)
         print("  screen", r[0], r[1], r[2], round(r[3], 2), flush=True)
-        # unsolved in the short screen may still solve within the full budget: confirm those too
-        screened.append((r[1], a, b))
-    screened.sort(key=lambda x: -x[0])
-    for _, a, b in screened[:3]:
+        # unsolved in the short screen may still solve within the full budget: confirm those after
+        # the solved ones, hardest first
+        screened.append((not r[0], -r[1], a, b))
+    screened.sort(key=lambda x: x[:2])
+    for *_, a, b in screened[:3]:
         runs = []
         for sd in range(2, 2 + confirm):
             runs.append(rrt_connect(ch, a, b, sd, budget=budget))
@@ -215,7 +214,9 @@ def main(argv=None):
     if a.cmd == "search":
         search(a.scene, a.robot, a.seed, screen=a.screen)
         return 0
-    combos = list(zip(a.pairs[::2], a.pairs[1::2])) or [(sc, r) for sc in BUILTIN_SCENES for r in ROBOTS]
+    if len(a.pairs) % 2:
+        ap.error("measure takes SCENE ROBOT pairs")
+    combos = list(zip(a.pairs[::2], a.pairs[1::2], strict=True)) or [(sc, r) for sc in BUILTIN_SCENES for r in ROBOTS]
     table = measure(combos, a.runs, a.budget)
     if a.json:
         with open(a.json, "w") as f:

@@ -144,6 +144,10 @@ class Bucket:
     def full(self) -> bool:
         return len(self) >= self.capacity
 
+    def has_room(self, n: int) -> bool:
+        """True when ``n`` more samples fit without dropping any (the producers' low-water mark)."""
+        return len(self) + int(n) <= self.capacity
+
     # ---------------------------------------------------------------- push / pop
     def push_batch(self, Q: np.ndarray, sources: np.ndarray | None = None) -> int:
         """Append ``Q (n, dof)`` (``sources (n,)``, default all MORPHED); returns how many old samples
@@ -267,6 +271,11 @@ class BucketProducer:
     it); ``idle_s``: wait while the bucket is full or the morpher has no map (no busy loop, and no
     prior samples pushed: the bucket falls back to the prior by itself). A worker that raises stops,
     logs, and leaves the error in ``errors``; the bucket keeps answering with prior samples.
+
+    ``low_water`` (default): a worker morphs its next batch only when a whole batch fits
+    (:meth:`Bucket.has_room`). Without it a worker refills whenever the bucket is not quite full,
+    so it works flat out (each pop makes room, each push drops the oldest); with it the producer
+    makes about what the planner uses and leaves the cores (and the GIL) to the planner.
     """
 
     def __init__(
@@ -278,6 +287,7 @@ class BucketProducer:
         torch_threads: int | None = None,
         seed: int | np.random.SeedSequence | None = None,
         idle_s: float = 0.005,
+        low_water: bool = True,
     ) -> None:
         if batch_size < 1 or n_threads < 1:
             raise ConfigurationError(f"BucketProducer: batch_size ({batch_size}) and n_threads ({n_threads}) "
@@ -292,6 +302,7 @@ class BucketProducer:
         self.n_threads = int(n_threads)
         self.torch_threads = torch_threads
         self.idle_s = float(idle_s)
+        self.low_water = bool(low_water)
         self._seq = _seed_sequence(seed)
         self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
@@ -346,7 +357,7 @@ class BucketProducer:
     def _run(self, stop: threading.Event, rng: np.random.Generator) -> None:
         try:
             while not stop.is_set():
-                if not self.morpher.has_net or self.bucket.full:
+                if not self.morpher.has_net or not self._wants_batch():
                     stop.wait(self.idle_s)
                     continue
                 Q, src = self.morpher.sample(self.batch_size, rng)
@@ -359,6 +370,14 @@ class BucketProducer:
         except Exception as exc:  # keep the planner alive on the prior; say why
             log.exception("BucketProducer worker failed; the bucket falls back to prior samples")
             self.errors.append(exc)
+
+
+    def _wants_batch(self) -> bool:
+        if self.bucket.full:
+            return False
+        # a batch larger than the bucket may refill an empty one (it keeps its newest samples)
+        return not self.low_water or len(self.bucket) + min(self.batch_size, self.bucket.capacity) \
+            <= self.bucket.capacity
 
 
 def _process_worker(
@@ -420,6 +439,12 @@ class ProcessBucketProducer:
     pushes them into the bucket (float32 rounding is re-clipped to the limits). ``set_net`` forwards
     a new map to every worker. ``start``/``stop`` are repeatable; a stop joins (then terminates
     stragglers after ``timeout``).
+
+    ``low_water`` (default): the drain thread takes a batch off the queue only when it fits whole
+    in the bucket; the workers then block on the full queue instead of morphing flat out.
+    ``pause`` / ``resume``: between queries the workers stay alive (no respawn, which costs seconds:
+    torch import, robot and map load) but idle -- the drain stops taking batches, the workers block
+    once the queue holds ``queue_batches``; ``resume`` (or ``start``) lets them go on.
     """
 
     def __init__(
@@ -434,6 +459,8 @@ class ProcessBucketProducer:
         torch_threads: int = 1,
         seed: int | None = None,
         queue_batches: int = 4,
+        low_water: bool = True,
+        idle_s: float = 0.005,
     ) -> None:
         from .kinematics import KinematicsConfig
         from .morph import MorphConfig
@@ -455,6 +482,9 @@ class ProcessBucketProducer:
         self._drain: threading.Thread | None = None
         self._lock = threading.Lock()
         self._starts = 0
+        self.low_water = bool(low_water)
+        self.idle_s = float(idle_s)
+        self._paused = threading.Event()
         self.batches = 0
         self.produced = 0
 
@@ -480,8 +510,24 @@ class ProcessBucketProducer:
             for q in self._ctrl:
                 q.put(self._map_bytes)
 
+    @property
+    def paused(self) -> bool:
+        return self._paused.is_set()
+
+    def pause(self) -> None:
+        """Keep the workers alive but idle: the drain takes no more batches (see the class docstring)."""
+        self._paused.set()
+
+    def resume(self) -> None:
+        """Undo :meth:`pause`; starts the workers when they are not running."""
+        self._paused.clear()
+        if not self.running:
+            self.start()
+
     def start(self) -> ProcessBucketProducer:
+        """Start the workers (no-op when running, except that it ends a pause)."""
         with self._lock:
+            self._paused.clear()
             if self.running:
                 return self
             self._stop = self._ctx.Event()
@@ -509,6 +555,10 @@ class ProcessBucketProducer:
     def _drain_loop(self, stop, out_q) -> None:
         space = self.bucket.space
         while not stop.is_set():
+            if self._paused.is_set() or (self.low_water and not self.bucket.has_room(
+                    min(self.batch_size, self.bucket.capacity))):
+                stop.wait(self.idle_s)
+                continue
             try:
                 Q, src = out_q.get(timeout=0.05)
             except queue.Empty:

@@ -52,29 +52,6 @@ def resolve_query(scene, robot, checker, seed: int = 0, min_fraction: float = 0.
     raise PlanningError(f"scene {scene.name!r}: no start/goal given and no seeded query found in {tries} samples")
 
 
-class _LowWater:
-    """The bucket as its producer sees it: ``full`` once a whole batch no longer fits.
-
-    A producer that morphs whenever the bucket is not quite full works flat out (each pop makes
-    room, each push drops the oldest); with this mark it morphs about as fast as the planner pops,
-    so on a CPU it takes only the time the samples are worth and leaves the cores to the planner.
-    """
-
-    def __init__(self, bucket, batch_size: int) -> None:
-        self._bucket = bucket
-        self._batch = int(batch_size)
-
-    @property
-    def full(self) -> bool:
-        return len(self._bucket) + self._batch > self._bucket.capacity
-
-    def __len__(self) -> int:
-        return len(self._bucket)
-
-    def __getattr__(self, name: str):
-        return getattr(self._bucket, name)
-
-
 @dataclass(frozen=True)
 class InProcessConfig:
     """Wiring of one in-process PDMP planner.
@@ -132,16 +109,17 @@ class InProcessPDMP:
                 from .morph import Morpher
 
                 self.morpher = Morpher(robot, net, config=morph_config)
-                self.producer = BucketProducer(_LowWater(self.bucket, cfg.batch_size), self.morpher,
+                self.producer = BucketProducer(self.bucket, self.morpher,
                                                batch_size=cfg.batch_size,
                                                n_threads=cfg.n_producers, torch_threads=cfg.torch_threads,
-                                               seed=cfg.seed)
+                                               seed=cfg.seed, low_water=True)
             else:
                 from .bucket import ProcessBucketProducer
 
                 self.producer = ProcessBucketProducer(self.bucket, robot.name, net, morph_config=morph_config,
                                                       batch_size=cfg.batch_size, n_procs=cfg.n_producers,
-                                                      torch_threads=cfg.torch_threads, seed=cfg.seed)
+                                                      torch_threads=cfg.torch_threads, seed=cfg.seed,
+                                                      low_water=True)
         else:
             self.sampler = UniformSampler(robot.space, np.random.default_rng(cfg.seed))
         pcfg = default_config(cfg.planner, seed=cfg.seed, **cfg.planner_overrides)
@@ -162,13 +140,20 @@ class InProcessPDMP:
             return r
         self.bucket.clear()
         self.bucket.reset_counts()
-        self.producer.start()
+        persistent = hasattr(self.producer, "pause")  # process workers: spawn once, pause between queries
+        if persistent:
+            self.producer.resume()
+        else:
+            self.producer.start()
         try:
             if self.config.warmup_s > 0:
                 time.sleep(self.config.warmup_s)
             r = self.planner.plan(start, goal, budget_s)
         finally:
-            self.producer.stop()
+            if persistent:
+                self.producer.pause()
+            else:
+                self.producer.stop()
         r.sampler = "pdmp"
         r.extra["bucket"] = self.bucket.stats().to_dict()
         r.extra["map"] = self.net is not None
@@ -207,8 +192,8 @@ def producer_overhead(robot, scene, net, iterations: int = 300, seed: int = 0, p
 
     RRT* (anytime, so it never stops early) runs ``iterations`` iterations drawing through
     :class:`_PopThenUniform`: identical searches, the only difference is the producer morphing in the
-    background (``producer``: thread | process; ``low_water``: the thread producer refills only when a
-    whole batch fits, as :class:`InProcessPDMP` wires it). Returns rates per repeat and their medians.
+    background (``producer``: thread | process; ``low_water``: the producer refills only when a
+    whole batch fits, :class:`pdmp.bucket.BucketProducer`'s default and how :class:`InProcessPDMP` wires it). Returns rates per repeat and their medians.
     """
     from .bucket import Bucket, BucketProducer, ProcessBucketProducer
     from .collision import CollisionChecker
@@ -219,12 +204,11 @@ def producer_overhead(robot, scene, net, iterations: int = 300, seed: int = 0, p
     start, goal = resolve_query(scene, robot, checker, seed=seed, use_scene=False)
     bucket = Bucket(capacity, robot.space, np.random.default_rng(seed))
     if producer == "thread":
-        target = _LowWater(bucket, batch_size) if low_water else bucket
-        prod = BucketProducer(target, Morpher(robot, net), batch_size=batch_size, n_threads=1, torch_threads=1,
-                              seed=seed)
+        prod = BucketProducer(bucket, Morpher(robot, net), batch_size=batch_size, n_threads=1, torch_threads=1,
+                              seed=seed, low_water=low_water)
     else:
         prod = ProcessBucketProducer(bucket, robot.name, net, batch_size=batch_size, n_procs=1, torch_threads=1,
-                                     seed=seed)
+                                     seed=seed, low_water=low_water)
     rates: dict[str, list[float]] = {"without": [], "with": []}
     produced = []
     for _ in range(repeats):

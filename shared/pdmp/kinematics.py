@@ -55,7 +55,8 @@ class KinematicsConfig:
 
     ``points``: ``"mesh"`` (farthest-point samples of the collision geometry) or ``"stencil"`` (the
     authors' 6-point stencil). ``points_per_link``: points per moving joint for ``"mesh"`` (a link with
-    fewer candidate points gets all of them). ``stencil_offset``: half-size of the stencil in metres.
+    fewer candidate points gets all of them; 3 by default: on ``pdmp bench feasibility`` 4 per link
+    gave the same panda/divider infeasible ratio at ~1.25x the morph cost). ``stencil_offset``: half-size of the stencil in metres.
     ``links``: restrict points to these joints (joint or link names); ``None`` = every moving joint.
     ``min_lever`` (``"mesh"``, when ``links`` is ``None``): candidate points that lie within this many
     metres of the axis of every joint that moves them (at the middle of the joint limits) are not
@@ -67,7 +68,7 @@ class KinematicsConfig:
     """
 
     points: str = "mesh"
-    points_per_link: int = 4
+    points_per_link: int = 3
     stencil_offset: float = 0.05
     links: tuple[str, ...] | None = None
     min_lever: float = 0.15

@@ -42,9 +42,10 @@ clipping it hard (to unit norm, say) moved colliding and free samples alike and 
 (panda/divider, earlier scene: infeasible ratio 0.65 with eta 0.3, clip 1, T 2 against 0.43 with eta
 0.05, clip 20, T 3). With the self term and more steps, a cap of 25 beat 20 (jaco/divider 0.37 against
 0.42 at T 3) and 30-50 lost again (overshoot across thin walls). ``T`` defaults to a fixed budget of
-body-point evaluations per sample (``point_budget`` 100: Panda's 24 points give T 4, Jaco's 20 T 5):
-panda/divider went 0.30 (T 3) -> 0.23 (T 4) and jaco/divider 0.35 (T 4) -> 0.30 (T 5) with the logit
-cost. ``B`` keeps the joint limits:
+body-point evaluations per sample (``point_budget`` 72: Panda's 18 points give T 4, Jaco's 15 T 5;
+with 4 points per link, T 4 against T 3 took panda/divider from 0.30 to 0.23 and T 5 against T 4
+jaco/divider from 0.35 to 0.30, logit cost; 3 points per link at the same T lost nothing on
+panda/divider and is ~1.25x faster). ``B`` keeps the joint limits:
 ``"clamp"`` or ``"reflect"`` on bounded joints; continuous joints wrap to [-pi, pi). Each step is a
 diffeomorphism when ``eta * Lip(clip(grad c)) < 1`` (the step is then a perturbation of the identity
 with an invertible Jacobian), which a small ``eta`` and a smooth net give.
@@ -94,7 +95,7 @@ class MorphConfig:
     ``steps`` T Euler steps of size ``eta`` (a gain on the joint-space gradient); ``None`` (default)
     picks ``T = round(point_budget / P)`` for the robot's ``P`` body points, clamped to
     ``[1, max_auto_steps]``: a fixed morph cost of about ``point_budget`` network evaluations per sample
-    whatever the robot (Panda: 24 points, T = 4; Jaco and UR5: 20 points, T = 5); ``max_grad_norm``
+    whatever the robot (Panda: 18 points, T = 4; Jaco and UR5: 15 points, T = 5); ``max_grad_norm``
     clips each sample's gradient norm, capping a step at ``eta * max_grad_norm`` radians (``None``:
     no cap, the authors' raw step); ``epsilon`` share of
     prior samples kept unmorphed; ``cost`` ``"logit"`` | ``"softplus"`` | ``"prob"``; ``reduction`` ``"mean"`` | ``"sum"``
@@ -102,7 +103,8 @@ class MorphConfig:
     ``"cuda"``; ``dtype`` ``"float32"`` (hot path) | ``"float64"``; ``chunk`` body points per network
     pass (2048 keeps each layer's activations in cache: measured fastest on one CPU core); ``inverse_tol`` / ``inverse_max_iter`` for :meth:`Morpher.inverse`;
     ``analytic`` uses the closed-form MLP gradient when the net allows it; ``self_collision`` the
-    sphere-model self-collision term (:mod:`pdmp.selfcollision`, our addition; ``None`` disables it).
+    sphere-model self-collision term (:mod:`pdmp.selfcollision`, our addition; ``None`` disables it);
+    ``softplus_shift`` the shift ``b`` of the ``"softplus"`` point cost (module docstring).
     """
 
     steps: int | None = None
@@ -119,7 +121,7 @@ class MorphConfig:
     inverse_max_iter: int = 200
     analytic: bool = True
     self_collision: SelfCollisionConfig | None = SelfCollisionConfig()
-    point_budget: int = 100
+    point_budget: int = 72
     softplus_shift: float = 14.0
     max_auto_steps: int = 10
 

@@ -246,29 +246,26 @@ def system(faults_system: FaultSystem) -> FaultSystem:
     faults_system.ensure_whole()
 
 
-def short_query(seed: int = 7) -> tuple[np.ndarray, np.ndarray]:
-    """A short query for load tests: two valid configurations of the scene, close enough that
-    RRT-Connect solves it in a few extensions (so a request costs milliseconds, not seconds)."""
-    from pdmp.collision import CollisionChecker
-    from pdmp.robots import load_robot
-    from pdmp.scenes.builtin import get_scene
+def _load_bench() -> Any:
+    """``benchmarks/bench_load.py`` as a module (its query and load driver are shared with the tests)."""
+    import importlib.util
 
-    robot = load_robot(ROBOT)
-    checker = CollisionChecker(robot, get_scene(SCENE, ROBOT))
-    rng = np.random.default_rng(seed)
-    Q = robot.space.sample_uniform(rng, 512)
-    Q = Q[checker.is_valid_batch(Q)]
-    for i in range(len(Q) - 1):
-        a, b = Q[i], Q[i + 1]
-        c = robot.space.interpolate(a, b, 0.3)  # a short edge, collision free: RRT-Connect connects at once
-        if checker.is_valid(c) and checker.motion_valid(a, c) and robot.space.distance(a, c) > 0.3:
-            return a, c
-    raise AssertionError("no short collision-free query found")
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "bench_load.py"
+    spec = importlib.util.spec_from_file_location("bench_load", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("bench_load", mod)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+bench_load = _load_bench()
 
 
 @pytest.fixture(scope="session")
 def easy_query() -> tuple[np.ndarray, np.ndarray]:
-    return short_query()
+    """A short query (:func:`bench_load.short_query`): RRT-Connect solves it in a few extensions,
+    so a request costs milliseconds, not seconds."""
+    return bench_load.short_query(ROBOT, SCENE)
 
 
 @pytest.fixture(scope="session")

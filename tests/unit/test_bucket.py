@@ -186,13 +186,31 @@ def test_producer_fills_stops_and_restarts(panda_morpher):
         assert space.within_limits(Q).all()
         share = (src == SampleSource.PRIOR).mean()
         assert 0.1 < share < 0.3  # the epsilon = 0.2 mixture, tagged per sample
-    # it idles when full instead of spinning or dropping
+    # without the low-water mark it idles when full instead of spinning or dropping
     small = Bucket(150, space, np.random.default_rng(0))
-    with BucketProducer(small, panda_morpher, batch_size=100, seed=4) as p2:
+    with BucketProducer(small, panda_morpher, batch_size=100, seed=4, low_water=False) as p2:
         assert _wait_until(lambda: small.full)
         time.sleep(0.1)
         assert small.stats().dropped <= 100
     assert not p2.running
+
+
+def test_low_water_producer_refills_only_whole_batches(panda_morpher):
+    space = panda_morpher.space
+    b = Bucket(250, space, np.random.default_rng(0))
+    assert b.has_room(250) and not b.has_room(251)
+    with BucketProducer(b, panda_morpher, batch_size=100, seed=4) as prod:  # low_water is the default
+        assert _wait_until(lambda: len(b) == 200)
+        time.sleep(0.1)
+        assert len(b) == 200 and b.stats().dropped == 0  # a third batch would not fit whole
+        b.pop_many(30)  # 170 + 100 still does not fit: no refill
+        time.sleep(0.1)
+        assert len(b) == 170
+        b.pop_many(30)  # 140 + 100 fits: exactly one more batch
+        assert _wait_until(lambda: len(b) == 240)
+        time.sleep(0.1)
+        assert len(b) == 240 and b.stats().dropped == 0
+    assert prod.batches == 3
 
 
 def test_producer_without_map_pushes_nothing_and_errors_are_kept(panda_morpher):
@@ -211,6 +229,7 @@ def test_producer_without_map_pushes_nothing_and_errors_are_kept(panda_morpher):
         def sample(self, n, rng):
             raise RuntimeError("map exploded")
 
+    b.clear()  # an empty bucket: the low-water producer asks for a batch at once
     prod = BucketProducer(b, Broken(), seed=0).start()
     assert _wait_until(lambda: not prod.running)
     prod.stop()
@@ -236,5 +255,24 @@ def test_process_producer_spawn_roundtrip():
         assert not prod.running
         Q, src = b.pop_many(len(b))
         assert robot.space.within_limits(Q).all() and (src == SampleSource.MORPHED).all()
+    # pause / resume keeps the same workers; the low-water mark caps the bucket at whole batches
+    small = Bucket(500, robot.space, np.random.default_rng(0))
+    prod = ProcessBucketProducer(small, "panda", net, MorphConfig(device="cpu", epsilon=0.0), batch_size=200,
+                                 seed=1)
+    try:
+        prod.start()
+        assert _wait_until(lambda: len(small) == 400, timeout=120)
+        pids = [p.pid for p in prod._procs]
+        prod.pause()
+        time.sleep(0.3)
+        small.pop_many(len(small))
+        time.sleep(0.3)
+        assert len(small) == 0 and prod.running  # paused: alive, nothing taken
+        prod.resume()
+        assert _wait_until(lambda: len(small) == 400, timeout=30)
+        assert [p.pid for p in prod._procs] == pids and small.stats().dropped == 0
+    finally:
+        prod.stop()
+    assert not prod.running
     with pytest.raises(ConfigurationError, match="OccupancyNet"):
         ProcessBucketProducer(b, "panda", SphereNet())

@@ -50,7 +50,7 @@ def test_positions_match_pinocchio_1000_configs(robot):
 
 
 def test_body_points_layout(robot):
-    kin = TorchKinematics(robot, device="cpu", config=KinematicsConfig(points_per_link=5))
+    kin = TorchKinematics(robot, device="cpu", config=KinematicsConfig(points_per_link=5, min_lever=0.0))
     P = kin.n_points
     assert kin.point_joint.shape == (P,) and len(kin.point_link) == P
     assert (kin.point_joint > 0).all(), "base points never move and must be skipped"

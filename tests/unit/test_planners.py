@@ -137,6 +137,32 @@ def test_rrtstar_is_anytime_and_improves():
     assert r.time_to_solution == pytest.approx(r.cost_history[0][0])
 
 
+@pytest.mark.parametrize("bidirectional", [False, True])
+def test_rrtstar_both_modes_solve_and_stay_deterministic(bidirectional):
+    runs = []
+    for _ in range(2):
+        world, s, g = wall_world(2)
+        runs.append(_plan("rrtstar", world, s, g, seed=3, max_iterations=1500, bidirectional=bidirectional))
+    r = runs[0]
+    assert r.status is PlanStatus.SOLVED, r.message
+    assert _dense_ok(world, r.path) and r.path[:, 1].max() > 0.8
+    assert r.extra.get("bidirectional", False) is bidirectional
+    assert np.array_equal(runs[0].path, runs[1].path) and runs[0].checks == runs[1].checks
+    costs = [c for _, c in r.cost_history]
+    assert costs == sorted(costs, reverse=True) and r.cost == pytest.approx(costs[-1])
+
+
+def test_rrtstar_single_tree_reaches_the_goal_region_without_goal_samples():
+    # goal_bias 0: only new nodes within range of the goal can link it (the goal region)
+    world, s, g = wall_world(2)
+    r = _plan("rrtstar", world, s, g, max_iterations=3000, bidirectional=False, goal_bias=0.0, stop_on_first=True)
+    assert r.status is PlanStatus.SOLVED, r.message
+    assert r.extra["goal_samples"] == 0 and np.allclose(r.path[-1], g)
+    off = _plan("rrtstar", world, s, g, max_iterations=3000, bidirectional=False, goal_bias=0.0,
+                goal_connect=False)
+    assert off.status is PlanStatus.TIMEOUT  # without the goal region a sample never lands on it
+
+
 def test_range_default_follows_ompl():
     world, _, _ = wall_world(2)
     p = make_planner("rrtc", world, UniformToySampler(world.space))
@@ -226,13 +252,41 @@ class _CoarseOnlyWorld(BoxWorld):
 
 
 @pytest.mark.parametrize("name", ["rrtc", "rrtstar"])
+def test_edges_failing_dense_revalidation_are_cut_and_the_search_goes_on(name):
+    # a thin wall invisible to coarse checks, with a gap above y = 0.8: the first paths cross the
+    # wall and fail the fine check; the planner must cut those edges and find the way round.
+    world = _CoarseOnlyWorld(2, [("thin", [0.49, -1.0], [0.51, 0.8])], resolution=0.01)
+    s, g = np.array([0.1, 0.5]), np.array([0.9, 0.5])
+    over = {"stop_on_first": True} if name == "rrtstar" else {}
+    r = _plan(name, world, s, g, max_iterations=20000, **over)
+    assert r.status is PlanStatus.SOLVED, r.message
+    assert _dense_ok(world, r.path) and r.path[:, 1].max() > 0.8
+    assert r.extra["repairs"] > 0 and r.extra["dead_nodes"] > 0
+
+
+@pytest.mark.parametrize("name", ["rrtc", "rrtstar"])
 def test_path_failing_dense_revalidation_is_never_solved(name):
     world = _CoarseOnlyWorld(2, [("thin", [0.49, -1.0], [0.51, 2.0])], resolution=0.01)
     s, g = np.array([0.1, 0.5]), np.array([0.9, 0.5])
     r = _plan(name, world, s, g, max_iterations=300)
-    assert r.status is PlanStatus.ERROR
-    assert "dense re-validation" in r.message and r.path.shape == (0, 2)
-    assert r.extra["post_checks"] > 0
+    assert r.status is PlanStatus.TIMEOUT and r.path.shape == (0, 2)
+    assert "iteration cap" in r.message
+    assert r.extra["repairs"] > 0
+
+
+def test_nearest_neighbours_skip_dead_points():
+    from pdmp.planners.common import NearestNeighbors
+
+    w = BoxWorld(2)
+    nn = NearestNeighbors(w.space, capacity=4)
+    nn.add_batch(np.array([[0.0, 0.0], [0.1, 0.0], [0.2, 0.0], [0.9, 0.9]]))
+    nn.add(np.array([0.5, 0.5]))  # grows the arrays past the initial capacity
+    nn.kill([0, 1])
+    nn.kill(1)  # killing twice counts once
+    assert nn.n_dead == 2 and not nn.alive(0) and nn.alive(2)
+    assert nn.nearest(np.zeros(2))[0] == 2
+    idx, d = nn.k_nearest(np.zeros(2), 10)
+    assert idx.tolist() == [2, 4, 3] and np.isfinite(d).all()
 
 
 def test_lazyprmstar_drops_edges_failing_the_fine_check_and_still_solves():

@@ -179,3 +179,31 @@ def test_obstacles_inside_workspace():
             lo, hi = np.array(s.workspace[0]), np.array(s.workspace[1])
             b = s.trimesh().bounds
             assert (b[0] >= lo - 1e-9).all() and (b[1] <= hi + 1e-9).all(), (name, r, b)
+
+
+def _ee_position(robot, q) -> np.ndarray:
+    import pinocchio as pin
+
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, robot.to_pin(np.asarray(q, float)))
+    return data.oMf[robot.model.getFrameId(robot.ee_frame)].translation.copy()
+
+
+def test_hard_queries_reach_deep_into_the_shelves(robots):
+    """The hard queries put the hand deep inside the compartments, not at their front edge."""
+    z = -0.015  # table top
+    s = builtin_scene("cupboard", "panda")  # cupboard x 0.45-0.85, boards at z + 0.30 / 0.60
+    a, b = _ee_position(robots["panda"], s.start), _ee_position(robots["panda"], s.goal)
+    assert a[0] > 0.65 and z < a[2] < z + 0.27, a  # deep in the bottom compartment
+    assert b[0] > 0.65 and z + 0.30 < b[2] < z + 0.57, b  # deep in the middle one
+    for r in ("panda", "jaco"):  # lab shelf x 0.25-0.75, y -0.85..-0.45 open to +y, board at z + 0.30
+        g = _ee_position(robots[r], builtin_scene("lab", r).goal)
+        assert 0.25 < g[0] < 0.75 and -0.85 < g[1] < -0.60 and z < g[2] < z + 0.27, (r, g)
+
+
+def test_lab_clutter_options():
+    names = {r: {o.name for o in builtin_scene("lab", r).obstacles} for r in ROBOTS}
+    assert {"jar", "can", "shelf_can_entrance"} <= names["panda"]
+    assert "shelf_can_near" not in names["panda"]  # the Panda's wide hand would not fit between them
+    assert {"jar", "can", "shelf_can_near", "shelf_can_far", "shelf_can_entrance"} <= names["jaco"]
+    assert not {"jar", "can", "shelf_can_entrance"} & names["ur5"]

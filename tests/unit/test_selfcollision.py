@@ -97,7 +97,7 @@ def test_joint_gradient_matches_finite_differences(robot):
 
 
 def test_morpher_gradient_includes_self_term(robot):
-    cfg = MorphConfig(device="cpu", dtype="float64", self_collision=SelfCollisionConfig(weight=10.0))
+    cfg = MorphConfig(device="cpu", dtype="float64", cost="logit", self_collision=SelfCollisionConfig(weight=10.0))
     m = Morpher(robot, ZeroNet(), TorchKinematics(robot, device="cpu", dtype=torch.float64), cfg)
     Q = robot.space.sample_uniform(np.random.default_rng(4), 300)
     c_ref, g_ref = m.self_collision.cost_and_grad(torch.as_tensor(Q))
@@ -141,11 +141,13 @@ def test_inverse_with_self_term():
     sp = panda.space
     Q = sp.lower + 0.5 + np.random.default_rng(0).random((64, sp.dof)) * (sp.upper - sp.lower - 1.0)
     for w in (100.0, SelfCollisionConfig().weight):
-        cfg = MorphConfig(device="cpu", dtype="float64", steps=3, eta=0.1, inverse_tol=1e-12,
+        cfg = MorphConfig(device="cpu", dtype="float64", steps=3, eta=0.1, inverse_tol=1e-12, cost="logit",
                           self_collision=SelfCollisionConfig(weight=w))
         m = Morpher(panda, SphereNet(k=5.0), TorchKinematics(panda, device="cpu", dtype=torch.float64), cfg)
         Qm = m.morph(Q)
-        contact = m.self_collision.in_collision(Q) | m.self_collision.in_collision(Qm)
+        contact = np.zeros(len(Q), bool)
+        for k in range(4):  # every point of the path, not just its ends
+            contact |= m.self_collision.in_collision(m.morph(Q, steps=k))
         assert contact.sum() >= 2  # the term is active on some samples
         err = np.abs(m.inverse(Qm) - Q).max(-1)
         sel = np.ones(len(Q), bool) if w == 100.0 else ~contact

@@ -143,9 +143,9 @@ def plot_success_rate(result: dict[str, Any], path: str | Path) -> Path:
         ax.set_ylim(-2, 102)
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("success rate (%)")
-    axes[0][-1].legend(fontsize=7, loc="lower right")
+    _legend_below(fig, axes[0][0])
     fig.suptitle(f"success rate vs time ({result['runs']} runs per variant; solid PDMP, dashed uniform)", fontsize=9)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.14, 1, 1))
     path = Path(path)
     fig.savefig(path, dpi=PNG_DPI)
     plt.close(fig)
@@ -165,24 +165,30 @@ def plot_sample_counts(result: dict[str, Any], path: str | Path) -> Path:
         entries = [e for e in pd if e["scene"] == scene]
         t_end = max([tr[-1][0] for e in entries for r in e["per_run"] for tr in [r["trace"]] if tr] or [1.0])
         grid = np.linspace(0.0, t_end, 300)
-        shares = []
         for e in entries:
             m, p = mean_cumulative_counts([r["trace"] for r in e["per_run"]], grid)
             c = colors[e["planner"]]
-            ax.plot(grid, m, color=c, ls="-", lw=1.5, label=f"{e['label']} morphed")
-            ax.plot(grid, p, color=c, ls="--", lw=1.2, label=f"{e['label']} prior")
             tot = m[-1] + p[-1]
-            shares.append(f"{e['planner']} {100 * m[-1] / tot:.0f}%" if tot else f"{e['planner']} -")
-        ax.set_title(f"{scene}: morphed share " + ", ".join(shares), fontsize=8)
+            share = f"{100 * m[-1] / tot:.0f}%" if tot else "-"
+            ax.plot(grid, m, color=c, ls="-", lw=1.5, label=f"{e['label']} morphed ({share})")
+            ax.plot(grid, p, color=c, ls="--", lw=1.2, label=f"{e['label']} prior")
+        ax.set_title(f"{result['robot']} / {scene}", fontsize=9)
         ax.set_xlabel("time (s)")
         ax.grid(alpha=0.3)
+        ax.legend(fontsize=6, loc="upper left")
     axes[0][0].set_ylabel("cumulative samples (mean over runs)")
-    axes[0][-1].legend(fontsize=6, loc="upper left")
+    fig.suptitle("samples drawn by the PDMP planners: morphed (solid, morphed share at the end) and prior (dashed)",
+                 fontsize=9)
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=PNG_DPI)
     plt.close(fig)
     return path
+
+
+def _legend_below(fig, ax) -> None:
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(5, max(1, len(labels))), fontsize=7, frameon=False)
 
 
 def _machine_line(m: dict[str, Any]) -> str:

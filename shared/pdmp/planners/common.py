@@ -55,14 +55,40 @@ def checks_of(validator: StateValidator) -> int:
 class NearestNeighbors:
     """Growing set of configurations with vectorised (wrapped) Euclidean nearest-neighbour queries.
 
-    Points live in ``points`` ``(n, dof)``; indices are insertion order and never change.
+    Points live in ``points`` ``(n, dof)``; indices are insertion order and never change. A point can
+    be marked dead (:meth:`kill`): it keeps its index but is never returned by :meth:`nearest` /
+    :meth:`k_nearest` again (how the trees drop a subtree whose edge failed the dense re-check).
     """
 
     def __init__(self, space: JointSpace, capacity: int = 1024) -> None:
         self.space = space
         self._Q = np.empty((max(16, capacity), space.dof))
+        self._dead = np.zeros(self._Q.shape[0], dtype=bool)
         self.n = 0
+        self.n_dead = 0
         self._cont = np.flatnonzero(space.continuous)
+
+    def _grow_to(self, need: int) -> None:
+        cap = self._Q.shape[0]
+        if need <= cap:
+            return
+        while cap < need:
+            cap *= 2
+        grown = np.empty((cap, self.space.dof))
+        grown[: self.n] = self._Q[: self.n]
+        dead = np.zeros(cap, dtype=bool)
+        dead[: self.n] = self._dead[: self.n]
+        self._Q, self._dead = grown, dead
+
+    def kill(self, idx) -> None:
+        """Mark the points ``idx`` (int or int array) dead: excluded from every later query."""
+        idx = np.atleast_1d(np.asarray(idx, dtype=int))
+        fresh = idx[~self._dead[idx]]
+        self._dead[fresh] = True
+        self.n_dead += len(np.unique(fresh))
+
+    def alive(self, i: int) -> bool:
+        return not bool(self._dead[i])
 
     @property
     def points(self) -> np.ndarray:
@@ -72,8 +98,7 @@ class NearestNeighbors:
         return self.n
 
     def add(self, q: np.ndarray) -> int:
-        if self.n == self._Q.shape[0]:
-            self._Q = np.concatenate([self._Q, np.empty_like(self._Q)])
+        self._grow_to(self.n + 1)
         self._Q[self.n] = q
         self.n += 1
         return self.n - 1
@@ -82,24 +107,22 @@ class NearestNeighbors:
         """Add ``(B, dof)``; returns their ``(B,)`` indices."""
         Q = np.atleast_2d(Q)
         need = self.n + len(Q)
-        if need > self._Q.shape[0]:
-            cap = self._Q.shape[0]
-            while cap < need:
-                cap *= 2
-            grown = np.empty((cap, self.space.dof))
-            grown[: self.n] = self._Q[: self.n]
-            self._Q = grown
+        self._grow_to(need)
         self._Q[self.n : need] = Q
         idx = np.arange(self.n, need)
         self.n = need
         return idx
 
     def distances(self, q: np.ndarray, upto: int | None = None) -> np.ndarray:
-        """``(n,)`` distances from ``q`` to the first ``upto`` (default all) points."""
-        D = self._Q[: self.n if upto is None else upto] - q
+        """``(n,)`` distances from ``q`` to the first ``upto`` (default all) points; inf for dead ones."""
+        m = self.n if upto is None else upto
+        D = self._Q[:m] - q
         if len(self._cont):
             D[:, self._cont] = wrap_angle(D[:, self._cont])
-        return np.sqrt(np.einsum("ij,ij->i", D, D))
+        d = np.sqrt(np.einsum("ij,ij->i", D, D))
+        if self.n_dead:
+            d[self._dead[:m]] = np.inf
+        return d
 
     def nearest(self, q: np.ndarray) -> tuple[int, float]:
         d = self.distances(q)
@@ -109,7 +132,7 @@ class NearestNeighbors:
     def k_nearest(self, q: np.ndarray, k: int, upto: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The ``k`` nearest points (ascending distance): ``(idx (k,), dist (k,))``."""
         d = self.distances(q, upto)
-        k = min(k, len(d))
+        k = min(k, len(d) - (int(self._dead[: len(d)].sum()) if self.n_dead else 0))
         if k <= 0:
             return np.zeros(0, dtype=int), np.zeros(0)
         if k < len(d):

@@ -11,7 +11,15 @@ long, and a coarse check can miss a corner); edges failing that are removed as w
 
 With ``record_sample_validity`` (default) each vertex is checked once when inserted -- one state
 check per sample, which gives the feasible shares by source and keeps invalid vertices from
-taking k-nearest slots; edges stay lazy. ``anytime`` keeps adding rounds until the budget and keeps
+taking k-nearest slots; edges stay lazy.
+
+Expansion (the PRM expansion step of Kavraki et al. 1996, Lazy PRM's node enhancement in spirit):
+a query vertex in a pocket (the start inside a shelf) has k nearest vertices it cannot see, its
+lazy edges all fail and it stays cut off however dense the roadmap grows elsewhere. While start and
+goal are in different components after a round's searches, ``expand_fraction`` of the next round's
+Sampler samples are steered by at most ``range`` from their nearest vertex of the smaller of the two
+components (as an RRT extension), so the roadmap grows out of the pocket. Each round the start and
+goal also link to their own k nearest vertices. ``anytime`` keeps adding rounds until the budget and keeps
 the cheapest verified path.
 """
 
@@ -24,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
+from scipy.sparse.csgraph import connected_components, dijkstra
 
 from ..space import JointSpace
 from ..types import PlanResult, PlanStatus, Sampler, StateValidator
@@ -37,7 +45,9 @@ from .common import (
     checks_of,
     draw,
     finish,
+    max_extent,
     space_of,
+    steer,
     validator_resolution,
 )
 
@@ -48,10 +58,16 @@ UNKNOWN, VALID, INVALID, VALID_FINE = 0, 1, -1, 2
 
 @dataclass(frozen=True)
 class LazyPRMStarConfig(CommonConfig):
-    """``batch_size`` samples per roadmap round; ``anytime``: improve until the budget."""
+    """``batch_size`` samples per roadmap round; ``anytime``: improve until the budget.
+
+    ``expand_fraction``: share of a round's samples spent on expansion while start and goal lie in
+    different roadmap components (each such sample is steered by at most ``range_fraction x`` the
+    max extent from its nearest vertex of the smaller component; see the module docstring)."""
 
     batch_size: int = 64
     anytime: bool = False
+    expand_fraction: float = 0.5
+    range_fraction: float = 0.2
 
     def __post_init__(self) -> None:
         if self.batch_size < 1:
@@ -96,6 +112,7 @@ class LazyPRMStar:
         self.config = config or LazyPRMStarConfig()
         self.space = space_of(validator, space)
         self.k_prm = math.e * (1.0 + 1.0 / self.space.dof)
+        self.range = self.config.range_fraction * max_extent(self.space)
 
     def plan(self, start: np.ndarray, goal: np.ndarray, budget_s: float) -> PlanResult:
         """Plan from ``start`` to ``goal`` (``(dof,)``) within ``budget_s`` seconds."""
@@ -123,7 +140,9 @@ class LazyPRMStar:
         t_first = math.nan
         it = 0
         searches = 0
+        expansions = 0
         out_of_time = False
+        expand: np.ndarray | None = None  # vertices of the smaller query component, when apart
 
         def timeout() -> bool:
             return time.perf_counter() - t0 >= budget
@@ -137,12 +156,21 @@ class LazyPRMStar:
             n_new = cfg.batch_size
             if cfg.max_iterations is not None:
                 n_new = min(n_new, cfg.max_iterations - it)
-            for _ in range(n_new):
+            n_expand = int(round(cfg.expand_fraction * n_new)) if expand is not None else 0
+            for b in range(n_new):
                 if timeout():
                     out_of_time = True
                     break
                 it += 1
                 qn, src = draw(self.sampler, sp)
+                if b < n_expand:  # steer out of the cut-off component
+                    d = nn.distances(qn, len(expand))
+                    d[~expand] = np.inf
+                    i = int(np.argmin(d))
+                    qn = steer(sp, nn.points[i], qn, float(d[i]), self.range)[0]
+                    expansions += 1
+                else:
+                    i = -1
                 ok = val.is_valid(qn) if cfg.record_sample_validity else None
                 slog.record(src, ok)
                 if ok is False:
@@ -150,6 +178,9 @@ class LazyPRMStar:
                 m = nn.n
                 k = int(math.ceil(self.k_prm * math.log(m + 1)))
                 nbrs, dists = nn.k_nearest(qn, k)
+                if i >= 0 and i not in nbrs:  # an expansion keeps the edge it grew along
+                    nbrs = np.append(nbrs, i)
+                    dists = np.append(dists, float(sp.distance(nn.points[i], qn)))
                 v = nn.add(qn)
                 vstate.append(VALID if ok else UNKNOWN)
                 vedges.append([])
@@ -162,11 +193,27 @@ class LazyPRMStar:
                     vedges[v].append(e)
             if out_of_time:
                 break
+            # The start and goal joined the roadmap first, so only later samples that count them
+            # among their k nearest link to them; in a pocket (a shelf) those links die and the
+            # query vertices stay cut off. Each round they also link to their own k nearest (PRM*'s
+            # k grows with n), which keeps the roadmap's k-nearest connectivity for the query.
+            k = int(math.ceil(self.k_prm * math.log(nn.n)))
+            for root in (0, 1):
+                nbrs, dists = nn.k_nearest(nn.points[root], k + 1)
+                for u, w in zip(nbrs.tolist(), dists.tolist(), strict=True):
+                    if u == root or vstate[u] == INVALID or (u, root) in edge_of or (root, u) in edge_of:
+                        continue
+                    e = E.add(u, root, max(w, 1e-12))
+                    edge_of[(u, root)] = e
+                    vedges[u].append(e)
+                    vedges[root].append(e)
             # --- lazy search: shortest path, check it, drop what is invalid, repeat ---
+            expand = None
             while not timeout():
                 searches += 1
                 node_path = self._shortest(nn.n, E)
                 if node_path is None:
+                    expand = self._smaller_component(nn.n, E)
                     break
                 if not self._check_path(node_path, nn, vstate, E.state, edge_of, vedges, timeout):
                     continue
@@ -192,7 +239,7 @@ class LazyPRMStar:
         result.iterations = it
         result.planning_time = t
         result.cost_history = history
-        result.extra.update(vertices=nn.n, edges=E.n, searches=searches,
+        result.extra.update(vertices=nn.n, edges=E.n, searches=searches, expansions=expansions,
                             edges_checked=int((E.state[: E.n] != UNKNOWN).sum()))
         if best_path is not None:
             result.status = PlanStatus.SOLVED
@@ -219,6 +266,15 @@ class LazyPRMStar:
         while path[-1] != 0:
             path.append(int(pred[path[-1]]))
         return path[::-1]
+
+    @staticmethod
+    def _smaller_component(n: int, E: _Edges) -> np.ndarray:
+        """``(n,)`` mask of the smaller of the start's and the goal's components (edges not invalid)."""
+        keep = E.state[: E.n] != INVALID
+        g = csr_matrix((E.w[: E.n][keep], (E.u[: E.n][keep], E.v[: E.n][keep])), shape=(n, n))
+        _, lab = connected_components(g, directed=False)
+        cs, cg = lab == lab[0], lab == lab[1]
+        return cs if cs.sum() <= cg.sum() else cg
 
     def _check_path(self, node_path, nn, vstate, estate, edge_of, vedges, timeout) -> bool:
         """Check the path's unknown vertices, then its unknown edges (outermost first, alternating

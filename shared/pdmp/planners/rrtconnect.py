@@ -6,6 +6,13 @@ towards the new node (CONNECT: repeated EXTEND until it is trapped or reaches it
 joins the trees and the path is read off both. ``range`` defaults to OMPL's ``0.2 x`` the space's
 maximum extent. Every random sample comes from the injected :class:`pdmp.types.Sampler`, which is
 where PDMP plugs in its morphed samples (paper, section 3.3).
+
+Edges are checked at the validator's resolution while searching. A found path is re-checked edge
+by edge at the fine resolution (``verify_resolution``, default validator resolution / 5) before it
+is returned; an edge that fails there (it clipped a corner between coarse states) is cut from its
+tree -- the child's whole subtree is marked dead in the nearest-neighbour structure -- and the
+search goes on within the budget, so the planner returns a valid path or a timeout, never a path
+that fails re-validation. Verified edges are remembered, so a later path re-checks only new edges.
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ from .common import (
     max_extent,
     space_of,
     steer,
+    validator_resolution,
 )
 
 log = logging.getLogger(__name__)
@@ -49,14 +57,53 @@ class _Tree:
     def __init__(self, space: JointSpace, root: np.ndarray) -> None:
         self.nn = NearestNeighbors(space)
         self.parent: list[int] = [-1]
+        self.children: list[list[int]] = [[]]
+        self.fine_ok: set[int] = set()  # nodes whose edge from their parent passed the fine check
         self.nn.add(root)
 
-    def path_to_root(self, i: int) -> np.ndarray:
+    def add(self, q: np.ndarray, parent: int) -> int:
+        j = self.nn.add(q)
+        self.parent.append(parent)
+        self.children.append([])
+        self.children[parent].append(j)
+        return j
+
+    def chain(self, i: int) -> list[int]:
+        """Node indices from ``i`` up to the root."""
         idx = []
         while i >= 0:
             idx.append(i)
             i = self.parent[i]
-        return self.nn.points[idx]
+        return idx
+
+    def path_to_root(self, i: int) -> np.ndarray:
+        return self.nn.points[self.chain(i)]
+
+    def detach(self, i: int) -> int:
+        """Cut node ``i`` (not the root) and its whole subtree from the tree; returns how many died."""
+        self.children[self.parent[i]].remove(i)
+        dead, stack = [], [i]
+        while stack:
+            x = stack.pop()
+            dead.append(x)
+            stack.extend(self.children[x])
+            self.children[x] = []
+        self.nn.kill(dead)
+        return len(dead)
+
+    def verify_chain(self, i: int, validator: StateValidator, fine: float) -> bool:
+        """Fine-check the edges from node ``i`` to the root (root side first); the first failing
+        edge is cut with its subtree (:meth:`detach`) and False returned."""
+        chain = self.chain(i)
+        for child in reversed(chain[:-1]):
+            if child in self.fine_ok:
+                continue
+            if not validator.motion_valid(self.nn.points[self.parent[child]], self.nn.points[child],
+                                          resolution=fine):
+                self.detach(child)
+                return False
+            self.fine_ok.add(child)
+        return True
 
 
 class RRTConnect:
@@ -89,8 +136,7 @@ class RRTConnect:
         ok = q_valid if (reached and q_valid is not None) else self.validator.is_valid(q_new)
         if not ok or not self.validator.motion_valid(tree.nn.points[i], q_new):
             return TRAPPED, -1
-        j = tree.nn.add(q_new)
-        tree.parent.append(i)
+        j = tree.add(q_new, i)
         return (REACHED if reached else ADVANCED), j
 
     def plan(self, start: np.ndarray, goal: np.ndarray, budget_s: float) -> PlanResult:
@@ -111,6 +157,8 @@ class RRTConnect:
         it = 0
         start_tree = True
         path = None
+        fine = cfg.verify_resolution or validator_resolution(self.validator) / 5.0
+        repairs = 0
         while path is None:
             if time.perf_counter() - t0 >= budget:
                 result.message = f"no solution within the budget of {budget:g} s"
@@ -135,6 +183,10 @@ class RRTConnect:
                 if gc != ADVANCED or time.perf_counter() - t0 >= budget:
                     break
             if gc == REACHED:
+                # Dense re-check before accepting: a failing edge leaves its tree and the search goes on.
+                if not (tree.verify_chain(j, self.validator, fine) and other.verify_chain(k, self.validator, fine)):
+                    repairs += 1
+                    continue
                 a, b = tree.path_to_root(j), other.path_to_root(k)
                 # a ends at its root, b ends at its root; both start at the joint node.
                 if tree_is_start:
@@ -146,6 +198,8 @@ class RRTConnect:
         result.planning_time = t
         result.extra["nodes"] = t_start.nn.n + t_goal.nn.n
         result.extra["range"] = self.range
+        result.extra["repairs"] = repairs
+        result.extra["dead_nodes"] = t_start.nn.n_dead + t_goal.nn.n_dead
         if path is not None:
             result.status = PlanStatus.SOLVED
             result.path = path

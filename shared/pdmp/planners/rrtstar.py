@@ -7,8 +7,30 @@ free, connects ``q_new`` to the neighbour minimising ``c(q_near) + d(q_near, q_n
 k-nearest RRG constant, ``rewire_factor`` 1.1). Neighbours are tried cheapest first and the first
 free edge wins (OMPL's delayed collision checking). Then every neighbour ``x`` with
 ``c(q_new) + d(q_new, x) < c(x)`` is rewired through ``q_new`` (cost changes propagate to its
-subtree). The goal is a node of the tree once a goal-biased sample reaches it; the planner keeps
-improving until the budget (or the iteration cap) and records ``(t, best cost)`` at every improvement.
+subtree).
+
+Reaching the goal (OMPL's goal-region semantics with threshold ``range``): every new node within
+``range`` of the goal tries the straight edge to it, and the goal node (one node of the tree) takes
+the new node as parent whenever that is cheaper. A goal-biased sample is extended towards in
+successive ``range`` steps (each a regular RRT* insertion) until reached or trapped, instead of one
+step. The planner keeps improving until the budget (or the iteration cap) and records
+``(t, best cost)`` at every improvement; ``time_to_solution`` is the first one.
+
+Bidirectional (``bidirectional``, default; RRT*-Connect of Klemm et al. 2015, B-RRT* of Jordan &
+Perez 2013): a single tree from the start must find its own way into a goal pocket (a hand deep in
+a shelf), which uniform samples almost never open up -- the single tree solved 2 of the 6 jaco and
+panda built-in queries in 20 s. Two RRT* trees, rooted at the start and at the goal, take turns as
+in RRT-Connect: the active tree makes one RRT* insertion towards the sample (goal bias: the other
+root), then the other tree makes RRT* insertions towards the new node until trapped or there
+(CONNECT). Every insertion is a full RRT* step (cheapest free parent among the k nearest, then
+rewiring), so each tree stays a shortest-path tree from its root; every meeting of the two trees
+is kept, and the solution is the cheapest meeting ``c_start(x) + c_goal(x)``, improving as both
+trees rewire -- anytime and asymptotically optimal as RRT*.
+
+Dense re-check: a new best path is re-checked edge by edge at ``verify_resolution`` (default the
+validator's resolution / 5) before it is accepted; a failing edge is cut from the tree with its
+child's subtree (marked dead in the nearest-neighbour structure) and the search goes on. The best
+verified path is kept, so later rewiring never invalidates what is returned.
 """
 
 from __future__ import annotations
@@ -35,6 +57,7 @@ from .common import (
     max_extent,
     space_of,
     steer,
+    validator_resolution,
 )
 
 log = logging.getLogger(__name__)
@@ -43,13 +66,19 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class RRTStarConfig(CommonConfig):
     """``goal_bias`` 0.05 and ``range`` 0.2 x max extent as OMPL; ``stop_on_first`` ends at the first
-    solution (default: anytime, run the whole budget / iteration cap)."""
+    solution (default: anytime, run the whole budget / iteration cap). ``goal_connect``: new nodes
+    within ``range`` of the goal try the edge to it; ``max_goal_steps``: cap on the ``range`` steps
+    of one goal-biased extension (or one CONNECT). ``bidirectional`` (default): RRT*-Connect, two
+    RRT* trees (see the module docstring); False: the classic single tree from the start."""
 
     range: float | None = None
     range_fraction: float = 0.2
     goal_bias: float = 0.05
     rewire_factor: float = 1.1
     stop_on_first: bool = False
+    goal_connect: bool = True
+    max_goal_steps: int = 50
+    bidirectional: bool = True
 
 
 class RRTStar:
@@ -87,107 +116,54 @@ class RRTStar:
         qs, qg = q
         rng = np.random.default_rng(cfg.seed)
         slog = SampleLog(t0, cfg.trace_every_s, cfg.trace_every_n)
-        nn = NearestNeighbors(sp)
-        nn.add(qs)
-        parent: list[int] = [-1]
-        cost = np.zeros(1024)  # growing; cost[i] = path length from the start to node i
-        children: list[list[int]] = [[]]
-        goal_nodes: list[int] = []
-        best = math.inf
+        fine = cfg.verify_resolution or validator_resolution(val) / 5.0
+        if cfg.bidirectional:
+            return self._plan_connect(qs, qg, budget, t0, checks0, rng, slog, fine)
+        tr = _Tree(sp, qs)
+        best, best_path = math.inf, None
         history: list[tuple[float, float]] = []
         t_first = math.nan
-        it = 0
-        goal_samples = 0
+        it = goal_samples = repairs = 0
         while True:
             if time.perf_counter() - t0 >= budget:
                 break
             if cfg.max_iterations is not None and it >= cfg.max_iterations:
                 break
             it += 1
-            if rng.random() < cfg.goal_bias:
+            to_goal = rng.random() < cfg.goal_bias
+            if to_goal:
                 q_rand, q_valid = qg, True
                 goal_samples += 1
             else:
                 q_rand, src = draw(self.sampler, sp)
                 q_valid = val.is_valid(q_rand) if cfg.record_sample_validity else None
                 slog.record(src, q_valid)
-            i_near, d = nn.nearest(q_rand)
-            if d < 1e-12:
-                continue
-            q_new, reached = steer(sp, nn.points[i_near], q_rand, d, self.range)
-            ok = q_valid if (reached and q_valid is not None) else val.is_valid(q_new)
-            if not ok or not val.motion_valid(nn.points[i_near], q_new):
-                continue
-            n = nn.n
-            k = int(math.ceil(self.k_rrg * math.log(n + 1)))
-            nbrs, dists = nn.k_nearest(q_new, k)
-            costs = cost[nbrs] + dists
-            order = np.argsort(costs, kind="stable")
-            edge_ok: dict[int, bool] = {i_near: True}
-            best_parent, best_c = i_near, float(cost[i_near]) + float(sp.distance(nn.points[i_near], q_new))
-            for j in order:
-                nb = int(nbrs[j])
-                if costs[j] >= best_c:
-                    break  # the nearest node's edge is free already; nothing cheaper remains
-                okj = val.motion_valid(nn.points[nb], q_new)
-                edge_ok[nb] = okj
-                if okj:
-                    best_parent, best_c = nb, float(costs[j])
+            # One range step (a uniform sample) or successive steps up to the goal (goal bias).
+            for _ in range(cfg.max_goal_steps if to_goal else 1):
+                new, reached = self._extend(tr, q_rand, q_valid, qg)
+                if new < 0 or reached or time.perf_counter() - t0 >= budget:
                     break
-            new = nn.add(q_new)
-            parent.append(best_parent)
-            if new == len(cost):
-                cost = np.concatenate([cost, np.zeros_like(cost)])
-            cost[new] = best_c
-            children.append([])
-            children[best_parent].append(new)
-            # Rewire: neighbours reached more cheaply through q_new.
-            for j in range(len(nbrs)):
-                nb = int(nbrs[j])
-                if nb == best_parent:
+            if tr.goal >= 0 and tr.cost[tr.goal] < best - 1e-12:
+                if not tr.verify_chain(tr.goal, val, fine):
+                    repairs += 1
                     continue
-                c_via = best_c + float(dists[j])
-                if c_via >= cost[nb] - 1e-12:
-                    continue
-                okj = edge_ok.get(nb)
-                if okj is None:
-                    okj = val.motion_valid(q_new, nn.points[nb])
-                if not okj:
-                    continue
-                children[parent[nb]].remove(nb)
-                parent[nb] = new
-                children[new].append(nb)
-                delta = c_via - cost[nb]
-                stack = [nb]
-                while stack:  # propagate the cost change through the subtree
-                    x = stack.pop()
-                    cost[x] += delta
-                    stack.extend(children[x])
-            if float(sp.distance(q_new, qg)) < GOAL_TOL:
-                goal_nodes.append(new)
-            if goal_nodes:
-                c = float(cost[goal_nodes].min())
-                if c < best - 1e-12:
-                    best = c
-                    t = time.perf_counter() - t0
-                    if math.isnan(t_first):
-                        t_first = t
-                    history.append((t, best))
-                    if cfg.stop_on_first:
-                        break
+                best = float(tr.cost[tr.goal])
+                best_path = tr.nn.points[tr.chain(tr.goal)[::-1]].copy()
+                t = time.perf_counter() - t0
+                if math.isnan(t_first):
+                    t_first = t
+                history.append((t, best))
+                if cfg.stop_on_first:
+                    break
         t = time.perf_counter() - t0
         result = PlanResult.failure(PlanStatus.TIMEOUT, sp.dof, "", planner=self.name)
         result.iterations = it
         result.planning_time = t
-        result.extra.update(nodes=nn.n, range=self.range, goal_samples=goal_samples)
+        result.extra.update(nodes=tr.nn.n, range=self.range, goal_samples=goal_samples, repairs=repairs,
+                            dead_nodes=tr.nn.n_dead)
         result.cost_history = history
-        if goal_nodes:
-            g = goal_nodes[int(np.argmin(cost[goal_nodes]))]
-            idx = []
-            while g >= 0:
-                idx.append(g)
-                g = parent[g]
-            result.path = nn.points[idx[::-1]].copy()
+        if best_path is not None:
+            result.path = best_path
             result.status = PlanStatus.SOLVED
             result.time_to_solution = t_first
             result.message = "solved"
@@ -196,3 +172,210 @@ class RRTStar:
         else:
             result.message = f"no solution within the budget of {budget:g} s"
         return finish(result, val, sp, cfg, checks0, slog)
+
+    def _plan_connect(self, qs, qg, budget, t0, checks0, rng, slog, fine) -> PlanResult:
+        """The bidirectional search (RRT*-Connect); see the module docstring."""
+        cfg, sp, val = self.config, self.space, self.validator
+        trees = (_Tree(sp, qs), _Tree(sp, qg))
+        meets: list[tuple[int, int]] = []  # (start-tree node, goal-tree node) at the same configuration
+        best, best_path = math.inf, None
+        history: list[tuple[float, float]] = []
+        t_first = math.nan
+        it = goal_samples = repairs = 0
+        active = 0
+        while True:
+            if time.perf_counter() - t0 >= budget:
+                break
+            if cfg.max_iterations is not None and it >= cfg.max_iterations:
+                break
+            it += 1
+            a, b = trees[active], trees[1 - active]
+            a_is_start = active == 0
+            active = 1 - active
+            if rng.random() < cfg.goal_bias:
+                q_rand, q_valid = b.nn.points[0], True  # the other tree's root
+                goal_samples += 1
+            else:
+                q_rand, src = draw(self.sampler, sp)
+                q_valid = val.is_valid(q_rand) if cfg.record_sample_validity else None
+                slog.record(src, q_valid)
+            new, _ = self._extend(a, q_rand, q_valid, None)
+            if new < 0:
+                continue
+            q_new = a.nn.points[new].copy()
+            for _ in range(cfg.max_goal_steps):  # CONNECT: RRT* insertions of b towards q_new
+                k, reached = self._extend(b, q_new, True, None)
+                if k < 0 or reached or time.perf_counter() - t0 >= budget:
+                    break
+            if k >= 0 and reached:
+                meets.append((new, k) if a_is_start else (k, new))
+            # The cheapest meeting, fine-checked before it counts (failing edges leave their tree).
+            while meets:
+                ts, tg = trees
+                meets = [(i, j) for i, j in meets if ts.nn.alive(i) and tg.nn.alive(j)]
+                if not meets:
+                    break
+                c = [ts.cost[i] + tg.cost[j] for i, j in meets]
+                m = int(np.argmin(c))
+                if c[m] >= best - 1e-12:
+                    break
+                i, j = meets[m]
+                if not (ts.verify_chain(i, val, fine) and tg.verify_chain(j, val, fine)):
+                    repairs += 1
+                    continue
+                best = float(c[m])
+                best_path = np.concatenate([ts.nn.points[ts.chain(i)[::-1]], tg.nn.points[tg.chain(j)[1:]]])
+                t = time.perf_counter() - t0
+                if math.isnan(t_first):
+                    t_first = t
+                history.append((t, best))
+                break
+            if best_path is not None and cfg.stop_on_first:
+                break
+        t = time.perf_counter() - t0
+        result = PlanResult.failure(PlanStatus.TIMEOUT, sp.dof, "", planner=self.name)
+        result.iterations = it
+        result.planning_time = t
+        result.extra.update(nodes=trees[0].nn.n + trees[1].nn.n, range=self.range, goal_samples=goal_samples,
+                            repairs=repairs, dead_nodes=trees[0].nn.n_dead + trees[1].nn.n_dead,
+                            meetings=len(meets), bidirectional=True)
+        result.cost_history = history
+        if best_path is not None:
+            result.path = best_path
+            result.status = PlanStatus.SOLVED
+            result.time_to_solution = t_first
+            result.message = "solved"
+        elif cfg.max_iterations is not None and it >= cfg.max_iterations:
+            result.message = f"no solution within the iteration cap of {cfg.max_iterations}"
+        else:
+            result.message = f"no solution within the budget of {budget:g} s"
+        return finish(result, val, sp, cfg, checks0, slog)
+
+    def _extend(self, tr: _Tree, q_rand: np.ndarray, q_valid: bool | None, qg: np.ndarray | None
+                ) -> tuple[int, bool]:
+        """One RRT* insertion towards ``q_rand``: steer from the nearest node by at most ``range``,
+        choose the cheapest free parent among the k nearest, rewire them, then try the goal edge
+        (``qg`` None: no goal region, the bidirectional trees).
+
+        Returns ``(new node or -1 when trapped, q_rand reached)``; when ``q_rand`` is a node already,
+        ``(that node, True)``.
+        """
+        sp, val = self.space, self.validator
+        i_near, d = tr.nn.nearest(q_rand)
+        if d < 1e-12:
+            return i_near, True
+        q_new, reached = steer(sp, tr.nn.points[i_near], q_rand, d, self.range)
+        ok = q_valid if (reached and q_valid is not None) else val.is_valid(q_new)
+        if not ok or not val.motion_valid(tr.nn.points[i_near], q_new):
+            return -1, False
+        k = int(math.ceil(self.k_rrg * math.log(tr.nn.n - tr.nn.n_dead + 1)))
+        nbrs, dists = tr.nn.k_nearest(q_new, k)
+        costs = tr.cost[nbrs] + dists
+        order = np.argsort(costs, kind="stable")
+        edge_ok: dict[int, bool] = {i_near: True}
+        best_parent = i_near
+        best_c = float(tr.cost[i_near]) + float(sp.distance(tr.nn.points[i_near], q_new))
+        for j in order:
+            nb = int(nbrs[j])
+            if costs[j] >= best_c:
+                break  # the nearest node's edge is free already; nothing cheaper remains
+            okj = val.motion_valid(tr.nn.points[nb], q_new)
+            edge_ok[nb] = okj
+            if okj:
+                best_parent, best_c = nb, float(costs[j])
+                break
+        new = tr.add(q_new, best_parent, best_c)
+        if qg is not None and float(sp.distance(q_new, qg)) < GOAL_TOL and tr.goal < 0:
+            tr.goal = new
+        # Rewire: neighbours reached more cheaply through q_new.
+        for j in range(len(nbrs)):
+            nb = int(nbrs[j])
+            if nb == best_parent:
+                continue
+            c_via = best_c + float(dists[j])
+            if c_via >= tr.cost[nb] - 1e-12:
+                continue
+            okj = edge_ok.get(nb)
+            if okj is None:
+                okj = val.motion_valid(q_new, tr.nn.points[nb])
+            if okj:
+                tr.reparent(nb, new, c_via)
+        # Goal region of radius range: link the goal through q_new when that is cheaper.
+        if self.config.goal_connect and qg is not None and tr.goal != new:
+            dg = float(sp.distance(q_new, qg))
+            if dg <= self.range and best_c + dg < (tr.cost[tr.goal] if tr.goal >= 0 else math.inf) - 1e-12:
+                if val.motion_valid(q_new, qg):
+                    if tr.goal < 0:
+                        tr.goal = tr.add(qg, new, best_c + dg)
+                    else:
+                        tr.reparent(tr.goal, new, best_c + dg)
+        return new, reached
+
+
+class _Tree:
+    """The RRT* tree: nodes in a :class:`NearestNeighbors` (dead ones cut off), parents, children,
+    costs from the start, the goal node (-1: none) and the edges verified at the fine resolution."""
+
+    def __init__(self, space: JointSpace, root: np.ndarray) -> None:
+        self.nn = NearestNeighbors(space)
+        self.nn.add(root)
+        self.parent: list[int] = [-1]
+        self.children: list[list[int]] = [[]]
+        self.cost = np.zeros(1024)
+        self.goal = -1
+        self.fine_ok: set[tuple[int, int]] = set()
+
+    def add(self, q: np.ndarray, parent: int, c: float) -> int:
+        new = self.nn.add(q)
+        self.parent.append(parent)
+        self.children.append([])
+        self.children[parent].append(new)
+        if new == len(self.cost):
+            self.cost = np.concatenate([self.cost, np.zeros_like(self.cost)])
+        self.cost[new] = c
+        return new
+
+    def reparent(self, x: int, p: int, c: float) -> None:
+        """Make ``p`` the parent of ``x`` at cost ``c``; the change propagates through x's subtree."""
+        self.children[self.parent[x]].remove(x)
+        self.parent[x] = p
+        self.children[p].append(x)
+        delta = c - self.cost[x]
+        stack = [x]
+        while stack:
+            y = stack.pop()
+            self.cost[y] += delta
+            stack.extend(self.children[y])
+
+    def chain(self, i: int) -> list[int]:
+        idx = []
+        while i >= 0:
+            idx.append(i)
+            i = self.parent[i]
+        return idx
+
+    def verify_chain(self, i: int, validator: StateValidator, fine: float) -> bool:
+        """Fine-check the edges from the root to node ``i``; the first failing edge is cut with its
+        child's subtree (the goal node too, when it is in there) and False returned."""
+        chain = self.chain(i)
+        for child in reversed(chain[:-1]):
+            key = (self.parent[child], child)
+            if key in self.fine_ok:
+                continue
+            if not validator.motion_valid(self.nn.points[key[0]], self.nn.points[child], resolution=fine):
+                self.detach(child)
+                return False
+            self.fine_ok.add(key)
+        return True
+
+    def detach(self, i: int) -> None:
+        self.children[self.parent[i]].remove(i)
+        dead, stack = [], [i]
+        while stack:
+            x = stack.pop()
+            dead.append(x)
+            if x == self.goal:
+                self.goal = -1
+            stack.extend(self.children[x])
+            self.children[x] = []
+        self.nn.kill(dead)

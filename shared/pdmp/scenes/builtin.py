@@ -8,17 +8,20 @@ obstacle touches the base (the checker would otherwise have to ignore that pair)
 - ``divider``: a 1.3 m divider wall along the robot's y = 0 plane across a cluttered table, open
   only in a 0.24-0.44 m gap around the base; the query reaches from a slot between objects on one side
   to the mirrored slot on the other (the arm has to gather close to the base axis to pass).
-- ``cupboard``: a cupboard with three compartments in front of the robot; move the hand from the
-  bottom compartment into the middle one.
-- ``lab``: pick from a cluttered table on the left, place at the bottom of a cluttered shelf on the
-  right.
+- ``cupboard``: a cupboard with three compartments in front of the robot; move the hand from
+  deep inside the bottom compartment to deep inside the middle one (Panda; the others nearer the
+  front, between the objects stored there).
+- ``lab``: pick low between the objects of a cluttered table on the left, place deep in the bottom
+  compartment of a cluttered shelf on the right, under the board above (the narrow passage).
 
 Every (scene, robot) pair carries a default start and goal: both collision free and the straight
 joint-space segment between them in collision. They were found offline: IK (scipy least squares on
 pinocchio FK) to pre-grasp poses with random restarts, the exact checker, and OMPL's RRT-Connect
 (uniform sampling, default range) as the measure of hardness; among the colliding pairs the
 hardest one that RRT-Connect still solved within 10 s in every run was kept. The values are
-hard-coded in ``QUERIES`` with the measured RRT-Connect effort beside each.
+hard-coded in ``QUERIES`` with the measured RRT-Connect effort beside each (tree states, checks,
+seconds; 2 shared CPU cores, so the seconds are noisy). ``scripts/find_queries.py`` reproduces the
+search (``search SCENE ROBOT``) and the measurement (``measure``).
 """
 
 from __future__ import annotations
@@ -44,7 +47,8 @@ LAYOUT = {
 # and it no longer solves within 15 s); the Jaco reaches the low cupboard better closer in, and
 # the cupboard and lab scenes get extra clutter (``dense``) flanking the pick and place poses
 # for the slimmer arms that found them too easy (the Panda's wide hand no longer fits; the UR5's
-# lab query stays easy: see QUERIES).
+# lab query stays easy: see QUERIES); the lab shelf also gets a can just inside its opening
+# (``entrance_clutter``) for the Panda and the Jaco.
 OVERRIDES: dict[tuple[str, str], dict[str, float]] = {
     ("divider", "panda"): {"gap": 0.13, "gap_back": 0.17},  # the Panda's base reaches x = -0.154
     ("divider", "ur5"): {"gap": 0.22},
@@ -53,7 +57,6 @@ OVERRIDES: dict[tuple[str, str], dict[str, float]] = {
     ("cupboard", "ur5"): {"dense": True},
     ("lab", "jaco"): {"dense": True, "entrance_clutter": True},
     ("lab", "panda"): {"pick_clutter": True, "entrance_clutter": True},
-    ("lab", "ur5"): {"dense": True, "entrance_clutter": True},
 }
 _TABLE_T = 0.05
 
@@ -213,7 +216,9 @@ QUERIES: dict[tuple[str, str], tuple[tuple[float, ...], tuple[float, ...]]] = {
         (-2.391, 4.7474, 3.517, 1.6791, 5.0085, 1.9274),
         (-0.8563, 3.9139, 1.3283, -2.3934, 4.285, -0.3672),
     ),
-    # OMPL RRT-Connect, uniform, 3 runs (3 solved): 46/19/23 tree states, 3369/1292/1441 checks, 0.16/0.07/0.07 s
+    # hand deep in the bottom compartment (x 0.70) to deep in the middle one; OMPL RRT-Connect, uniform,
+    # 5 runs (5 solved): 198/339/1285/1301/488 tree states, 13229/23734/55237/59727/33037 checks,
+    # 1.33/0.85/2.01/2.60/1.13 s (median 488 states, 1.33 s)
     ("cupboard", "panda"): (
         (-1.0504, 1.6691, 1.2557, -1.5863, 2.5855, 2.5015, 2.8958),
         (-1.0118, 1.4013, 1.5959, -1.48, -2.8973, 2.6664, 2.2689),
@@ -228,20 +233,27 @@ QUERIES: dict[tuple[str, str], tuple[tuple[float, ...], tuple[float, ...]]] = {
         (1.5353, 1.9518, 5.4361, 3.1039, 1.2283, 0.7147),
         (1.6896, 2.923, 5.3296, 0.1596, 3.9837, -1.3341),
     ),
-    # OMPL RRT-Connect, uniform, 3 runs (3 solved): 16/20/19 tree states, 835/1047/1011 checks, 0.04/0.05/0.05 s
+    # pick low among the table clutter, place deep in the bottom shelf (hand at y -0.64, past the entrance
+    # can); OMPL RRT-Connect, uniform, 5 runs (5 solved): 1166/153/172/592/426 tree states,
+    # 47837/7979/8816/26951/19692 checks, 1.26/0.43/0.65/1.71/1.63 s (median 426 states, 1.26 s)
     ("lab", "panda"): (
         (-2.5764, -1.038, -2.7666, -1.1483, -0.3791, 2.1209, 1.7533),
         (-0.4482, 1.623, -1.1601, -0.8568, -1.0704, 2.6929, 0.099),
     ),
-    # OMPL RRT-Connect, uniform, 3 runs (3 solved): 12/15/8 tree states, 1208/1631/715 checks, 0.07/0.08/0.04 s
+    # OMPL RRT-Connect, uniform, 5 runs (5 solved): 19/9/8/7/16 tree states, 2008/806/673/541/1766 checks,
+    # 0.09/0.03/0.03/0.02/0.07 s: still EASY. Deeper goals (y -0.57..-0.62) and more clutter were tried:
+    # the UR5's bulky forearm barely enters the 0.27 m compartment, and the colliding pairs found were
+    # either this easy (5-18 states, same IK branch) or unsolved in 10 s (other IK branch).
     ("lab", "ur5"): (
         (-5.6227, 5.4151, 1.0375, -1.7403, 4.7124, -5.1521),
         (2.5453, 3.6934, -1.2819, 0.7301, 0.5963, 3.4067),
     ),
-    # OMPL RRT-Connect, uniform, 3 runs (3 solved): 47/32/33 tree states, 2653/1888/1958 checks, 0.21/0.08/0.14 s
+    # place deep in the bottom shelf (hand at y -0.67) between the flanking cans, past the entrance can;
+    # OMPL RRT-Connect, uniform, 5 runs (5 solved): 319/369/366/960/394 tree states,
+    # 17135/18898/19458/44679/21009 checks, 0.74/0.71/0.81/2.50/1.55 s (median 369 states, 0.81 s)
     ("lab", "jaco"): (
         (1.0977, 1.7524, 3.8807, -1.6835, 1.7493, 2.1384),
-        (-0.9001, 4.572, 2.1792, -1.0443, 2.0077, -1.6546),
+        (2.2576, 0.9323, 2.2301, 1.3533, 2.2276, -2.6692),
     ),
 }
 
