@@ -403,6 +403,10 @@ def _process_worker(
 
     torch.set_num_threads(torch_threads)
     robot = load_robot(robot_name)
+    if isinstance(morph_cfg.get("self_collision"), dict):  # asdict() flattened the nested dataclass
+        from .selfcollision import SelfCollisionConfig
+
+        morph_cfg = dict(morph_cfg, self_collision=SelfCollisionConfig(**morph_cfg["self_collision"]))
     mcfg = MorphConfig(**morph_cfg)
     kcfg = KinematicsConfig(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in kin_cfg.items()})
     kin = TorchKinematics(robot, device=mcfg.device, dtype=mcfg.torch_dtype, config=kcfg)

@@ -47,6 +47,13 @@ class CheckerConfig:
     """Settings of :class:`CollisionChecker`.
 
     ``resolution``: largest per-joint step (rad) between consecutive states of a motion check.
+    The default 0.05 rad is coarse next to a 4 cm divider wall (seven joints stepping 0.05 rad can
+    move the hand several cm), so the planners re-check every found path at resolution / 5 and cut
+    edges that fail there (and search on). Measured (``benchmarks/bench_resolution.py``, RRT-Connect,
+    jaco + panda built-in scenes, 3 seeds, 10 s, 2 shared cores): 0.05 rad solved 16/18, median
+    1.65 s, 10.1 k checks/s, a repair needed in 1 run of 18; 0.025 rad solved 12/18, median 3.93 s,
+    7.1 k checks/s, also 1 run of 18 -- halving the step doubles the checks per edge without
+    removing the (cheap) repairs, so 0.05 stays the default.
     ``self_collision``: check the robot's self-collision pairs too.
     ``num_threads``: C++ threads for ``is_valid_batch`` (``pin.computeCollisionsInParallel``).
     ``batch_min``: batches smaller than this are checked one by one (the pool has a fixed overhead).

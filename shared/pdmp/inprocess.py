@@ -190,15 +190,15 @@ def producer_overhead(robot, scene, net, iterations: int = 300, seed: int = 0, p
                       low_water: bool = True) -> dict[str, Any]:
     """Planner iterations per second with the producer running vs not (a benchmark, not a test).
 
-    RRT* (anytime, so it never stops early) runs ``iterations`` iterations drawing through
+    single-tree RRT* (anytime, so it never stops early; the same search as before RRT*-Connect became the default) runs ``iterations`` iterations drawing through
     :class:`_PopThenUniform`: identical searches, the only difference is the producer morphing in the
     background (``producer``: thread | process; ``low_water``: the producer refills only when a
-    whole batch fits, :class:`pdmp.bucket.BucketProducer`'s default and how :class:`InProcessPDMP` wires it). Returns rates per repeat and their medians.
+    whole batch fits, the producers' default and how :class:`InProcessPDMP` wires it). The process
+    producer is spawned once and paused between runs. Returns rates per repeat and their medians.
     """
     from .bucket import Bucket, BucketProducer, ProcessBucketProducer
     from .collision import CollisionChecker
     from .morph import Morpher
-    from .planners import RRTStar, RRTStarConfig
 
     checker = CollisionChecker(robot, scene)
     start, goal = resolve_query(scene, robot, checker, seed=seed, use_scene=False)
@@ -209,31 +209,55 @@ def producer_overhead(robot, scene, net, iterations: int = 300, seed: int = 0, p
     else:
         prod = ProcessBucketProducer(bucket, robot.name, net, batch_size=batch_size, n_procs=1, torch_threads=1,
                                      seed=seed, low_water=low_water)
+    persistent = hasattr(prod, "pause")
+    if persistent:  # spawn the workers once (seconds of imports and loading), then pause/resume
+        prod.start()
+        t_end = time.monotonic() + 120.0
+        while len(bucket) == 0 and time.monotonic() < t_end:
+            time.sleep(0.05)
+        prod.pause()
     rates: dict[str, list[float]] = {"without": [], "with": []}
     produced = []
+    try:
+        _overhead_runs(robot, checker, bucket, prod, persistent, start, goal, seed, iterations, repeats, rates,
+                       produced)
+    finally:
+        prod.stop()
+    med = {k: float(np.median(v)) for k, v in rates.items()}
+    return {"rates": rates, "median_without": med["without"], "median_with": med["with"],
+            "ratio_with_over_without": med["with"] / med["without"], "producer": producer,
+            "morphed_per_s_during_planning": produced, "iterations": iterations, "low_water": low_water}
+
+
+def _overhead_runs(robot, checker, bucket, prod, persistent, start, goal, seed, iterations, repeats, rates,
+                   produced) -> None:
+    from .planners import RRTStar, RRTStarConfig
+
     for _ in range(repeats):
         for mode in ("without", "with"):
             planner = RRTStar(checker, _PopThenUniform(bucket, robot.space, seed),
-                              RRTStarConfig(seed=seed, max_iterations=iterations))
+                              RRTStarConfig(seed=seed, max_iterations=iterations, bidirectional=False))
             bucket.clear()
             if mode == "with":
-                prod.start()
+                if persistent:
+                    prod.resume()
+                else:
+                    prod.start()
                 time.sleep(0.2)  # warm: the producer is busy when planning starts
             p0 = prod.produced
             try:
                 r = planner.plan(start, goal, 600.0)
             finally:
                 if mode == "with":
-                    prod.stop()
+                    if persistent:
+                        prod.pause()
+                    else:
+                        prod.stop()
             if r.planning_time <= 0:
                 raise PlanningError(f"producer_overhead: the query failed at once ({r.status.value}: {r.message})")
             rates[mode].append(r.iterations / r.planning_time)
             if mode == "with":
                 produced.append((prod.produced - p0) / r.planning_time)
-    med = {k: float(np.median(v)) for k, v in rates.items()}
-    return {"rates": rates, "median_without": med["without"], "median_with": med["with"],
-            "ratio_with_over_without": med["with"] / med["without"], "producer": producer,
-            "morphed_per_s_during_planning": produced, "iterations": iterations, "low_water": low_water}
 
 
 def load_map_for(scene, progress: bool = False):

@@ -15,10 +15,11 @@ free regions and coverage suffers. ``"softplus"`` with shift ``b`` (``softplus_s
 ``softplus(l + b) ~ l + b`` (the log-odds gradient) wherever ``l > -b``, and its gradient
 ``sigmoid(l + b) grad l`` fades out only for points already deep in free space (``l < -b``). ``b = 0``
 is the negative log-probability of being free. Measured with ``pdmp bench feasibility`` (2000
-samples, learned maps, infeasible ratio / coverage ratio): ``logit`` panda/divider 0.23 / 1.51 but
-jaco/lab 0.11 / 0.87 (coverage below 0.9); ``b = 0`` panda/divider 0.52; ``b = 4`` 0.41 (jaco/divider
-0.28); ``b = 12`` all six (robot, scene) pairs pass, panda/divider 0.30 / 1.58; ``b = 14`` (default)
-panda/divider 0.28 / 1.59, jaco/divider 0.18 / 1.40, jaco/lab 0.11 / 1.07.
+samples, learned maps; jaco: infeasible ratio / coverage ratio, panda/divider: morphed infeasible
+fraction against a prior's 0.63): ``logit`` jaco/lab 0.11 / 0.87 (coverage below 0.9), panda/divider
+0.16; ``b = 0`` panda/divider 0.36; ``b = 4`` jaco/divider 0.28 / 1.39, panda/divider 0.28; ``b = 10``
+jaco/divider 0.20 / 1.46, jaco/lab 0.12 / 1.16, panda/divider 0.22; ``b = 14`` (default; final run)
+panda/divider 0.31 / 1.52 (infeasible 0.195), jaco/divider 0.20 / 1.40, jaco/lab 0.13 / 1.08.
 
 Self-collision. The map models the scene only, so ~7 % of uniform Panda and Jaco samples
 self-collide whatever the map says. ``c_self`` is a squared hinge on the overlap of sphere pairs
@@ -313,10 +314,6 @@ class Morpher:
         self.extra_costs = tuple(extra_costs)
         sc = cfg.self_collision
         self.self_collision = SelfCollisionCost(kinematics, sc) if sc is not None and sc.weight > 0 else None
-        if self.self_collision is not None:
-            # one pullback over body points and sphere centres together
-            self._anc_all = torch.cat([kinematics.ancestor_matrix(kinematics.point_joint),
-                                       self.self_collision.ancestors])
         opts = {"device": self.device, "dtype": self.dtype}
         self._lower = torch.as_tensor(self.space.lower, **opts)
         self._upper = torch.as_tensor(self.space.upper, **opts)
@@ -434,8 +431,7 @@ class Morpher:
             G = g.view(B, P, 3) * scale
             gq_extra = None
             if self.self_collision is not None:
-                centres = self.self_collision.centres(st)
-                c_self, G_self = self.self_collision.cost_and_point_grad(centres)
+                c_self, rows, g_self = self.self_collision.contact_cost_and_grad(st)
                 cost = cost + c_self
         if self.extra_costs:
             with torch.enable_grad():
@@ -447,11 +443,9 @@ class Morpher:
             if gp is not None:
                 G = G + gp
         with torch.no_grad():
-            if self.self_collision is not None:
-                grad = self.kin.pullback(st, torch.cat([G, G_self], 1), points=torch.cat([st.points, centres], 1),
-                                         ancestors=self._anc_all)
-            else:
-                grad = self.kin.pullback(st, G)
+            grad = self.kin.pullback(st, G)
+            if self.self_collision is not None and rows.numel():
+                grad[rows] += g_self  # rows are unique; zero elsewhere
             if gq_extra is not None:
                 grad = grad + gq_extra
         return cost, grad

@@ -211,6 +211,23 @@ class SelfCollisionCost:
         G.index_add_(1, self._V, gV)
         return cost, G
 
+    def contact_cost_and_grad(self, state: KinState) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(cost (B,), rows (H,), grad_q (H, dof))``: the joint gradient only for the ``H`` rows in
+        contact (cost > 0); it is exactly zero elsewhere (the hinge is flat), so the hot path skips
+        those rows' point gradients and pullback."""
+        C = self.centres(state)
+        with torch.no_grad():
+            d = torch.cdist(C[:, self._U], C[:, self._V])
+            h = torch.relu(self._thresh - d)
+        cost = 0.5 * self.config.weight * h.square().sum((-1, -2))
+        rows = torch.nonzero(cost > 0).squeeze(1)
+        if rows.numel() == 0:
+            return cost, rows, C.new_zeros((0, self.kin.dof))
+        Cr = C[rows]
+        _, G = self.cost_and_point_grad(Cr)
+        sub = KinState(state.R[rows], state.t[rows], state.axes[rows], Cr)
+        return cost, rows, self.kin.pullback(sub, G, points=Cr, ancestors=self.ancestors)
+
     def cost(self, Q) -> torch.Tensor:
         """``c_self(Q)`` for ``Q (B, dof)``: ``(B,)`` (differentiable by autograd)."""
         return 0.5 * self.config.weight * self.penetration(self.centres(self.kin.forward(Q))).square().sum(-1)

@@ -1,3 +1,3 @@
 """Fixtures of the fault-injection suite (defined in :mod:`faultlib`, shared with the benchmark)."""
 
-from faultlib import easy_query, faults_system, hard_query, system  # noqa: F401
+from faultlib import easy_query, faults_system, system  # noqa: F401

@@ -266,12 +266,3 @@ def easy_query() -> tuple[np.ndarray, np.ndarray]:
     """A short query (:func:`bench_load.short_query`): RRT-Connect solves it in a few extensions,
     so a request costs milliseconds, not seconds."""
     return bench_load.short_query(ROBOT, SCENE)
-
-
-@pytest.fixture(scope="session")
-def hard_query() -> tuple[np.ndarray, np.ndarray]:
-    """The scene's default start/goal (a real planning problem); drawn with the exact checker when
-    the scene defines none."""
-    from pdmp_services.demo import demo_query
-
-    return demo_query(SCENE, ROBOT, seed=1)

@@ -18,7 +18,7 @@ import msgpack
 import numpy as np
 import torch
 from pdmp.occupancy import OccupancyNet, map_to_bytes
-from pdmp.protocol import SCHEMA_VERSION, MapWeights, PlanRequest, PointBatch, SampleBatch, SampleTag, encode
+from pdmp.protocol import SCHEMA_VERSION, PlanRequest, PointBatch, SampleBatch, SampleTag, encode
 
 DOF = 7
 # fields without which a message of each type must not decode

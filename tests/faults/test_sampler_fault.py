@@ -7,10 +7,9 @@ from __future__ import annotations
 import time
 
 import pytest
+from faultlib import FaultSystem, wait_for
 from pdmp.types import PlanStatus
 from pdmp_services.client import PlannerClient
-
-from faultlib import FaultSystem, wait_for
 
 pytestmark = [pytest.mark.faults, pytest.mark.integration]
 

@@ -18,9 +18,18 @@ import pytest
 import torch
 import zenoh
 from faultlib import KEYS, NS, ROBOT, SCENE, FaultSystem, Procs, wait_for, zflags
-from hostile import Hostile, pickle_payload
+from hostile import pickle_payload
 from pdmp.occupancy import OccupancyNet, map_to_bytes
-from pdmp.protocol import DEFAULT_LIMITS, Keys, MapWeights, PlanReply, PlanRequest, ProtocolError, decode, encode
+from pdmp.protocol import (
+    DEFAULT_LIMITS,
+    Keys,
+    MapWeights,
+    PlanReply,
+    PlanRequest,
+    ProtocolError,
+    decode,
+    encode,
+)
 from pdmp_services.client import NoPlannerError, PlannerClient
 from pdmp_services.demo import StatsWatcher, free_port
 
@@ -227,10 +236,11 @@ def _certs(out: Path, services: list[str]) -> Path:
     return out
 
 
-def _tls_config(template: str, cert_dir: Path, out: Path) -> Path:
-    """The shipped JSON5 configuration with ``/certs/`` pointing at ``cert_dir``."""
+def _tls_config(template: str, cert_dir: Path, out: Path, namespace: str = "tls") -> Path:
+    """The shipped JSON5 configuration with ``/certs/`` pointing at ``cert_dir`` (and the access
+    control rules, written for namespace ``default``, for ``namespace``)."""
     text = (REPO / "docker" / template).read_text().replace("/certs/", f"{cert_dir}/")
-    out.write_text(text)
+    out.write_text(text.replace("pdmp/default/", f"pdmp/{namespace}/"))
     return out
 
 
@@ -244,41 +254,82 @@ def _tls_session(cfg: Path, ep: str, timeout_ms: int = 30000, **overrides: str) 
     return zenoh.open(conf)
 
 
-def test_mutual_tls_between_router_services_and_client(tmp_path, easy_query):
-    """Router and planner processes configured by ``docker/zenoh-tls-router.json5`` /
-    ``docker/zenoh-tls-client.json5`` with certificates of a CA made here: a request is answered
-    over ``tls/``; a plain-TCP client, a client without a certificate and one with a certificate of
-    another CA are all refused by the router."""
-    certs = _certs(tmp_path / "certs", ["planner-1", "client"])
+def test_mutual_tls_and_access_control_between_router_services_and_client(tmp_path, easy_query):
+    """A ``pdmp serve router`` configured by ``docker/zenoh-tls-acl-router.json5`` (mutual TLS +
+    access control by certificate common name) and a ``pdmp serve planner`` by
+    ``docker/zenoh-tls-client.json5``, with certificates of a CA made here by
+    ``docker/tls/make-certs.sh``: a request is answered over ``tls/``. Refused by the router: a
+    plain-TCP client, a client without a certificate, one with a certificate of another CA; and,
+    for a peer with the ``sensor`` certificate, publishing sample batches, querying a planner and
+    posing as a planner (while the same batch from the ``sampler`` certificate goes through)."""
+    from pdmp.protocol import SampleBatch, SampleTag
+
+    ns = "tls"
+    keys = Keys(ns)
+    certs = _certs(tmp_path / "certs", ["planner-1", "client", "sampler", "sensor"])
     rogue = _certs(tmp_path / "rogue", ["client"])
     ep = f"tls/127.0.0.1:{free_port()}"
-    router_cfg = _tls_config("zenoh-tls-router.json5", certs / "router", tmp_path / "router.json5")
-    planner_cfg = _tls_config("zenoh-tls-client.json5", certs / "planner-1", tmp_path / "planner.json5")
-    client_cfg = _tls_config("zenoh-tls-client.json5", certs / "client", tmp_path / "client.json5")
+    router_cfg = _tls_config("zenoh-tls-acl-router.json5", certs / "router", tmp_path / "router.json5")
+    cfg = {n: _tls_config("zenoh-tls-client.json5", certs / n, tmp_path / f"{n}.json5")
+           for n in ("planner-1", "client", "sampler", "sensor")}
     rogue_cfg = _tls_config("zenoh-tls-client.json5", rogue / "client", tmp_path / "rogue.json5")
     procs = Procs(tmp_path / "logs")
-    session = None
+    sessions: list[zenoh.Session] = []
+    entities: list = []
     try:
         procs.start("router", ["serve", "router", "--config", str(router_cfg), "--listen", ep])
-        procs.start("planner", ["serve", "planner", "--config", str(planner_cfg), "--connect", ep, "--namespace", "tls",
-                                "--instance", "tls-planner", "--robots", ROBOT, "--scenes", SCENE, "--warm",
-                                "--concurrency", "1", "--stats-period", "0.25"])
+        procs.start("planner", ["serve", "planner", "--config", str(cfg["planner-1"]), "--connect", ep,
+                                "--namespace", ns, "--instance", "tls-planner", "--robots", ROBOT, "--scenes", SCENE,
+                                "--warm", "--concurrency", "1", "--stats-period", "0.25"])
         wait_for(lambda: "router listening" in procs.log_text("router"), 120, "TLS router", procs)
-        session = _tls_session(client_cfg, ep)
-        with PlannerClient(session, namespace="tls", grace=10.0) as client:
+        client_s = _tls_session(cfg["client"], ep)
+        sessions.append(client_s)
+        watcher = StatsWatcher(client_s, keys)
+        entities.append(watcher)
+        with PlannerClient(client_s, namespace=ns, grace=10.0) as client:
             assert client.wait_for_planners(1, timeout=180) == ["tls-planner"]
             rep = client.plan(ROBOT, SCENE, *easy_query, budget=2.0, seed=1)
-        assert rep.ok and rep.instance == "tls-planner" and rep.status.value == "solved"
+            assert rep.ok and rep.instance == "tls-planner" and rep.status.value == "solved"
+
+            def batches() -> int | None:
+                st = [x for x in watcher.of("planner") if x.instance == "tls-planner"]
+                return st[0].counters.get("sample_batches", 0) if st else None
+
+            wait_for(lambda: batches() is not None, 10, "planner stats over TLS", procs)
+            # access control: the sensor's certificate may publish points only
+            sensor_s = _tls_session(cfg["sensor"], ep)
+            sessions.append(sensor_s)
+            from pdmp.robots import load_robot
+
+            sp = load_robot(ROBOT).space
+            mid = np.tile((sp.lower + sp.upper) / 2, (4, 1)).astype(np.float32)  # a valid batch
+            batch = encode(SampleBatch(robot=ROBOT, map_id=SCENE, map_version=0, source=SampleTag.PRIOR,
+                                       configs=mid, seq=1))
+            sensor_s.put(keys.samples(ROBOT, SCENE), batch)
+            req = encode(PlanRequest(request_id="from-sensor", robot=ROBOT, start=easy_query[0], goal=easy_query[1],
+                                     scene=SCENE, budget_s=1.0))
+            assert [r for r in sensor_s.get(keys.plan("tls-planner"), payload=req, timeout=3.0) if r.ok is not None] == []
+            entities.append(sensor_s.declare_queryable(keys.plan("rogue"), lambda q: (q.reply(q.key_expr, b"x"), q.drop())))
+            entities.append(sensor_s.liveliness().declare_token(keys.alive("planner", "rogue")))
+            time.sleep(1.5)
+            assert batches() == 0, "a batch from the sensor's certificate reached the planner"
+            assert client.planners(refresh=True, timeout=1.0) == ["tls-planner"], "a rogue planner was discovered"
+            assert [r for r in client_s.get(keys.plan("rogue"), payload=req, timeout=2.0) if r.ok is not None] == []
+            # control: the same batch from the sampler's certificate goes through
+            sampler_s = _tls_session(cfg["sampler"], ep)
+            sessions.append(sampler_s)
+            sampler_s.put(keys.samples(ROBOT, SCENE), batch)
+            wait_for(lambda: (batches() or 0) >= 1, 10, "the sampler's batch at the planner", procs)
         port = ep.rsplit(":", 1)[1]
-        for what, cfg, ep_, over in (
+        for what, cfg_, ep_, over in (
             ("plain tcp", None, f"tcp/127.0.0.1:{port}", {}),
-            ("no client certificate", client_cfg, ep, {"transport/link/tls/enable_mtls": "false",
-                                                       "transport/link/tls/connect_certificate": "null",
-                                                       "transport/link/tls/connect_private_key": "null"}),
+            ("no client certificate", cfg["client"], ep, {"transport/link/tls/enable_mtls": "false",
+                                                          "transport/link/tls/connect_certificate": "null",
+                                                          "transport/link/tls/connect_private_key": "null"}),
             ("certificate of another CA", rogue_cfg, ep, {"transport/link/tls/root_ca_certificate":
                                                           json.dumps(str(certs / "ca.pem"))}),
         ):
-            if cfg is None:
+            if cfg_ is None:
                 conf = zenoh.Config()
                 for k, v in (("mode", '"client"'), ("scouting/multicast/enabled", "false"),
                              ("connect/endpoints", json.dumps([ep_])), ("connect/timeout_ms", "2000"),
@@ -286,15 +337,19 @@ def test_mutual_tls_between_router_services_and_client(tmp_path, easy_query):
                     conf.insert_json5(k, v)
                 opener = lambda conf=conf: zenoh.open(conf)  # noqa: E731
             else:
-                opener = lambda cfg=cfg, ep_=ep_, over=over: _tls_session(cfg, ep_, 2000, **over)  # noqa: E731
+                opener = lambda cfg_=cfg_, ep_=ep_, over=over: _tls_session(cfg_, ep_, 2000, **over)  # noqa: E731
             with pytest.raises(zenoh.ZError):
-                bad = opener()
-                bad.close()
+                opener().close()
             assert procs.procs["router"].poll() is None, what
-        assert "tls-planner" in procs.log_text("planner") or procs.procs["planner"].poll() is None
+        assert procs.procs["planner"].poll() is None
     finally:
-        if session is not None:
-            session.close()
+        for e in reversed(entities):
+            try:
+                (e.close if isinstance(e, StatsWatcher) else e.undeclare)()
+            except Exception:
+                pass
+        for x in sessions:
+            x.close()
         procs.stop_all(timeout=15.0)
 
 

@@ -130,7 +130,7 @@ def test_write_planners_report(tmp_path):
 def test_mbm_summary_and_targets():
     recs = [{"problem": "s/1", "valid": False},
             {"problem": "s/2", "valid": True, "solved": True, "time_to_solution": 1.0, "path_length": 2.0,
-             "map_seconds": 10.0},
+             "map_seconds": 10.0, "map_cached": True, "map_train_seconds": 30.0},
             {"problem": "s/3", "valid": True, "solved": False, "time_to_solution": float("nan"),
              "path_length": float("nan"), "map_seconds": 12.0},
             {"problem": "s/4", "valid": True, "solved": True, "time_to_solution": 3.0, "path_length": 4.0,
@@ -140,6 +140,7 @@ def test_mbm_summary_and_targets():
     assert s["success_rate"] == pytest.approx(2 / 3)
     assert s["time_to_solution"]["median"] == 2.0 and s["time_to_solution"]["p95"] == pytest.approx(2.9)
     assert s["map_seconds"]["median"] == 12.0 and s["path_length"]["median"] == 3.0
+    assert s["map_cached"] == 1 and s["map_train_seconds"]["median"] == 30.0
     res = {"sets": [s], "planner": "rrtc", "sampler": "pdmp", "budget_s": 10.0, "limit": 4,
            "command": "pdmp bench mbm", "machine": {"gpu": "no GPU"}}
     t = mbm.evaluate_targets(res)

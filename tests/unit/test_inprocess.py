@@ -78,3 +78,22 @@ def test_config_rejects_unknown_names():
         InProcessConfig(planner="nope")
     with pytest.raises(PlanningError, match="sampler"):
         InProcessConfig(sampler="gaussian")
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+def test_process_producer_spawns_once_and_pauses_between_queries(jaco_cupboard):
+    robot, scene = jaco_cupboard
+    cfg = InProcessConfig(planner="rrtc", sampler="pdmp", producer="process", seed=0, warmup_s=0.0,
+                          batch_size=64, bucket_capacity=512)
+    with InProcessPDMP(robot, scene, _random_net(scene), cfg) as pd:
+        s, g = resolve_query(scene, robot, pd.checker, seed=0, use_scene=False)
+        pids = None
+        for _ in range(2):
+            r = pd.plan(s, g, budget_s=60.0)
+            assert r.status is PlanStatus.SOLVED, r.message
+            assert pd.producer.running and pd.producer.paused  # kept alive, idle between queries
+            now = [p.pid for p in pd.producer._procs]
+            assert pids is None or now == pids  # no respawn for the second query
+            pids = now
+    assert not pd.producer.running

@@ -299,3 +299,14 @@ def test_lazyprmstar_drops_edges_failing_the_fine_check_and_still_solves():
     wall = _CoarseOnlyWorld(2, [("thin", [0.49, -1.0], [0.51, 2.0])], resolution=0.01)
     r = _plan("lazyprmstar", wall, s, g, max_iterations=300)
     assert r.status is PlanStatus.TIMEOUT and r.path.shape == (0, 2)
+
+
+def test_lazyprmstar_expands_out_of_a_pocket():
+    # the start sits at the closed end of a 0.02-wide slot: its first lazy edges fail, start and goal
+    # fall apart, and expansion samples (steered from the cut-off component) grow out of the slot
+    world = BoxWorld(2, [("top", [-1, 0.51], [0.3, 2]), ("bottom", [-1, -1], [0.3, 0.49])], resolution=0.01)
+    s, g = np.array([0.02, 0.5]), np.array([0.9, 0.5])
+    r = _plan("lazyprmstar", world, s, g, seed=0, max_iterations=3000)
+    assert r.status is PlanStatus.SOLVED, r.message
+    assert _dense_ok(world, r.path) and r.extra["expansions"] > 0
+    assert r.samples_morphed + r.samples_prior == r.iterations  # expansions draw from the Sampler too

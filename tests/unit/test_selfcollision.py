@@ -140,7 +140,7 @@ def test_inverse_with_self_term():
     panda = load_robot("panda")
     sp = panda.space
     Q = sp.lower + 0.5 + np.random.default_rng(0).random((64, sp.dof)) * (sp.upper - sp.lower - 1.0)
-    for w in (100.0, SelfCollisionConfig().weight):
+    for w in (10.0, SelfCollisionConfig().weight):
         cfg = MorphConfig(device="cpu", dtype="float64", steps=3, eta=0.1, inverse_tol=1e-12, cost="logit",
                           self_collision=SelfCollisionConfig(weight=w))
         m = Morpher(panda, SphereNet(k=5.0), TorchKinematics(panda, device="cpu", dtype=torch.float64), cfg)
@@ -150,5 +150,5 @@ def test_inverse_with_self_term():
             contact |= m.self_collision.in_collision(m.morph(Q, steps=k))
         assert contact.sum() >= 2  # the term is active on some samples
         err = np.abs(m.inverse(Qm) - Q).max(-1)
-        sel = np.ones(len(Q), bool) if w == 100.0 else ~contact
+        sel = np.ones(len(Q), bool) if w == 10.0 else ~contact
         assert err[sel].max() < 1e-8

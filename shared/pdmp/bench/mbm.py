@@ -7,8 +7,9 @@ For every problem (``sceneNNNN.yaml`` + ``requestNNNN.yaml``, read by
    the goal; a problem is *valid* when both are collision free (invalid ones are counted, not planned);
 2. for ``sampler='pdmp'`` the occupancy map of the problem's scene is learned from simulated depth
    of that scene (:func:`pdmp.maps.learn_or_load_map`; MBM scenes differ from problem to problem,
-   so each problem learns its own map). Its wall time is ``map_seconds``, kept apart from the
-   planning time (the paper's setting: the map exists before the query);
+   so each problem learns its own map). Its wall time (depth simulation + training, or loading
+   from the cache) is ``map_seconds``, kept apart from the planning time (the paper's setting: the
+   map exists before the query); ``map_train_seconds`` is the training time stored with the map;
 3. the planner answers the query within ``budget`` seconds through
    :class:`pdmp.inprocess.InProcessPDMP` (uniform prior, or the bucket with a producer thread).
 
@@ -159,6 +160,7 @@ def summarize_set(name: str, recs: list[dict[str, Any]]) -> dict[str, Any]:
     valid = [r for r in recs if r["valid"]]
     solved = [r for r in valid if r.get("solved")]
     maps = [r["map_seconds"] for r in valid if "map_seconds" in r]
+    trains = [r["map_train_seconds"] for r in valid if r.get("map_train_seconds") is not None]
     return {
         "set": name,
         "problems": len(recs),
@@ -168,6 +170,8 @@ def summarize_set(name: str, recs: list[dict[str, Any]]) -> dict[str, Any]:
         "time_to_solution": stats([r["time_to_solution"] for r in solved], ("median", "p95", "mean")),
         "map_seconds": stats(maps, ("median", "mean")),
         "map_cached": sum(bool(r.get("map_cached")) for r in valid),
+        # the training time recorded with each map (also for maps loaded from the cache)
+        "map_train_seconds": stats(trains, ("median", "mean")),
         "path_length": stats([r["path_length"] for r in solved], ("median", "mean")),
         "per_problem": recs,
     }
@@ -204,7 +208,8 @@ def format_summary(r: dict[str, Any]) -> str:
         t = s["time_to_solution"]
         lines.append(f"  {s['set']:<16} {s['solved']:>4d}/{s['valid']:<4d} valid solved "
                      f"({100 * s['success_rate']:.1f}%; {s['problems']} problems)  tts median {_f(t['median'])} "
-                     f"p95 {_f(t['p95'])} s  map median {_f(s['map_seconds']['median'], '.1f')} s  "
+                     f"p95 {_f(t['p95'])} s  map median {_f(s['map_seconds']['median'], '.1f')} s "
+                     f"({s['map_cached']} cached; train {_f(s['map_train_seconds']['median'], '.1f')} s)  "
                      f"path median {_f(s['path_length']['median'], '.2f')}")
     lines.append(f"  success >= {SUCCESS_MIN:.0%} on every set: {'yes' if r['targets']['met'] else 'no'}")
     return "\n".join(lines)

@@ -316,11 +316,13 @@ def finish(
     checks0: int,
     slog: SampleLog | None,
 ) -> PlanResult:
-    """Common epilogue: optional simplification, dense re-validation (SOLVED only if it passes),
+    """Common epilogue: optional simplification (dropped when the simplified path fails the dense
+    re-check while the planner's own path passes), dense re-validation (SOLVED only if it passes),
     cost, checks and sample counts. ``checks`` counts the search only; the checks of simplification
     and re-validation go to ``extra['post_checks']``."""
     result.checks = checks_of(validator) - checks0
     if result.status is PlanStatus.SOLVED:
+        raw = result.path
         if config.simplify and len(result.path) > 2:
             from .simplify import simplify_path
 
@@ -334,6 +336,12 @@ def finish(
                 result.path = simplified
         res = config.verify_resolution or validator_resolution(validator) / 5.0
         ok, msg = verify_path(validator, space, result.path, res)
+        if not ok and result.path is not raw:
+            # shortcuts are checked at the coarse resolution: fall back to the planner's own path
+            log.info("simplified path failed the dense re-check (%s); keeping the raw path", msg)
+            result.extra["simplified_rejected"] = msg
+            result.path = raw
+            ok, msg = verify_path(validator, space, result.path, res)
         if ok:
             result.cost = path_cost(space, result.path)
         else:

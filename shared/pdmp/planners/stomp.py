@@ -31,7 +31,16 @@ import torch
 from ..errors import PlanningError
 from ..space import JointSpace
 from ..types import PlanResult, PlanStatus, StateValidator
-from .common import CommonConfig, check_budget, check_query, checks_of, collision_message, finish, space_of
+from .common import (
+    CommonConfig,
+    check_budget,
+    check_query,
+    checks_of,
+    collision_message,
+    finish,
+    space_of,
+    validator_resolution,
+)
 
 log = logging.getLogger(__name__)
 
@@ -121,7 +130,12 @@ class Stomp:
         v = self.validator
         if not np.asarray(v.is_valid_batch(path), dtype=bool).all():
             return False
-        return all(v.motion_valid(a, b) for a, b in zip(path[:-1], path[1:], strict=True))
+        segs = list(zip(path[:-1], path[1:], strict=True))
+        if not all(v.motion_valid(a, b) for a, b in segs):
+            return False
+        # accept only what the final dense re-check accepts (else a "solution" ends as ERROR)
+        fine = self.config.verify_resolution or validator_resolution(v) / 5.0
+        return all(v.motion_valid(a, b, resolution=fine) for a, b in segs)
 
     def plan(self, start: np.ndarray, goal: np.ndarray, budget_s: float) -> PlanResult:
         """Optimise a trajectory from ``start`` to ``goal`` within ``budget_s`` seconds."""
