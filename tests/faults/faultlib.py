@@ -215,6 +215,23 @@ class FaultSystem:
         missing = {"router", "mt", "s1", *self.PLANNERS} - set(self.procs.procs)
         assert not missing, f"services missing after a test: {missing}"
 
+    def restore(self) -> set[str]:
+        """Restart any service a (failed) test left dead or missing, so later tests are not hit by its
+        failure; returns the names restarted."""
+        dead = {n for n, p in self.procs.procs.items() if p.poll() is not None}
+        for n in dead:
+            self.procs.procs.pop(n)
+        missing = {"router", "mt", "s1", *self.PLANNERS} - set(self.procs.procs)
+        if "router" in missing:
+            self.close_session()
+            self.start("router")
+            self.open_session()
+        others = tuple(sorted(missing - {"router"}))
+        self.start(*others)
+        if others:
+            self.wait_up(others)
+        return missing
+
     def teardown(self) -> dict[str, int | None]:
         self.close_session()
         return self.procs.stop_all(timeout=15.0)
@@ -243,7 +260,8 @@ def system(faults_system: FaultSystem) -> FaultSystem:
     """The shared deployment, checked whole before and after the test."""
     faults_system.ensure_whole()
     yield faults_system
-    faults_system.ensure_whole()
+    restarted = faults_system.restore()
+    assert not restarted, f"the test left services dead or missing (restarted them): {sorted(restarted)}"
 
 
 def _load_bench() -> Any:

@@ -16,10 +16,10 @@ pytestmark = [pytest.mark.faults, pytest.mark.integration]
 RECOVERY_S = 2.0
 
 
-def _ask(client: PlannerClient, query, seed: int):
+def _ask(client: PlannerClient, query, seed: int, instance: str | None = None):
     t0 = time.monotonic()
     # RRT* is anytime: each request keeps drawing samples for its whole budget (~450 per 0.3 s here)
-    rep = client.plan("panda", "divider", *query, planner="rrtstar", budget=0.3, seed=seed)
+    rep = client.plan("panda", "divider", *query, planner="rrtstar", budget=0.3, seed=seed, instance=instance)
     return t0, time.monotonic(), rep
 
 
@@ -36,7 +36,7 @@ def test_sampler_killed_prior_fallback_then_morphed_again(system: FaultSystem, e
         # keep serving until both planners' buckets ran dry and replies come from the prior fallback
         t_end = time.monotonic() + 60
         while time.monotonic() < t_end:
-            _, _, rep = _ask(client, easy_query, seed)
+            _, _, rep = _ask(client, easy_query, seed, instance=("pA", "pB")[seed % 2])  # drain both buckets
             seed += 1
             during.append(rep)
             dry = {r.instance for r in during[-6:] if r.samples_prior > 0 and r.samples_morphed == 0}
