@@ -272,6 +272,7 @@ def run_planners(
             maps[sc.name] = {"seconds": time.perf_counter() - t0, "cached": bool(meta.get("cached")),
                              "train_seconds": meta.get("seconds"), "accuracy": meta.get("accuracy"),
                              "occupied_recall": meta.get("occupied_recall")}
+            stomp_cost = None
             for planner in planners:
                 variants = ("none",) if planner == "stomp" else ("uniform", "pdmp")
                 for sampler in variants:
@@ -280,7 +281,11 @@ def run_planners(
                     for i in range(runs):
                         s = seed + i
                         if planner == "stomp":
-                            r = _run_stomp(rob, checker, net, start, goal, budget, s)
+                            if stomp_cost is None:
+                                from ..planners.stomp import OccupancyCost
+
+                                stomp_cost = OccupancyCost(rob, net)
+                            r = _run_stomp(stomp_cost, checker, start, goal, budget, s)
                         else:
                             cfg = InProcessConfig(planner=planner, sampler=sampler, seed=s, warmup_s=warmup_s,
                                                   producer=producer, bucket_capacity=bucket_capacity,
@@ -322,20 +327,11 @@ def run_planners(
     return out
 
 
-_STOMP_COST: dict[int, Any] = {}
+def _run_stomp(cost, checker, start, goal, budget: float, seed: int):
+    """One STOMP run on ``cost`` (an :class:`pdmp.planners.stomp.OccupancyCost`, built once per scene)."""
+    from ..planners.stomp import Stomp, StompConfig
 
-
-def _run_stomp(rob, checker, net, start, goal, budget: float, seed: int):
-    """One STOMP run on the map's cost (the cost's kinematics built once per net)."""
-    from ..planners.stomp import OccupancyCost, Stomp, StompConfig
-
-    if net is None:
-        raise PlanningError("STOMP needs the scene's map")
-    key = id(net)
-    if key not in _STOMP_COST:
-        _STOMP_COST.clear()
-        _STOMP_COST[key] = OccupancyCost(rob, net)
-    r = Stomp(checker, _STOMP_COST[key], StompConfig(seed=seed)).plan(start, goal, budget)
+    r = Stomp(checker, cost, StompConfig(seed=seed)).plan(start, goal, budget)
     r.sampler = "none"
     return r
 
