@@ -29,13 +29,15 @@ import argparse
 import logging
 import time
 from dataclasses import asdict, is_dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 from scipy.spatial import cKDTree
 
 from ..errors import MapError, PlanningError
+
+if TYPE_CHECKING:
+    import torch
 
 log = logging.getLogger(__name__)
 
@@ -97,6 +99,7 @@ def valid_references(checker, space, m: int, rng: np.random.Generator, max_draws
 
 
 def _to_numpy(Q) -> np.ndarray:
+    import torch  # lazy: `pdmp --help` and `pdmp request` start without torch
     if isinstance(Q, torch.Tensor):
         return Q.detach().cpu().double().numpy()
     return np.asarray(Q, dtype=float)
@@ -105,6 +108,7 @@ def _to_numpy(Q) -> np.ndarray:
 def _timed_morph(morpher, Q: np.ndarray, device: torch.device) -> tuple[np.ndarray, float, float]:
     """Morph ``Q`` once (after a warm-up): ``(morphed, wall seconds, CPU seconds of this thread)``.
     The thread's CPU time is what one core spent, unaffected by other processes sharing the machine."""
+    import torch  # lazy: `pdmp --help` and `pdmp request` start without torch
     prev = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
