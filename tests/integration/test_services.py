@@ -298,6 +298,12 @@ def test_sensor_feeds_map_trainer_with_persistence(tmp_path):
     try:
         sub = router.declare_subscriber(KEYS.maps_all, zenoh.handlers.RingChannel(16))
         procs.start("mt", trainer)
+
+        def trainer_alive():
+            # the token is declared after the trainer's subscribers: the sensor's single batch is not lost
+            return any(r.ok is not None for r in router.liveliness().get(KEYS.alive("map-trainer", "mt"), timeout=1.0))
+
+        _wait(trainer_alive, 90, "the map-trainer's liveliness token", procs)
         procs.start("sensor", ["serve", "sensor", *_zflags(ep), "--scene", SCENE, "--count", "1", "--width", "24",
                                "--height", "18", "--instance", "cam"])
 

@@ -138,7 +138,7 @@ def cupboard_obstacles(s: float = 1.0, z: float = -0.015, dense: bool = False) -
 
 def lab_obstacles(
     s: float = 1.0, z: float = -0.015, dense: bool = False, pick_clutter: bool = False,
-    entrance_clutter: bool = False,
+    entrance_clutter: bool = False, bottom_h: float = 0.30,
 ) -> tuple[Obstacle, ...]:
     """Clutter on the table front-left; a shelf front-right (x 0.25-0.75, y -0.85..-0.45) open to +y.
 
@@ -167,12 +167,12 @@ def lab_obstacles(
         _box("shelf_side_far", (t, dy, h), (x1 + t / 2, yc, z + h / 2)),
         _box("shelf_top", (wx + 2 * t, dy, t), (xc, yc, z + h + t / 2)),
     ]
-    for k, zs in enumerate((0.30, 0.60)):
+    for k, zs in enumerate((bottom_h, 0.60)):
         obs.append(_box(f"shelf_board{k + 1}", (wx, dy, t), (xc, yc, z + zs - t / 2)))
     obs += [
         _cyl("shelf_bottle", 0.035, 0.20, (x0 + 0.08 * s, yc - 0.06 * s, z + 0.10)),
         _box("shelf_box", (0.10, 0.12, 0.14), (x1 - 0.09 * s, yc - 0.06 * s, z + 0.07)),
-        _cyl("shelf_jar", 0.04, 0.16, (xc, yc - 0.08 * s, z + 0.30 + 0.08)),
+        _cyl("shelf_jar", 0.04, 0.16, (xc, yc - 0.08 * s, z + bottom_h + 0.08)),
     ]
     if dense or pick_clutter:  # objects flanking the pick (0.55, 0.56)
         obs += [
