@@ -204,10 +204,20 @@ def run_demo(args: argparse.Namespace) -> int:
         for i in (1, 2):
             procs.start(f"planner{i}", ["serve", "planner", *z, "--instance", f"planner{i}", "--robots", robot,
                                         "--scenes", *scenes, "--concurrency", "1", "--warm"])
-        procs.start("sensor", ["serve", "sensor", *z, "--scene", *scenes, "--robot", robot, "--count", "1",
-                               "--width", "64", "--height", "48"])
         session = loopback_session(ep)
         keys = Keys(ns)
+        # The sensor publishes once: start it only when the trainer's token (declared after its
+        # subscribers) is up, so its points are not published into the void.
+        t_end = time.monotonic() + args.startup_timeout
+        while not any(r.ok is not None for r in session.liveliness().get(keys.alive_all("map-trainer"), timeout=1.0)):
+            p = procs.procs["map-trainer"]
+            if p.poll() is not None:
+                raise RuntimeError(f"map-trainer exited with {p.returncode}:\n{procs.log_text('map-trainer')[-2000:]}")
+            if time.monotonic() > t_end:
+                raise RuntimeError(f"the map-trainer did not come up within {args.startup_timeout:.0f} s")
+            time.sleep(0.2)
+        procs.start("sensor", ["serve", "sensor", *z, "--scene", *scenes, "--robot", robot, "--count", "1",
+                               "--width", "64", "--height", "48"])
         watcher = StatsWatcher(session, keys)
         client = PlannerClient(session, namespace=ns, grace=10.0).connect()
         print("waiting for two planners, trained maps and morphed batches ...")

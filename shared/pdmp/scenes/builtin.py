@@ -138,7 +138,7 @@ def cupboard_obstacles(s: float = 1.0, z: float = -0.015, dense: bool = False) -
 
 def lab_obstacles(
     s: float = 1.0, z: float = -0.015, dense: bool = False, pick_clutter: bool = False,
-    entrance_clutter: bool = False, bottom_h: float = 0.30,
+    entrance_clutter: bool = False, place_clutter: bool = False, bottom_h: float = 0.30,
 ) -> tuple[Obstacle, ...]:
     """Clutter on the table front-left; a shelf front-right (x 0.25-0.75, y -0.85..-0.45) open to +y.
 
@@ -179,7 +179,7 @@ def lab_obstacles(
             _cyl("jar", 0.035, 0.20, (0.46 * s, 0.45 * s, z + 0.10)),
             _cyl("can", 0.035, 0.16, (0.52 * s, 0.70 * s, z + 0.08)),
         ]
-    if dense:  # and the place (0.50, -0.62) position
+    if dense or place_clutter:  # and the place (0.50, -0.62) position
         obs += [
             _cyl("shelf_can_near", 0.035, 0.20, (0.37 * s, -0.62 * s, z + 0.10)),
             _cyl("shelf_can_far", 0.035, 0.20, (0.63 * s, -0.62 * s, z + 0.10)),
