@@ -70,7 +70,10 @@ DEEP_CUPBOARD = (  # from deep inside the bottom compartment to deep inside the 
     [((0.70, 0.0, 0.13), FWD, Y), ((0.72, 0.03, 0.14), FWD, Y), ((0.68, -0.03, 0.12), FWD, Y)],
     [((0.70, 0.0, 0.43), FWD, Y), ((0.72, -0.03, 0.44), FWD, Y), ((0.68, 0.03, 0.42), FWD, Y)],
 )
+UR5_LAB = (DEEP_LAB[0], [  # the UR5's taller bottom compartment (bottom_h 0.36); found with IK seed 9
+    ((0.48, -0.63, 0.14), MY, X), ((0.47, -0.62, 0.15), MY, X), ((0.49, -0.64, 0.13), MY, X)])
 TARGET_OVERRIDES: dict[tuple[str, str], tuple[list, list]] = {
+    ("lab", "ur5"): UR5_LAB,
     ("cupboard", "panda"): DEEP_CUPBOARD,
     ("lab", "panda"): DEEP_LAB,
     ("lab", "jaco"): DEEPER_LAB,

@@ -46,9 +46,10 @@ LAYOUT = {
 # width ``gap``) is as narrow as each arm still passes through (tuned with RRT-Connect: narrower
 # and it no longer solves within 15 s); the Jaco reaches the low cupboard better closer in, and
 # the cupboard and lab scenes get extra clutter (``dense``) flanking the pick and place poses
-# for the slimmer arms that found them too easy (the Panda's wide hand no longer fits; the UR5's
-# lab query stays easy: see QUERIES); the lab shelf also gets a can just inside its opening
-# (``entrance_clutter``) for the Panda and the Jaco.
+# for the slimmer arms that found them too easy (the Panda's wide hand no longer fits); the lab
+# shelf also gets a can just inside its opening (``entrance_clutter``) for the Panda and the Jaco,
+# and for the UR5 a taller bottom compartment (``bottom_h``): its bulky forearm does not fit deep
+# under the 0.30 m board from a base at table height (pairs there were easy or unsolvable).
 OVERRIDES: dict[tuple[str, str], dict[str, float]] = {
     ("divider", "panda"): {"gap": 0.13, "gap_back": 0.17},  # the Panda's base reaches x = -0.154
     ("divider", "ur5"): {"gap": 0.22},
@@ -57,6 +58,7 @@ OVERRIDES: dict[tuple[str, str], dict[str, float]] = {
     ("cupboard", "ur5"): {"dense": True},
     ("lab", "jaco"): {"dense": True, "entrance_clutter": True},
     ("lab", "panda"): {"pick_clutter": True, "entrance_clutter": True},
+    ("lab", "ur5"): {"bottom_h": 0.36},
 }
 _TABLE_T = 0.05
 
@@ -138,12 +140,13 @@ def cupboard_obstacles(s: float = 1.0, z: float = -0.015, dense: bool = False) -
 
 def lab_obstacles(
     s: float = 1.0, z: float = -0.015, dense: bool = False, pick_clutter: bool = False,
-    entrance_clutter: bool = False, place_clutter: bool = False, bottom_h: float = 0.30,
+    entrance_clutter: bool = False, bottom_h: float = 0.30,
 ) -> tuple[Obstacle, ...]:
     """Clutter on the table front-left; a shelf front-right (x 0.25-0.75, y -0.85..-0.45) open to +y.
 
     The query picks low between the objects on the left and places deep in the bottom compartment
-    of the shelf (0.30 m high, the table is its floor, the board above is the narrow passage),
+    of the shelf (its board at ``bottom_h``, 0.30 m, 0.36 m for the UR5; the table is its floor, the
+    board above is the narrow passage; the second board stays at 0.60 m, the top at 0.90 m),
     between the objects stored there. ``dense`` adds objects flanking both the pick and the place
     positions; ``pick_clutter`` only those around the pick (for the Panda, whose wide hand no
     longer fits between the flanking shelf objects); ``entrance_clutter`` a can just inside the
@@ -179,7 +182,7 @@ def lab_obstacles(
             _cyl("jar", 0.035, 0.20, (0.46 * s, 0.45 * s, z + 0.10)),
             _cyl("can", 0.035, 0.16, (0.52 * s, 0.70 * s, z + 0.08)),
         ]
-    if dense or place_clutter:  # and the place (0.50, -0.62) position
+    if dense:  # and the place (0.50, -0.62) position
         obs += [
             _cyl("shelf_can_near", 0.035, 0.20, (0.37 * s, -0.62 * s, z + 0.10)),
             _cyl("shelf_can_far", 0.035, 0.20, (0.63 * s, -0.62 * s, z + 0.10)),
@@ -240,13 +243,14 @@ QUERIES: dict[tuple[str, str], tuple[tuple[float, ...], tuple[float, ...]]] = {
         (-2.5764, -1.038, -2.7666, -1.1483, -0.3791, 2.1209, 1.7533),
         (-0.4482, 1.623, -1.1601, -0.8568, -1.0704, 2.6929, 0.099),
     ),
-    # OMPL RRT-Connect, uniform, 5 runs (5 solved): 19/9/8/7/16 tree states, 2008/806/673/541/1766 checks,
-    # 0.09/0.03/0.03/0.02/0.07 s: still EASY. Deeper goals (y -0.57..-0.62) and more clutter were tried:
-    # the UR5's bulky forearm barely enters the 0.27 m compartment, and the colliding pairs found were
-    # either this easy (5-18 states, same IK branch) or unsolved in 10 s (other IK branch).
+    # bottom compartment 0.33 m high (``bottom_h`` 0.36); pick low between the table objects (hand at
+    # (0.55, 0.56, 0.16)), place deep in the bottom shelf (hand at (0.48, -0.63, 0.13)); OMPL RRT-Connect,
+    # uniform, 5 runs (5 solved): 256/228/303/102/18 tree states, 27539/26515/32057/12795/2321 checks,
+    # 1.07/0.83/1.19/0.50/0.14 s (median 228 states, 0.83 s). Under the others' 0.30 m board the
+    # UR5's forearm barely enters: the pairs found there were easy (5-19 states) or unsolved in 10 s.
     ("lab", "ur5"): (
-        (-5.6227, 5.4151, 1.0375, -1.7403, 4.7124, -5.1521),
-        (2.5453, 3.6934, -1.2819, 0.7301, 0.5963, 3.4067),
+        (0.6549, -0.7446, 1.0821, 4.3749, 4.7124, -1.6542),
+        (5.2816, -0.6212, 0.9237, 5.9807, -4.1432, 6.2194),
     ),
     # place deep in the bottom shelf (hand at y -0.67) between the flanking cans, past the entrance can;
     # OMPL RRT-Connect, uniform, 5 runs (5 solved): 319/369/366/960/394 tree states,
