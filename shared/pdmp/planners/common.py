@@ -177,22 +177,30 @@ def collision_message(validator: StateValidator, q: np.ndarray, what: str) -> st
 
 
 def check_query(
-    space: JointSpace, validator: StateValidator, start: object, goal: object
+    space: JointSpace, validator: StateValidator, start: object, goal: object, planner: str | None = None
 ) -> tuple[np.ndarray, np.ndarray] | PlanResult:
     """Validate a query: lengths, finiteness, limits (naming the joint) and collisions (naming the pair).
 
     Returns ``(start, goal)`` as float64 ``(dof,)`` arrays, or a failed :class:`PlanResult` with status
-    INVALID_START / INVALID_GOAL.
+    INVALID_START / INVALID_GOAL. With ``planner`` given, the failure carries that planner's name and
+    the validity checks this query check spent.
     """
+    checks0 = checks_of(validator)
     out = []
     for what, q, status in (("start", start, PlanStatus.INVALID_START), ("goal", goal, PlanStatus.INVALID_GOAL)):
         try:
             arr = space.check(q, what)
         except ConfigurationError as exc:
-            return PlanResult.failure(status, space.dof, str(exc))
-        if not validator.is_valid(arr):
-            return PlanResult.failure(status, space.dof, collision_message(validator, arr, what))
-        out.append(arr)
+            failure = PlanResult.failure(status, space.dof, str(exc))
+        else:
+            if validator.is_valid(arr):
+                out.append(arr)
+                continue
+            failure = PlanResult.failure(status, space.dof, collision_message(validator, arr, what))
+        if planner is not None:
+            failure.planner = planner
+            failure.checks = checks_of(validator) - checks0
+        return failure
     return out[0], out[1]
 
 

@@ -124,10 +124,8 @@ class LazyPRMStar:
         sp, val = self.space, self.validator
         t0 = time.perf_counter()
         checks0 = checks_of(val)
-        q = check_query(sp, val, start, goal)
+        q = check_query(sp, val, start, goal, planner=self.name)
         if isinstance(q, PlanResult):
-            q.planner = self.name
-            q.checks = checks_of(val) - checks0
             return q
         qs, qg = q
         slog = SampleLog(t0, cfg.trace_every_s, cfg.trace_every_n)

@@ -273,10 +273,8 @@ class OMPLPlanner:
         cfg = self.config
         t0 = time.perf_counter()
         checks0 = checks_of(self.validator)
-        q = check_query(self.space, self.validator, start, goal)
+        q = check_query(self.space, self.validator, start, goal, planner=self.name)
         if isinstance(q, PlanResult):
-            q.planner = self.name
-            q.checks = checks_of(self.validator) - checks0
             return q
         qs, qg = q
         seed_ompl(cfg.seed)

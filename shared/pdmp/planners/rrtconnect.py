@@ -145,10 +145,8 @@ class RRTConnect:
         cfg = self.config
         t0 = time.perf_counter()
         checks0 = checks_of(self.validator)
-        q = check_query(self.space, self.validator, start, goal)
+        q = check_query(self.space, self.validator, start, goal, planner=self.name)
         if isinstance(q, PlanResult):
-            q.planner = self.name
-            q.checks = checks_of(self.validator) - checks0
             return q
         qs, qg = q
         slog = SampleLog(t0, cfg.trace_every_s, cfg.trace_every_n)

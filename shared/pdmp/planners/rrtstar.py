@@ -108,10 +108,8 @@ class RRTStar:
         sp, val = self.space, self.validator
         t0 = time.perf_counter()
         checks0 = checks_of(val)
-        q = check_query(sp, val, start, goal)
+        q = check_query(sp, val, start, goal, planner=self.name)
         if isinstance(q, PlanResult):
-            q.planner = self.name
-            q.checks = checks_of(val) - checks0
             return q
         qs, qg = q
         rng = np.random.default_rng(cfg.seed)
@@ -162,16 +160,7 @@ class RRTStar:
         result.extra.update(nodes=tr.nn.n, range=self.range, goal_samples=goal_samples, repairs=repairs,
                             dead_nodes=tr.nn.n_dead)
         result.cost_history = history
-        if best_path is not None:
-            result.path = best_path
-            result.status = PlanStatus.SOLVED
-            result.time_to_solution = t_first
-            result.message = "solved"
-        elif cfg.max_iterations is not None and it >= cfg.max_iterations:
-            result.message = f"no solution within the iteration cap of {cfg.max_iterations}"
-        else:
-            result.message = f"no solution within the budget of {budget:g} s"
-        return finish(result, val, sp, cfg, checks0, slog)
+        return self._conclude(result, best_path, t_first, it, budget, checks0, slog)
 
     def _plan_connect(self, qs, qg, budget, t0, checks0, rng, slog, fine) -> PlanResult:
         """The bidirectional search (RRT*-Connect); see the module docstring."""
@@ -240,6 +229,12 @@ class RRTStar:
                             repairs=repairs, dead_nodes=trees[0].nn.n_dead + trees[1].nn.n_dead,
                             meetings=len(meets), bidirectional=True)
         result.cost_history = history
+        return self._conclude(result, best_path, t_first, it, budget, checks0, slog)
+
+    def _conclude(self, result: PlanResult, best_path, t_first: float, it: int, budget: float, checks0: int,
+                  slog: SampleLog) -> PlanResult:
+        """Fill the outcome shared by both modes (solved, or why not) and run the common final step."""
+        cfg = self.config
         if best_path is not None:
             result.path = best_path
             result.status = PlanStatus.SOLVED
@@ -249,7 +244,7 @@ class RRTStar:
             result.message = f"no solution within the iteration cap of {cfg.max_iterations}"
         else:
             result.message = f"no solution within the budget of {budget:g} s"
-        return finish(result, val, sp, cfg, checks0, slog)
+        return finish(result, self.validator, self.space, cfg, checks0, slog)
 
     def _extend(self, tr: _Tree, q_rand: np.ndarray, q_valid: bool | None, qg: np.ndarray | None
                 ) -> tuple[int, bool]:
