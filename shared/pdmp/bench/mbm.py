@@ -35,6 +35,7 @@ from typing import Any
 from ..errors import PlanningError
 from .planners import (
     PLANNER_OVERRIDES,
+    _fmt,
     command_line,
     machine_info,
     morph_config_from_args,
@@ -197,20 +198,16 @@ def compare_medians(pdmp: dict[str, Any], uniform: dict[str, Any]) -> list[dict[
     return out
 
 
-def _f(x, spec: str = ".3f") -> str:
-    return "-" if x is None or not math.isfinite(x) else format(x, spec)
-
-
 def format_summary(r: dict[str, Any]) -> str:
     lines = [f"bench mbm: {r['sampler']}-{r['planner']}, budget {r['budget_s']:g} s, limit {r['limit']}, "
              f"device {r['machine']['torch_device']} ({r['machine']['gpu']})"]
     for s in r["sets"]:
         t = s["time_to_solution"]
         lines.append(f"  {s['set']:<16} {s['solved']:>4d}/{s['valid']:<4d} valid solved "
-                     f"({100 * s['success_rate']:.1f}%; {s['problems']} problems)  tts median {_f(t['median'])} "
-                     f"p95 {_f(t['p95'])} s  map median {_f(s['map_seconds']['median'], '.1f')} s "
-                     f"({s['map_cached']} cached; train {_f(s['map_train_seconds']['median'], '.1f')} s)  "
-                     f"path median {_f(s['path_length']['median'], '.2f')}")
+                     f"({100 * s['success_rate']:.1f}%; {s['problems']} problems)  tts median {_fmt(t['median'])} "
+                     f"p95 {_fmt(t['p95'])} s  map median {_fmt(s['map_seconds']['median'], '.1f')} s "
+                     f"({s['map_cached']} cached; train {_fmt(s['map_train_seconds']['median'], '.1f')} s)  "
+                     f"path median {_fmt(s['path_length']['median'], '.2f')}")
     lines.append(f"  success >= {SUCCESS_MIN:.0%} on every set: {'yes' if r['targets']['met'] else 'no'}")
     return "\n".join(lines)
 
