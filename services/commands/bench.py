@@ -2,7 +2,8 @@
 
 Each benchmark is a module ``pdmp.bench.<name>`` exposing ``HELP`` (one line), ``add_arguments(parser)``,
 ``run_from_args(args) -> dict`` (JSON-able result) and ``format_summary(result) -> str``. This command
-adds the common ``--json FILE`` option, prints the summary and writes the JSON. A benchmark listed in
+adds the common ``--json FILE`` option, prints the summary and writes the JSON (``planners --transport
+zenoh`` gets its sampler-process feed from :mod:`pdmp_services.bench_zenoh` here). A benchmark listed in
 ``BENCHMARKS`` whose module does not exist yet is left out of the CLI.
 """
 
@@ -29,9 +30,31 @@ def _clean(x: Any) -> Any:
     return x
 
 
+def _run_planners(mod, args: argparse.Namespace) -> dict[str, Any]:
+    """``bench planners``: with ``--transport zenoh`` the sampler-process feed of
+    :mod:`pdmp_services.bench_zenoh` (the core library knows no zenoh), always closed here."""
+    if getattr(args, "transport", "inproc") != "zenoh":
+        return mod.run_from_args(args)
+    import signal
+    import sys
+
+    from ..bench_zenoh import ZenohSamplerFeeds
+
+    # SIGTERM would end the process without ``finally``: make it unwind, so the sampler is ended too
+    old = signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    try:
+        with ZenohSamplerFeeds() as feeds:
+            return mod.run_from_args(args, bucket_feed=feeds)
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 def _runner(mod):
     def run(args: argparse.Namespace) -> int:
-        result = mod.run_from_args(args)
+        if mod.__name__ == "pdmp.bench.planners":
+            result = _run_planners(mod, args)
+        else:
+            result = mod.run_from_args(args)
         print(mod.format_summary(result))
         if args.json:
             path = Path(args.json)

@@ -8,6 +8,10 @@ or stale blob is counted and dropped and the last good map is kept. A stream wit
 nothing, or prior samples tagged ``prior`` with ``--publish-prior``; never unmorphed samples tagged
 morphed. Morphing runs on CUDA when present (``--device auto``), else CPU (paper eq. 5 via
 ``pdmp.morph.Morpher``).
+
+SIGUSR1 pauses the morphing and publishing (the process, its session and maps stay up), SIGUSR2
+resumes it: ``pdmp bench planners --transport zenoh`` idles its sampler between PDMP runs this way,
+and passes ``--parent-pid`` so the sampler stops by itself should the benchmark die without ending it.
 """
 
 from __future__ import annotations
@@ -15,6 +19,8 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import signal
+import threading
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -108,6 +114,11 @@ class SamplerService(Service):
         self._rate_t0 = time.monotonic()
         self._rate_n = 0
         self._next_t = time.monotonic()
+        self.paused = threading.Event()
+        self._parent_check_t = 0.0
+        if hasattr(signal, "SIGUSR1") and threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGUSR1, lambda *_: self.paused.set())
+            signal.signal(signal.SIGUSR2, lambda *_: self.paused.clear())
 
     def _fetch_latest_maps(self) -> None:
         """Late joiner: ask the map-trainer(s) for the latest weights of every map we serve."""
@@ -172,8 +183,23 @@ class SamplerService(Service):
         self.counters.inc(f"configs_{tag.value}", len(Q))
         self.counters.inc("batches")
 
+    def _parent_gone(self) -> bool:
+        pid = getattr(self.args, "parent_pid", None)
+        now = time.monotonic()
+        if not pid or now - self._parent_check_t < 0.5:
+            return False
+        self._parent_check_t = now
+        return os.getppid() != pid  # re-parented: the process that started us is gone
+
     def step(self) -> None:
+        if self._parent_gone():
+            log.warning("sampler %s: parent process %s is gone; stopping", self.instance, self.args.parent_pid)
+            self.stop.set()
+            return
         self._drain_maps()
+        if self.paused.is_set():  # SIGUSR1: idle (maps still swap) until SIGUSR2
+            self.stop.wait(0.02)
+            return
         published_any = False
         for s in self.streams:
             if self.stop.is_set():
@@ -217,6 +243,7 @@ class SamplerService(Service):
         if dt > 0:
             self.counters.set("configs_per_s", self._rate_n / dt)
         self._rate_t0, self._rate_n = now, 0
+        self.counters.set("paused", float(self.paused.is_set()))
         for s in self.streams:
             self.counters.set(f"version_{s.robot}_{s.map_id}", s.version)
 
@@ -238,6 +265,8 @@ def register_args(p: argparse.ArgumentParser) -> None:
                    help="publish prior samples (tagged prior) for streams without a map yet")
     p.add_argument("--map-query-timeout", type=float, default=2.0, help="seconds to wait for the latest maps at start")
     p.add_argument("--seed", type=int, default=None, help="seed of the prior sampler")
+    p.add_argument("--parent-pid", type=int, default=None,
+                   help="stop when this process (our parent) is gone, e.g. a benchmark that started us")
     p.add_argument("--threads", type=int, default=int(os.environ.get("PDMP_THREADS", "0")),
                    help="torch CPU threads (0 = torch default; env PDMP_THREADS)")
     add_service_args(p, "sampler")

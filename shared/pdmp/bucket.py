@@ -119,6 +119,13 @@ class Bucket:
         with self._lock:
             self._reset_counts_locked()
 
+    def reseed(self, rng: np.random.Generator) -> None:
+        """Use ``rng`` for the prior fallback from now on (e.g. a per-query seed of a reused bucket)."""
+        if not isinstance(rng, np.random.Generator):
+            raise ConfigurationError(f"Bucket.reseed: rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        with self._lock:
+            self._rng = rng
+
     def _note_trace_locked(self, force: bool = False) -> None:
         t = time.monotonic() - self._t0
         if force or t - self._last_trace >= self.trace_interval:

@@ -8,7 +8,11 @@ bucket and fresh counters -- the two runtime bugs of the original code not repea
 
 ``producer="thread"`` uses :class:`pdmp.bucket.BucketProducer` (torch releases the GIL in its
 kernels); ``"process"`` uses :class:`pdmp.bucket.ProcessBucketProducer` (spawned workers, built-in
-robots only) for when the GIL starves the planner.
+robots only) for when the GIL starves the planner; ``producer_factory`` plugs in any other feed of
+the bucket (e.g. a subscriber to a sampler service in another process, which this package does not
+know). One :class:`InProcessPDMP` serves query after query: ``plan(..., seed=s)`` re-seeds the
+planner and the prior fallback per query, and :meth:`InProcessPDMP.warm_up` starts a persistent
+producer ahead of the first query so its startup is not charged to it.
 """
 
 from __future__ import annotations
@@ -89,11 +93,15 @@ class InProcessPDMP:
     ``net``: the occupancy map (an ``OccupancyNet``; None = no map, so the bucket serves prior
     samples only). ``checker``: a :class:`pdmp.collision.CollisionChecker` (built when None).
     Use as a context manager or call :meth:`close`.
+
+    ``producer_factory``: ``bucket -> producer`` replacing the built-in producers of ``sampler='pdmp'``
+    (an object with ``start``/``stop``, and ``pause``/``resume`` when it stays alive between queries,
+    as :class:`pdmp.bucket.ProcessBucketProducer` does; ``resume`` starts it when not running).
     """
 
     def __init__(self, robot, scene, net=None, config: InProcessConfig | None = None, checker=None,
-                 morph_config=None) -> None:
-        from .bucket import Bucket, BucketSampler, UniformSampler
+                 morph_config=None, producer_factory=None) -> None:
+        from .bucket import Bucket, BucketSampler
         from .collision import CollisionChecker
 
         self.robot, self.scene, self.net = robot, scene, net
@@ -101,18 +109,18 @@ class InProcessPDMP:
         self.checker = checker or CollisionChecker(robot, scene)
         self.bucket = None
         self.producer = None
+        self._thread_producer = False
         if cfg.sampler == "pdmp":
             self.bucket = Bucket(cfg.bucket_capacity, robot.space, np.random.default_rng(cfg.seed))
             self.sampler = BucketSampler(self.bucket)
-            if cfg.producer == "thread":
-                from .bucket import BucketProducer
+            if producer_factory is not None:
+                self.producer = producer_factory(self.bucket)
+            elif cfg.producer == "thread":
                 from .morph import Morpher
 
                 self.morpher = Morpher(robot, net, config=morph_config)
-                self.producer = BucketProducer(self.bucket, self.morpher,
-                                               batch_size=cfg.batch_size,
-                                               n_threads=cfg.n_producers, torch_threads=cfg.torch_threads,
-                                               seed=cfg.seed, low_water=True)
+                self._thread_producer = True
+                self.producer = self._make_thread_producer(cfg.seed)
             else:
                 from .bucket import ProcessBucketProducer
 
@@ -120,17 +128,69 @@ class InProcessPDMP:
                                                       batch_size=cfg.batch_size, n_procs=cfg.n_producers,
                                                       torch_threads=cfg.torch_threads, seed=cfg.seed,
                                                       low_water=True)
-        else:
-            self.sampler = UniformSampler(robot.space, np.random.default_rng(cfg.seed))
-        pcfg = default_config(cfg.planner, seed=cfg.seed, **cfg.planner_overrides)
-        sampler = None if cfg.planner.startswith("ompl-") else self.sampler
-        self.planner = make_planner(cfg.planner, self.checker, sampler, pcfg)
+        self.seed = cfg.seed
+        self._make_planner(cfg.seed)
         self.queries = 0
 
-    def plan(self, start=None, goal=None, budget_s: float = 5.0) -> PlanResult:
-        """One query (the scene's own / a seeded one when ``start``/``goal`` are None)."""
+    def _make_thread_producer(self, seed: int):
+        from .bucket import BucketProducer
+
+        cfg = self.config
+        return BucketProducer(self.bucket, self.morpher, batch_size=cfg.batch_size, n_threads=cfg.n_producers,
+                              torch_threads=cfg.torch_threads, seed=seed, low_water=True)
+
+    def _make_planner(self, seed: int) -> None:
+        from .bucket import UniformSampler
+
+        cfg = self.config
+        if self.bucket is None:
+            self.sampler = UniformSampler(self.robot.space, np.random.default_rng(seed))
+        pcfg = default_config(cfg.planner, seed=seed, **cfg.planner_overrides)
+        sampler = None if cfg.planner.startswith("ompl-") else self.sampler
+        self.planner = make_planner(cfg.planner, self.checker, sampler, pcfg)
+
+    def reseed(self, seed: int) -> None:
+        """Seed the next queries as a fresh instance with ``config.seed = seed`` would be: a new planner
+        (its config seed), a new uniform sampler or the bucket's prior fallback re-seeded, and a thread
+        producer's generators. Process producers and ``producer_factory`` feeds keep their streams (they
+        are spawned once; what the planner pops from them depends on timing anyway)."""
+        seed = int(seed)
+        if self.bucket is not None:
+            self.bucket.reseed(np.random.default_rng(seed))
+            if self._thread_producer:  # stopped between queries: a new one costs nothing (the Morpher is kept)
+                self.producer.stop()
+                self.producer = self._make_thread_producer(seed)
+        self._make_planner(seed)
+        self.seed = seed
+
+    def warm_up(self, timeout_s: float = 120.0) -> bool:
+        """Start a persistent producer (one with ``pause``: process workers, a ``producer_factory``
+        feed) before the first query and wait until its first batch reaches the bucket, then pause it
+        and empty the bucket, so its startup (seconds: spawn, imports, map load) is charged to no
+        query. Returns whether a batch arrived within ``timeout_s`` (True at once for thread
+        producers, which start in milliseconds, and without a producer)."""
+        if self.producer is None or not hasattr(self.producer, "pause"):
+            return True
+        t_end = time.monotonic() + float(timeout_s)
+        self.producer.resume()
+        try:
+            while len(self.bucket) == 0 and time.monotonic() < t_end:
+                time.sleep(0.05)
+            got = len(self.bucket) > 0
+        finally:
+            self.producer.pause()
+        self.bucket.clear()
+        if not got:
+            log.warning("InProcessPDMP.warm_up: no batch from the producer within %.0f s", timeout_s)
+        return got
+
+    def plan(self, start=None, goal=None, budget_s: float = 5.0, seed: int | None = None) -> PlanResult:
+        """One query (the scene's own / a seeded one when ``start``/``goal`` are None). ``seed``: re-seed
+        first (:meth:`reseed`), so query ``i`` of a reused instance can use its own seed."""
+        if seed is not None:
+            self.reseed(seed)
         if start is None or goal is None:
-            s, g = resolve_query(self.scene, self.robot, self.checker, seed=self.config.seed)
+            s, g = resolve_query(self.scene, self.robot, self.checker, seed=self.seed)
             start = s if start is None else start
             goal = g if goal is None else goal
         self.queries += 1
@@ -187,14 +247,16 @@ class _PopThenUniform:
 
 def producer_overhead(robot, scene, net, iterations: int = 300, seed: int = 0, producer: str = "thread",
                       batch_size: int = 400, capacity: int = 800, repeats: int = 3,
-                      low_water: bool = True) -> dict[str, Any]:
+                      low_water: bool = True, producer_factory=None) -> dict[str, Any]:
     """Planner iterations per second with the producer running vs not (a benchmark, not a test).
 
     single-tree RRT* (anytime, so it never stops early; the same search as before RRT*-Connect became the default) runs ``iterations`` iterations drawing through
     :class:`_PopThenUniform`: identical searches, the only difference is the producer morphing in the
     background (``producer``: thread | process; ``low_water``: the producer refills only when a
     whole batch fits, the producers' default and how :class:`InProcessPDMP` wires it). The process
-    producer is spawned once and paused between runs. Returns rates per repeat and their medians.
+    producer is spawned once and paused between runs. ``producer_factory``: ``bucket -> producer``
+    measured instead (as in :class:`InProcessPDMP`; it must count its pushed samples in ``produced``),
+    e.g. a feed from a sampler in another process. Returns rates per repeat and their medians.
     """
     from .bucket import Bucket, BucketProducer, ProcessBucketProducer
     from .collision import CollisionChecker
@@ -203,7 +265,9 @@ def producer_overhead(robot, scene, net, iterations: int = 300, seed: int = 0, p
     checker = CollisionChecker(robot, scene)
     start, goal = resolve_query(scene, robot, checker, seed=seed, use_scene=False)
     bucket = Bucket(capacity, robot.space, np.random.default_rng(seed))
-    if producer == "thread":
+    if producer_factory is not None:
+        prod, producer = producer_factory(bucket), "factory"
+    elif producer == "thread":
         prod = BucketProducer(bucket, Morpher(robot, net), batch_size=batch_size, n_threads=1, torch_threads=1,
                               seed=seed, low_water=low_water)
     else:

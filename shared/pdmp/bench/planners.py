@@ -1,15 +1,28 @@
 """``pdmp bench planners``: the paper's Tables 1 and 2 and its success-rate / pct-of-morphed figures.
 
 For each built-in scene and each planner, the **uniform** variant (every sample from the uniform
-prior over the joint box) and the **PDMP** variant (samples popped from the in-process bucket that a
-producer thread fills with morphed prior samples, paper sec. 3.3 and eq. 5, falling back to the
+prior over the joint box) and the **PDMP** variant (samples popped from a bucket in this process
+that a producer fills with morphed prior samples, paper sec. 3.3 and eq. 5, falling back to the
 prior when the bucket is empty) answer the scene's query ``runs`` times; STOMP (the trajectory
-optimiser of the paper's Table 2, on the map's cost) runs once per scene. Run ``i`` uses seed
-``seed + i`` for the planner, the bucket's fallback prior and the producer, so uniform and PDMP
-run ``i`` share their seeds. The map of each scene is learned (or loaded from the
-:mod:`pdmp.maps` cache) once and reused by every PDMP run and STOMP; the producer is started before
-and stopped after each run (:class:`pdmp.inprocess.InProcessPDMP`), so no run inherits a full
-bucket from the previous one.
+optimiser of the paper's Table 2, on the map's cost) runs once per scene. The map of each scene is
+learned (or loaded from the :mod:`pdmp.maps` cache) once and reused by every PDMP run and STOMP.
+
+One :class:`pdmp.inprocess.InProcessPDMP` per (scene, planner, variant) serves all its runs: for
+PDMP its producer is built once (a process producer's workers are spawned once and paused between
+runs), warmed before the first run (:meth:`~pdmp.inprocess.InProcessPDMP.warm_up`: started until its
+first batch arrives, then paused, so no run is charged its startup), and every run starts from an
+empty bucket with zeroed counters (:meth:`~pdmp.inprocess.InProcessPDMP.plan`). Run ``i`` uses seed
+``seed + i`` for the planner (its config seed), the uniform sampler or the bucket's prior fallback,
+and a thread producer's generators, so uniform and PDMP run ``i`` share their planner seeds; process
+producers and the zenoh sampler keep the streams of the base seed.
+
+Transports (who fills the PDMP bucket): ``inproc`` -- a producer thread (``producer='thread'``) or
+spawned worker processes (``'process'``) of :mod:`pdmp.bucket`; ``zenoh`` -- the sampler service
+as a separate process publishing morphed batches over zenoh, received into the bucket by a
+subscriber. This package imports no zenoh: that feed is injected as ``bucket_feed``
+(:class:`pdmp_services.bench_zenoh.ZenohSamplerFeeds`, which ``pdmp bench planners --transport zenoh``
+passes). Each run records the planner's iterations per second, so the cost of the producer to the
+planner shows (compare PDMP-inproc, PDMP-zenoh and uniform).
 
 Per variant it reports (means and standard deviations over runs):
 
@@ -24,7 +37,6 @@ Per variant it reports (means and standard deviations over runs):
 
 Targets of issue 6 (jaco): PDMP time to solution at most half of uniform's for RRT-Connect and RRT*,
 PDMP success rate at least uniform's for every planner, median PDMP-RRT-Connect time under 1 s.
-``transport='zenoh'`` (the sampler as a separate process) is not implemented here: PlanningError.
 """
 
 from __future__ import annotations
@@ -94,6 +106,8 @@ def run_record(r, seed: int) -> dict[str, Any]:
     """The per-run fields the tables and plots need, from a :class:`pdmp.types.PlanResult`."""
     tts = r.time_to_solution if r.solved else float("nan")
     return {
+        "iterations_per_s": _frac(int(r.iterations), float(r.planning_time)),
+        "checks_per_s": _frac(int(r.checks), float(r.planning_time)),
         "seed": seed,
         "status": r.status.value,
         "solved": bool(r.solved),
@@ -147,6 +161,10 @@ def aggregate(scene: str, planner: str, sampler: str, runs: list[dict[str, Any]]
         "feasible_fraction": {"total": ms(f_tot)["mean"], "morphed": ms(f_m)["mean"], "prior": ms(f_p)["mean"]},
         "feasible_fraction_std": {"total": ms(f_tot)["std"], "morphed": ms(f_m)["std"], "prior": ms(f_p)["std"]},
         "path_cost": ms([r["cost"] for r in runs]),
+        # planner iterations per second of planning (what a producer competing for the CPU costs it)
+        "iterations_per_s": ms([r.get("iterations_per_s", _frac(r["iterations"], r["planning_time"]))
+                                for r in runs]),
+        "checks_per_s": ms([r.get("checks_per_s", _frac(r["checks"], r["planning_time"])) for r in runs]),
         "per_run": runs,
     }
 
@@ -224,6 +242,8 @@ def run_planners(
     batch_size: int = 400,
     cache: Any = True,
     progress: bool = False,
+    bucket_feed: Any = None,
+    warmup_timeout_s: float = 120.0,
 ) -> dict[str, Any]:
     """Run the benchmark of the module docstring; returns the JSON-able result dict.
 
@@ -232,6 +252,13 @@ def run_planners(
     maps' :class:`pdmp.occupancy.OccupancyConfig` (None: its defaults); ``warmup_s``: the bucket
     fills this long before each PDMP run (not counted in its time); ``cache``: the map cache of
     :func:`pdmp.maps.learn_or_load_map`.
+
+    ``bucket_feed`` (required for ``transport='zenoh'``, else optional): a factory
+    ``bucket_feed(robot, scene, net, bucket, seed=, morph_config=, batch_size=) -> producer`` used
+    instead of the in-process producers (``start``/``stop``/``pause``/``resume``, see
+    :class:`pdmp.inprocess.InProcessPDMP`); the result's ``producer`` is its ``kind`` and, when it has
+    ``describe()``, that dict goes into the result's ``feed``. The caller owns it (closes it). ``warmup_timeout_s``: how long a persistent
+    producer may take to deliver its first batch before the first run.
     """
     import torch
 
@@ -244,9 +271,10 @@ def run_planners(
 
     if transport not in TRANSPORTS:
         raise PlanningError(f"bench planners: transport {transport!r}: one of {', '.join(TRANSPORTS)}")
-    if transport == "zenoh":
-        raise PlanningError("bench planners: --transport zenoh is not implemented yet (the sampler-process "
-                            "path over zenoh is a known gap); use --transport inproc")
+    if transport == "zenoh" and bucket_feed is None:
+        raise PlanningError("bench planners: transport 'zenoh' needs a bucket_feed (the zenoh subscriber lives in "
+                            "pdmp_services: pdmp_services.bench_zenoh.ZenohSamplerFeeds; or run "
+                            "`pdmp bench planners --transport zenoh`)")
     bad = [p for p in planners if p not in PLANNERS]
     if bad:
         raise PlanningError(f"bench planners: unknown planner(s) {bad}; choose from {', '.join(PLANNERS)}")
@@ -278,26 +306,40 @@ def run_planners(
                 for sampler in variants:
                     bar.set_postfix_str(f"{sc.name}/{planner}/{sampler}")
                     recs = []
-                    for i in range(runs):
-                        s = seed + i
-                        if planner == "stomp":
-                            if stomp_cost is None:
-                                from ..planners.stomp import OccupancyCost
+                    warm: dict[str, Any] | None = None
+                    if planner == "stomp":
+                        if stomp_cost is None:
+                            from ..planners.stomp import OccupancyCost
 
-                                stomp_cost = OccupancyCost(rob, net)
-                            r = _run_stomp(stomp_cost, checker, start, goal, budget, s)
-                        else:
-                            cfg = InProcessConfig(planner=planner, sampler=sampler, seed=s, warmup_s=warmup_s,
-                                                  producer=producer, bucket_capacity=bucket_capacity,
-                                                  batch_size=batch_size,
-                                                  planner_overrides=PLANNER_OVERRIDES.get(planner, {}))
-                            with InProcessPDMP(rob, sc, net if sampler == "pdmp" else None, cfg, checker=checker,
-                                               morph_config=mcfg) as pd:
-                                r = pd.plan(start, goal, budget)
-                        recs.append(run_record(r, s))
-                        bar.update(1)
+                            stomp_cost = OccupancyCost(rob, net)
+                        for i in range(runs):
+                            recs.append(run_record(_run_stomp(stomp_cost, checker, start, goal, budget, seed + i),
+                                                   seed + i))
+                            bar.update(1)
+                    else:
+                        # one planner wiring (and, for PDMP, one producer) for all runs of this variant
+                        cfg = InProcessConfig(planner=planner, sampler=sampler, seed=seed, warmup_s=warmup_s,
+                                              producer=producer, bucket_capacity=bucket_capacity,
+                                              batch_size=batch_size,
+                                              planner_overrides=PLANNER_OVERRIDES.get(planner, {}))
+                        factory = None
+                        if sampler == "pdmp" and bucket_feed is not None:
+                            def factory(bucket, _sc=sc, _net=net):
+                                return bucket_feed(rob, _sc, _net, bucket, seed=seed, morph_config=mcfg,
+                                                   batch_size=batch_size)
+                        with InProcessPDMP(rob, sc, net if sampler == "pdmp" else None, cfg, checker=checker,
+                                           morph_config=mcfg, producer_factory=factory) as pd:
+                            if sampler == "pdmp":
+                                t0 = time.perf_counter()
+                                ok = pd.warm_up(warmup_timeout_s)
+                                warm = {"ok": bool(ok), "seconds": time.perf_counter() - t0}
+                            for i in range(runs):
+                                recs.append(run_record(pd.plan(start, goal, budget, seed=seed + i), seed + i))
+                                bar.update(1)
                     results.append(aggregate(sc.name, planner, sampler, recs, budget))
                     e = results[-1]
+                    if warm is not None:
+                        e["producer_warm_up"] = warm
                     log.info("%s %s: success %.2f, median tts %.3f s", sc.name, e["label"], e["success_rate"],
                              e["time_to_solution"]["median"])
     finally:
@@ -311,7 +353,7 @@ def run_planners(
         "budget_s": budget,
         "seed": seed,
         "transport": transport,
-        "producer": producer,
+        "producer": producer if bucket_feed is None else getattr(bucket_feed, "kind", "bucket_feed"),
         "warmup_s": warmup_s,
         "bucket_capacity": bucket_capacity,
         "batch_size": batch_size,
@@ -323,6 +365,8 @@ def run_planners(
         "wall_seconds": time.perf_counter() - t_start,
         "results": results,
     }
+    if bucket_feed is not None and hasattr(bucket_feed, "describe"):
+        out["feed"] = bucket_feed.describe()
     out["targets"] = evaluate_targets(out)
     return out
 
@@ -378,7 +422,9 @@ def format_summary(r: dict[str, Any]) -> str:
         t = e["time_to_solution"]
         lines.append(f"  {e['scene']:<9} {e['label']:<17} success {100 * e['success_rate']:5.1f}%  "
                      f"tts mean {_fmt(t['mean'])} std {_fmt(t['std'])} median {_fmt(t['median'])} s  "
-                     f"samples {_fmt(e['samples']['total'], '.0f')} feasible {_fmt(e['feasible_fraction']['total'])}")
+                     f"samples {_fmt(e['samples']['total'], '.0f')} feasible {_fmt(e['feasible_fraction']['total'])}"
+                     f"  morphed {_fmt(_frac(e['samples']['morphed'], e['samples']['total']), '.2f')}"
+                     f"  it/s {_fmt(e.get('iterations_per_s', {}).get('median', float('nan')), '.0f')}")
     tg = r.get("targets", {})
     for c in tg.get("checks", []):
         nums = ", ".join(f"{k} {_fmt(v)}" for k, v in c.items() if k in ("pdmp", "uniform", "ratio", "median"))
@@ -396,9 +442,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--budget", type=float, default=20.0, help="seconds per run (default 20)")
     p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
     p.add_argument("--transport", choices=TRANSPORTS, default="inproc",
-                   help="inproc: producer thread in this process (zenoh: not implemented yet)")
+                   help="inproc: the --producer fills the bucket in this process; zenoh: the sampler service runs as "
+                        "a separate process publishing morphed batches over zenoh (loopback), received into "
+                        "the bucket by a subscriber (default inproc)")
     p.add_argument("--producer", choices=("thread", "process"), default="thread",
-                   help="in-process producer kind (default thread)")
+                   help="in-process producer kind for --transport inproc (default thread)")
     p.add_argument("--warmup", type=float, default=0.0, help="seconds the bucket fills before each PDMP run")
     p.add_argument("--steps", type=int, default=None, help="override MorphConfig.steps")
     p.add_argument("--eta", type=float, default=None, help="override MorphConfig.eta")
@@ -432,11 +480,13 @@ def occupancy_config_from_args(args: argparse.Namespace):
     return OccupancyConfig(epochs=args.map_epochs)
 
 
-def run_from_args(args: argparse.Namespace) -> dict[str, Any]:
+def run_from_args(args: argparse.Namespace, bucket_feed: Any = None) -> dict[str, Any]:
+    """``pdmp bench planners``; ``bucket_feed``: see :func:`run_planners` (the zenoh CLI passes one)."""
     result = run_planners(
         robot=args.robot, scenes=_split(args.scenes), planners=_split(args.planners), runs=args.runs,
         budget=args.budget, seed=args.seed, transport=args.transport, morph_config=morph_config_from_args(args),
-        occupancy_config=occupancy_config_from_args(args), warmup_s=args.warmup, producer=args.producer, cache=not args.no_cache, progress=not args.no_progress,
+        occupancy_config=occupancy_config_from_args(args), warmup_s=args.warmup, producer=args.producer,
+        cache=not args.no_cache, progress=not args.no_progress, bucket_feed=bucket_feed,
     )
     if args.report:
         from .report import write_planners_report
