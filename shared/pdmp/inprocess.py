@@ -6,9 +6,12 @@ when the bucket is empty. The producer is started before each query and stopped 
 exceptions and early returns (a ``try/finally``), and restarts for the next query with a cleared
 bucket and fresh counters -- the two runtime bugs of the original code not repeated.
 
-``producer="thread"`` uses :class:`pdmp.bucket.BucketProducer` (torch releases the GIL in its
-kernels); ``"process"`` uses :class:`pdmp.bucket.ProcessBucketProducer` (spawned workers, built-in
-robots only) for when the GIL starves the planner; ``producer_factory`` plugs in any other feed of
+``producer="process"`` (default) uses :class:`pdmp.bucket.ProcessBucketProducer` (spawned workers,
+built-in robots only; other robots get the thread producer); ``"thread"`` uses
+:class:`pdmp.bucket.BucketProducer` (torch releases the GIL in its kernels, but the Python between
+them still competes with the planner: on 2 cores the planner kept 0.64-0.91 of its iteration rate
+with a thread producer against 0.94-1.12 with a process one, ``producer_overhead``, issue 4's bound
+being 0.9); ``producer_factory`` plugs in any other feed of
 the bucket (e.g. a subscriber to a sampler service in another process, which this package does not
 know). One :class:`InProcessPDMP` serves query after query: ``plan(..., seed=s)`` re-seeds the
 planner and the prior fallback per query, and :meth:`InProcessPDMP.warm_up` starts a persistent
@@ -27,6 +30,7 @@ import numpy as np
 from .errors import PlanningError
 from .planners import PLANNER_NAMES, default_config, make_planner
 from .planners.common import max_extent
+from .robots import BUILTIN_ROBOTS
 from .types import PlanResult
 
 log = logging.getLogger(__name__)
@@ -71,7 +75,7 @@ class InProcessConfig:
     seed: int = 0
     bucket_capacity: int = 4096
     batch_size: int = 400
-    producer: str = "thread"
+    producer: str = "process"
     n_producers: int = 1
     torch_threads: int = 1
     warmup_s: float = 0.0
@@ -115,8 +119,12 @@ class InProcessPDMP:
             self.sampler = BucketSampler(self.bucket)
             if producer_factory is not None:
                 self.producer = producer_factory(self.bucket)
-            elif cfg.producer == "thread":
+            elif cfg.producer == "thread" or robot.name not in BUILTIN_ROBOTS:
                 from .morph import Morpher
+
+                if cfg.producer != "thread":  # spawned workers rebuild the robot by name
+                    log.warning("InProcessPDMP: robot %r is not built in; thread producer instead of process",
+                                robot.name)
 
                 self.morpher = Morpher(robot, net, config=morph_config)
                 self._thread_producer = True
@@ -365,7 +373,9 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
     cfg = InProcessConfig(planner=planner, sampler=sampler, seed=seed, warmup_s=warmup_s,
                           planner_overrides=dict(simplify=simplify, **overrides))
     with InProcessPDMP(robot, scene, net if sampler == "pdmp" else None, cfg) as pd:
+        warm = pd.warm_up()  # a spawned producer's start-up (seconds) is charged to no query
         r = pd.plan(budget_s=budget_s)
+    r.extra["producer_warm"] = warm
     r.extra.setdefault("scene", scene.name)
     r.extra["robot"] = robot.name
     return r

@@ -63,9 +63,12 @@ def scene_content_hash(scene) -> str:
 
 
 def map_cache_key(scene, cameras: list[DepthCamera] | None, sensing: SensingConfig, config: OccupancyConfig) -> str:
-    cams = [asdict(c) for c in cameras] if cameras is not None else "default"
+    if cameras is None:  # hash the default cameras themselves, so a change of the defaults is a new map
+        cameras = default_cameras(scene, sensing.width, sensing.height, sensing.hfov_deg)
+    cams = [asdict(c) for c in cameras]
     cfg = asdict(config)
     cfg.pop("device", None)  # the device does not change what is learned
+    cfg = {k: v for k, v in cfg.items() if v is not None}  # an unset option keeps older keys valid
     extra = json.dumps({"cams": cams, "sensing": asdict(sensing), "train": cfg}, sort_keys=True, default=list)
     return scene_content_hash(scene) + "-" + hashlib.sha256(extra.encode()).hexdigest()[:8]
 

@@ -59,7 +59,9 @@ hinge is stiff (``eta * w`` large): in self-contact the step is no contraction a
 land on another pre-image; away from self-contact the hinge is flat and the inverse is exact.
 
 Mixture (sec. 3.4). :meth:`Morpher.sample` keeps each prior sample unmorphed with probability
-``epsilon``, so the sampler's support stays the whole box (probabilistic completeness).
+``epsilon``, so the sampler's support stays the whole box (probabilistic completeness). The default
+0.05 leaves the planner at least ~95 % morphed samples once the bucket keeps up (issue 4 asks for 90 %);
+the prior's share is topped up anyway whenever the bucket runs dry.
 """
 
 from __future__ import annotations
@@ -111,7 +113,7 @@ class MorphConfig:
     steps: int | None = None
     eta: float = 0.05
     max_grad_norm: float | None = 25.0
-    epsilon: float = 0.1
+    epsilon: float = 0.05
     cost: str = "softplus"
     reduction: str = "mean"
     boundary: str = "reflect"
@@ -212,16 +214,27 @@ class _AnalyticMLP:
     """Closed-form log-odds and input gradient of an affine-input tanh/ReLU MLP.
 
     Layers ``h_{k+1} = act(W_k h_k + b_k)``, output ``l = w h_L + b``; backward
-    ``d_L = w``, ``d_k = W_k^T (d_{k+1} * act'(z))``, with ``tanh' = 1 - tanh^2``. The input
-    normalisation of :class:`~pdmp.occupancy.OccupancyNet` (``u = s * x + c``) is folded into ``W_0``.
+    ``d_L = w``, ``d_k = W_k^T (d_{k+1} * act'(z))``, with ``tanh' = 1 - tanh^2``. Without an
+    encoding the input normalisation of :class:`~pdmp.occupancy.OccupancyNet` (``u = s * x + c``) is
+    folded into ``W_0``. With Fourier features, ``encoding = (s, c, piB)`` (``piB = pi * B``, (F, 3)):
+    ``u = s * x + c``, ``z = u piB^T``, ``h_0 = [u, sin z, cos z]``; the chain rule back through it is
+    ``g = dl/dh_0`` (N, 3+2F), ``dl/du = g_u + (g_sin * cos z - g_cos * sin z) piB``, ``dl/dx = s * dl/du``.
     """
 
-    def __init__(self, weights: list[tuple[torch.Tensor, torch.Tensor]], acts: list[str]) -> None:
-        self.weights, self.acts = weights, acts
+    def __init__(self, weights: list[tuple[torch.Tensor, torch.Tensor]], acts: list[str],
+                 encoding: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None) -> None:
+        self.weights, self.acts, self.encoding = weights, acts, encoding
 
     def __call__(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         hs = []
-        h = x
+        if self.encoding is not None:
+            s, c, piB = self.encoding
+            u = torch.addcmul(c, x, s)  # (N, 3)
+            z = u @ piB.t()  # (N, F)
+            sin_z, cos_z = torch.sin(z), torch.cos(z)
+            h = torch.cat([u, sin_z, cos_z], dim=-1)
+        else:
+            h = x
         for (W, b), act in zip(self.weights[:-1], self.acts, strict=True):
             h = torch.addmm(b, h, W.t())
             h = torch.tanh_(h) if act == "tanh" else torch.relu_(h)
@@ -234,12 +247,20 @@ class _AnalyticMLP:
             up = W_out.expand_as(h) if d is None else d @ self.weights[k + 1][0]
             # tanh_backward(u, h) = u * (1 - h^2) in one fused pass
             d = torch.ops.aten.tanh_backward(up, h) if act == "tanh" else up * (h > 0).to(h.dtype)
-        grad = d @ self.weights[0][0] if d is not None else W_out.expand(x.shape[0], 3).clone()
+        W0 = self.weights[0][0]
+        grad = d @ W0 if d is not None else W_out.expand(x.shape[0], W0.shape[1]).clone()
+        if self.encoding is not None:
+            n_f = piB.shape[0]
+            g_trig = grad[:, 3 : 3 + n_f] * cos_z - grad[:, 3 + n_f :] * sin_z
+            grad = torch.addmm(grad[:, :3], g_trig, piB) * s
         return logit, grad
 
 
 def _analytic_from_net(net: nn.Module, device: torch.device, dtype: torch.dtype) -> _AnalyticMLP | None:
-    """An :class:`_AnalyticMLP` for an :class:`~pdmp.occupancy.OccupancyNet` (exact class), else None."""
+    """An :class:`_AnalyticMLP` for an :class:`~pdmp.occupancy.OccupancyNet` (exact class), else None.
+
+    Handles the plain net (3 inputs, normalisation folded into ``W_0``) and the Fourier-feature net
+    (``3 + 2F`` inputs, buffer ``B`` (F, 3)); any other layout returns None (the autograd path)."""
     try:
         from .occupancy import OccupancyNet
     except ImportError:  # pragma: no cover - the map module is optional for the morph
@@ -256,7 +277,11 @@ def _analytic_from_net(net: nn.Module, device: torch.device, dtype: torch.dtype)
             acts.append("relu")
         else:
             return None
-    if len(linears) != len(acts) + 1 or linears[-1].out_features != 1 or linears[0].in_features != 3:
+    n_f = int(getattr(net, "fourier_features", 0))
+    B = getattr(net, "B", None) if n_f > 0 else None
+    if n_f > 0 and (not isinstance(B, torch.Tensor) or tuple(B.shape) != (n_f, 3)):
+        return None
+    if len(linears) != len(acts) + 1 or linears[-1].out_features != 1 or linears[0].in_features != 3 + 2 * n_f:
         return None
     with torch.no_grad():
         lo = net.lower.to(device, dtype)
@@ -264,6 +289,9 @@ def _analytic_from_net(net: nn.Module, device: torch.device, dtype: torch.dtype)
         s = 2.0 / (hi - lo)
         c = -lo * s - 1.0
         ws = [(m.weight.detach().to(device, dtype), m.bias.detach().to(device, dtype)) for m in linears]
+        if n_f > 0:
+            piB = (np.pi * B.detach().to(device, dtype)).contiguous()
+            return _AnalyticMLP(ws, acts, encoding=(s, c, piB))
         W0, b0 = ws[0]
         ws[0] = ((W0 * s).contiguous(), b0 + W0 @ c)
     return _AnalyticMLP(ws, acts)

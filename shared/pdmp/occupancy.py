@@ -5,14 +5,35 @@ see values in [-1, 1] whatever the scene's scale. ``logits(x)`` is the pre-sigmo
 ``l(x)``; ``forward(x) = sigmoid(l(x))``. The morph uses the gradient of ``l`` (it keeps pointing out
 of obstacles where the sigmoid saturates).
 
-Training minimises binary cross-entropy with logits, balanced between classes by weighting occupied
-points ``pos_weight = n_free / n_occupied`` (depth data holds far more free points than hits), with
-Adam, a held-out split and early stopping on the held-out balanced loss.
+**Fourier-feature encoding** (Tancik et al., NeurIPS 2020, "Fourier features let networks learn high
+frequency functions in low dimensional domains"). A plain MLP on ``u`` has a spectral bias toward
+low frequencies: it learns the obstacles' outline blurred, which inflates thin obstacles and closes
+thin free gaps. With ``F = fourier_features > 0`` the first layer sees
+
+    gamma(u) = [u, sin(pi B u), cos(pi B u)]        (3 + 2F values)
+
+with ``B`` an ``(F, 3)`` matrix of ``N(0, fourier_scale^2)`` entries drawn once from a seeded
+``torch.Generator`` (stored with the map, not trained). The rest is the same tanh MLP; ``F = 0`` is
+the plain MLP. Measured on this machine (jaco, built-in scenes, 64x3 hidden, 40 epochs, default
+simulated depth; "free agreement" = share of collision-free uniform configurations whose body points
+all have logit < 0), old defaults (F = 0, balanced loss) -> new: on ``divider`` held-out accuracy
+0.981 -> 0.996 and free agreement 0.66 -> 0.97 (the query's goal, max body-point logit 3.3 -> -10.2,
+is no longer predicted occupied); cupboard 0.94 -> 0.98, lab 0.96 -> 0.99; training time unchanged
+(12-16 s here); morph throughput about 10 % lower (the first layer and sin/cos are small next to the
+64x64 layers). Clearances of a few cm stay below the map's resolution: the cupboard query's hand
+points, 1.5-4 cm from a shelf or can, are still predicted occupied (max logit about 8).
+
+Training minimises binary cross-entropy with logits, with Adam, a held-out split and early stopping
+on the held-out loss. ``pos_weight`` (the weight of occupied points) defaults to 1 (plain BCE):
+balancing by ``n_free / n_occupied`` (``pos_weight=None``) pushes the boundary outward, into free
+space. Measured with the plain MLP: cupboard free agreement 0.94 -> 0.96, the max body-point logit
+of the query's start/goal 6.2/6.8 -> 2.9/3.2.
 
 Weights travel as msgpack of explicit ``(dtype, shape, bytes)`` tensors plus JSON-able metadata
 (:func:`map_to_bytes`); loading never unpickles, and validates the schema version, the architecture
 against the tensor shapes and the finiteness of every value before building a *new* net, so a bad
-file never touches the map already in use.
+file never touches the map already in use. Schema version 2 adds ``arch.fourier_features`` and the
+tensor ``B``; version 1 files (plain MLP) still load.
 """
 
 from __future__ import annotations
@@ -37,7 +58,8 @@ from .sensing import PointData
 log = logging.getLogger(__name__)
 
 MAP_SCHEMA = "pdmp.occupancy"
-MAP_SCHEMA_VERSION = 1
+MAP_SCHEMA_VERSION = 2
+_READABLE_VERSIONS = (1, 2)
 _DTYPES = {"float32": np.float32, "float64": np.float64}
 
 
@@ -51,6 +73,9 @@ class OccupancyConfig:
     loss has not improved by ``min_delta`` for ``patience`` epochs; ``lr`` decays by cosine to
     ``lr * lr_final_ratio``. ``holdout`` is the held-out fraction. ``max_points`` subsamples larger
     data sets (uniformly, seeded) to bound the training time.
+
+    ``fourier_features`` F and ``fourier_scale``: the input encoding (module docstring); F = 0 is the
+    plain MLP. ``pos_weight``: BCE weight of occupied points; ``None`` = balanced ``n_free / n_occ``.
     """
 
     hidden: tuple[int, ...] = (64, 64, 64)
@@ -65,6 +90,9 @@ class OccupancyConfig:
     max_points: int = 400_000
     seed: int = 0
     device: str = "auto"
+    pos_weight: float | None = 1.0
+    fourier_features: int = 16
+    fourier_scale: float = 2.0
 
     def __post_init__(self) -> None:
         if not self.hidden or any(int(h) < 1 for h in self.hidden):
@@ -75,17 +103,34 @@ class OccupancyConfig:
             raise MapError(f"occupancy config: holdout must be in (0, 0.5), got {self.holdout}")
         if not self.lr > 0:
             raise MapError(f"occupancy config: lr must be > 0, got {self.lr}")
+        if self.pos_weight is not None and not (math.isfinite(self.pos_weight) and self.pos_weight > 0):
+            raise MapError(f"occupancy config: pos_weight must be a finite number > 0 or None, got {self.pos_weight}")
+        _check_fourier(self.fourier_features, self.fourier_scale, "occupancy config")
+
+
+def _check_fourier(n: Any, scale: Any, what: str) -> None:
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
+        raise MapError(f"{what}: fourier_features must be an integer >= 0, got {n!r}")
+    if isinstance(scale, bool) or not isinstance(scale, (int, float, np.floating, np.integer)) \
+            or not (math.isfinite(scale) and scale > 0):
+        raise MapError(f"{what}: fourier_scale must be a finite number > 0, got {scale!r}")
 
 
 class OccupancyNet(nn.Module):
-    """MLP ``R^3 -> R``: normalise to the workspace box, tanh hidden layers, linear logit output.
+    """MLP ``R^3 -> R``: normalise to the workspace box, optional Fourier features, tanh hidden
+    layers, linear logit output.
 
-    ``lower``/``upper``: the workspace box (3,) each. ``logits(x)``: ``(N, 3) -> (N,)`` log-odds;
-    ``forward(x)``: ``(N, 3) -> (N,)`` probability of occupancy.
+    ``lower``/``upper``: the workspace box (3,) each. ``fourier_features`` F > 0 adds the encoding
+    ``[u, sin(pi B u), cos(pi B u)]`` with buffer ``B`` (F, 3) ~ ``N(0, fourier_scale^2)`` drawn from
+    ``torch.Generator().manual_seed(seed)``; the first Linear then has ``3 + 2F`` inputs. F = 0 (the
+    default here, for backward compatibility) is the plain MLP on ``u``. ``logits(x)``:
+    ``(N, 3) -> (N,)`` log-odds; ``forward(x)``: ``(N, 3) -> (N,)`` probability of occupancy.
     """
 
-    def __init__(self, lower, upper, hidden: tuple[int, ...] = (64, 64, 64)) -> None:
+    def __init__(self, lower, upper, hidden: tuple[int, ...] = (64, 64, 64), fourier_features: int = 0,
+                 fourier_scale: float = 2.0, seed: int = 0) -> None:
         super().__init__()
+        _check_fourier(fourier_features, fourier_scale, "occupancy net")
         lo = torch.as_tensor(np.asarray(lower, dtype=np.float32))
         hi = torch.as_tensor(np.asarray(upper, dtype=np.float32))
         if lo.shape != (3,) or hi.shape != (3,) or not bool(torch.all(hi > lo)):
@@ -94,8 +139,13 @@ class OccupancyNet(nn.Module):
         self.hidden = tuple(int(h) for h in hidden)
         self.register_buffer("lower", lo)
         self.register_buffer("upper", hi)
+        self.fourier_features = int(fourier_features)
+        self.fourier_scale = float(fourier_scale)
+        if self.fourier_features > 0:
+            g = torch.Generator().manual_seed(int(seed))
+            self.register_buffer("B", torch.randn(self.fourier_features, 3, generator=g) * self.fourier_scale)
         layers: list[nn.Module] = []
-        w_in = 3
+        w_in = 3 + 2 * self.fourier_features
         for w in self.hidden:
             layers += [nn.Linear(w_in, w), nn.Tanh()]
             w_in = w
@@ -106,10 +156,17 @@ class OccupancyNet(nn.Module):
     def bounds(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
         return tuple(self.lower.tolist()), tuple(self.upper.tolist())
 
+    def encode(self, x: torch.Tensor) -> torch.Tensor:
+        """The first layer's input: ``(N, 3) -> (N, 3 + 2F)``, ``[u, sin(pi B u), cos(pi B u)]``."""
+        u = (x - self.lower) * (2.0 / (self.upper - self.lower)) - 1.0
+        if self.fourier_features == 0:
+            return u
+        z = (math.pi * u) @ self.B.t()
+        return torch.cat([u, torch.sin(z), torch.cos(z)], dim=-1)
+
     def logits(self, x: torch.Tensor) -> torch.Tensor:
         """Pre-sigmoid log-odds of occupancy: ``(N, 3) -> (N,)``."""
-        u = (x - self.lower) * (2.0 / (self.upper - self.lower)) - 1.0
-        return self.mlp(u).squeeze(-1)
+        return self.mlp(self.encode(x)).squeeze(-1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Probability of occupancy ``sigmoid(logits(x))``: ``(N, 3) -> (N,)``."""
@@ -144,6 +201,7 @@ class TrainReport:
     holdout_loss: float
     device: str
     hidden: tuple[int, ...] = ()
+    fourier_features: int = 0
     history: list[float] = field(default_factory=list)  # held-out loss per epoch
 
     def to_dict(self) -> dict[str, Any]:
@@ -181,7 +239,8 @@ def train_occupancy(
     """Fit the occupancy net to labelled points; returns the best (lowest held-out loss) net.
 
     ``net`` warm-starts from an existing map (its architecture and bounds are kept); otherwise a new
-    net over ``workspace`` (default: the points' bounding box, padded 5 %) with ``config.hidden``.
+    net over ``workspace`` (default: the points' bounding box, padded 5 %) with ``config.hidden`` and
+    ``config``'s Fourier encoding (``B`` seeded by ``config.seed``).
     The tqdm progress bar goes to stderr and is off when stderr is not a TTY or ``progress=False``.
     """
     cfg = config or OccupancyConfig()
@@ -205,7 +264,8 @@ def train_occupancy(
             workspace = (lo - pad, hi + pad)
         with torch.random.fork_rng(devices=[]):  # nn.Linear draws its init from the global generator
             torch.manual_seed(cfg.seed)
-            net = OccupancyNet(workspace[0], workspace[1], cfg.hidden)
+            net = OccupancyNet(workspace[0], workspace[1], cfg.hidden, fourier_features=cfg.fourier_features,
+                               fourier_scale=cfg.fourier_scale, seed=cfg.seed)
     else:
         net = _clone(net)  # never modify the caller's (possibly in-use) map
     net = net.to(dev)
@@ -217,7 +277,7 @@ def train_occupancy(
     hold = torch.as_tensor(perm[:n_hold], device=dev)
     train = torch.as_tensor(perm[n_hold:], device=dev)
     x_tr, y_tr, x_ho, y_ho = x_all[train], y_all[train], x_all[hold], y_all[hold]
-    pos_weight = torch.tensor(n_free / n_occ, device=dev)
+    pos_weight = torch.tensor(n_free / n_occ if cfg.pos_weight is None else float(cfg.pos_weight), device=dev)
 
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps_per_epoch = max(1, math.ceil(x_tr.shape[0] / cfg.batch_size))
@@ -264,7 +324,7 @@ def train_occupancy(
         accuracy=acc, occupied_recall=rec, free_accuracy=fa, n_points=len(xyz), n_occupied=int(lab.sum()),
         n_free=int(len(lab) - lab.sum()), n_train=int(x_tr.shape[0]), n_holdout=n_hold,
         seconds=time.perf_counter() - t0, epochs=epochs_run, holdout_loss=ho_loss, device=str(dev),
-        hidden=net.hidden, history=history,
+        hidden=net.hidden, fourier_features=net.fourier_features, history=history,
     )
     log.info("occupancy map: acc %.4f, occupied recall %.4f, free acc %.4f, %d epochs, %.1f s on %s",
              acc, rec, fa, epochs_run, report.seconds, dev)
@@ -276,7 +336,7 @@ def train_occupancy(
 
 def _clone(net: OccupancyNet) -> OccupancyNet:
     lo, hi = net.bounds
-    out = OccupancyNet(lo, hi, net.hidden)
+    out = OccupancyNet(lo, hi, net.hidden, fourier_features=net.fourier_features, fourier_scale=net.fourier_scale)
     out.load_state_dict({k: v.detach().cpu().clone() for k, v in net.state_dict().items()})
     return out
 
@@ -301,7 +361,8 @@ def _jsonable(x: Any) -> Any:
 
 def map_to_bytes(net: OccupancyNet, meta: dict[str, Any] | TrainReport | None = None) -> bytes:
     """Serialise a map: msgpack ``{schema, version, arch, bounds, tensors, meta}``; each tensor is
-    ``{dtype, shape, data}`` (little-endian raw bytes). ``meta`` (e.g. a TrainReport) must be JSON-able."""
+    ``{dtype, shape, data}`` (little-endian raw bytes): the Linear layers ``mlp.<i>.weight|bias`` and,
+    with Fourier features, ``B`` (F, 3). ``meta`` (e.g. a TrainReport) must be JSON-able."""
     tensors = {}
     for k, v in net.state_dict().items():
         if k in ("lower", "upper"):
@@ -312,7 +373,8 @@ def map_to_bytes(net: OccupancyNet, meta: dict[str, Any] | TrainReport | None = 
     doc = {
         "schema": MAP_SCHEMA,
         "version": MAP_SCHEMA_VERSION,
-        "arch": {"input": 3, "hidden": list(net.hidden), "activation": "tanh", "output": "sigmoid"},
+        "arch": {"input": 3, "hidden": list(net.hidden), "activation": "tanh", "output": "sigmoid",
+                 "fourier_features": net.fourier_features, "fourier_scale": net.fourier_scale},
         "bounds": [list(lo), list(hi)],
         "tensors": tensors,
         "meta": _jsonable(meta) if meta is not None else {},
@@ -320,8 +382,10 @@ def map_to_bytes(net: OccupancyNet, meta: dict[str, Any] | TrainReport | None = 
     return msgpack.packb(doc, use_bin_type=True)
 
 
-def _expected_shapes(hidden: list[int]) -> dict[str, tuple[int, ...]]:
-    shapes, w_in = {}, 3
+def _expected_shapes(hidden: list[int], fourier_features: int = 0) -> dict[str, tuple[int, ...]]:
+    shapes, w_in = {}, 3 + 2 * fourier_features
+    if fourier_features > 0:
+        shapes["B"] = (fourier_features, 3)
     for i, w in enumerate(list(hidden) + [1]):
         shapes[f"mlp.{2 * i}.weight"] = (w, w_in)
         shapes[f"mlp.{2 * i}.bias"] = (w,)
@@ -342,15 +406,26 @@ def map_from_bytes(blob: bytes, what: str = "map") -> tuple[OccupancyNet, dict[s
     if not isinstance(doc, dict) or doc.get("schema") != MAP_SCHEMA:
         got = doc.get("schema") if isinstance(doc, dict) else type(doc).__name__
         raise MapError(f"{what}: not a pdmp occupancy map (schema {got!r}, expected {MAP_SCHEMA!r})")
-    if doc.get("version") != MAP_SCHEMA_VERSION:
-        raise MapError(f"{what}: map schema version {doc.get('version')!r} not supported "
-                       f"(this pdmp reads version {MAP_SCHEMA_VERSION})")
+    version = doc.get("version")
+    if isinstance(version, bool) or version not in _READABLE_VERSIONS:
+        raise MapError(f"{what}: map schema version {version!r} not supported "
+                       f"(this pdmp reads versions {', '.join(map(str, _READABLE_VERSIONS))})")
     arch = doc.get("arch")
     if not isinstance(arch, dict) or arch.get("activation") != "tanh" or arch.get("input") != 3:
         raise MapError(f"{what}: unsupported architecture {arch!r} (expected 3 inputs, tanh hidden layers)")
     hidden = arch.get("hidden")
     if not isinstance(hidden, list) or not hidden or not all(isinstance(h, int) and h > 0 for h in hidden):
         raise MapError(f"{what}: architecture hidden widths {hidden!r} are not positive integers")
+    if version == 1:  # version 1 predates the encoding: always the plain MLP
+        if "fourier_features" in arch:
+            raise MapError(f"{what}: map schema version 1 has no Fourier features, but arch names "
+                           f"fourier_features={arch['fourier_features']!r}")
+        n_ff, ff_scale = 0, 2.0
+    else:
+        if "fourier_features" not in arch:
+            raise MapError(f"{what}: map schema version {version} needs arch.fourier_features")
+        n_ff, ff_scale = arch["fourier_features"], arch.get("fourier_scale", 2.0)
+        _check_fourier(n_ff, ff_scale, f"{what}: architecture")
     try:
         lo, hi = (np.asarray(b, dtype=np.float64) for b in doc["bounds"])
     except (KeyError, TypeError, ValueError) as exc:
@@ -361,11 +436,11 @@ def map_from_bytes(blob: bytes, what: str = "map") -> tuple[OccupancyNet, dict[s
     tensors = doc.get("tensors")
     if not isinstance(tensors, dict):
         raise MapError(f"{what}: no tensors")
-    expected = _expected_shapes(hidden)
+    expected = _expected_shapes(hidden, n_ff)
     missing = sorted(set(expected) - set(tensors))
     extra = sorted(set(tensors) - set(expected))
     if missing or extra:
-        raise MapError(f"{what}: tensors do not match architecture hidden={hidden}: "
+        raise MapError(f"{what}: tensors do not match architecture hidden={hidden}, fourier_features={n_ff}: "
                        f"missing {missing}, unexpected {extra}")
     state = {}
     for name, shape in expected.items():
@@ -374,7 +449,7 @@ def map_from_bytes(blob: bytes, what: str = "map") -> tuple[OccupancyNet, dict[s
             raise MapError(f"{what}: tensor {name!r} is not a (dtype, shape, bytes) record of float32/float64")
         if tuple(t.get("shape", ())) != shape:
             raise MapError(f"{what}: tensor {name!r} has shape {tuple(t.get('shape', ()))}, architecture "
-                           f"hidden={hidden} needs {shape}")
+                           f"hidden={hidden}, fourier_features={n_ff} needs {shape}")
         dt = np.dtype(_DTYPES[t["dtype"]]).newbyteorder("<")
         if len(t["data"]) != dt.itemsize * int(np.prod(shape)):
             raise MapError(f"{what}: tensor {name!r} holds {len(t['data'])} bytes, shape {shape} needs "
@@ -383,7 +458,7 @@ def map_from_bytes(blob: bytes, what: str = "map") -> tuple[OccupancyNet, dict[s
         if not np.isfinite(a).all():
             raise MapError(f"{what}: tensor {name!r} has NaN/inf values")
         state[name] = torch.from_numpy(a.copy())
-    net = OccupancyNet(lo, hi, tuple(hidden))
+    net = OccupancyNet(lo, hi, tuple(hidden), fourier_features=n_ff, fourier_scale=ff_scale)
     state["lower"], state["upper"] = net.lower.clone(), net.upper.clone()
     net.load_state_dict(state)
     net.eval()

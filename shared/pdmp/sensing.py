@@ -280,10 +280,18 @@ def label_rays(
     return PointData(xyz, lab)
 
 
-def default_cameras(scene, width: int = 96, height: int = 72, hfov_deg: float = 75.0) -> list[DepthCamera]:
+def default_cameras(scene, width: int = 96, height: int = 72, hfov_deg: float = 75.0,
+                    robot_view: bool = True) -> list[DepthCamera]:
     """Five cameras around the scene's workspace box: four at the diagonals, above the box top and
     looking at its lower middle, and one overhead looking down. Their free rays cross the whole
-    box from several sides, so the free space the robot moves through is seen."""
+    box from several sides, so the free space the robot moves through is seen.
+
+    ``robot_view`` adds the robot's own view: four cameras 0.45 m above the base (the base frame's
+    origin) looking out and down at points 0.7 m away along +-x and +-y, as a pan-tilt head camera
+    scanning around would. Only they see into openings that face the robot (cupboard compartments,
+    shelves): from outside, the insides stayed unseen and the map called them occupied, so the
+    cupboard and lab queries' start and goal configurations had body points at log-odds +3 to +9
+    (measured on the jaco scenes; with the robot's view both are predicted free)."""
     lo, hi = (np.asarray(v, dtype=float) for v in scene.workspace)
     c = 0.5 * (lo + hi)
     ext = hi - lo
@@ -301,6 +309,11 @@ def default_cameras(scene, width: int = 96, height: int = 72, hfov_deg: float = 
         DepthCamera(top, (c[0], c[1], lo[2]), up=(1.0, 0.0, 0.0), width=width, height=height,
                     hfov_deg=hfov_deg, max_range=rng_max)
     )
+    if robot_view:
+        for az in (0.0, 90.0, 180.0, 270.0):
+            a = math.radians(az)
+            cams.append(DepthCamera((0.0, 0.0, 0.45), (0.7 * math.cos(a), 0.7 * math.sin(a), 0.12), width=width,
+                                    height=height, hfov_deg=hfov_deg, max_range=rng_max))
     return cams
 
 

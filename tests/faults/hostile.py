@@ -215,7 +215,7 @@ class Hostile:
         names = list(blob["tensors"])
         f = int(rng.integers(11))
         if f == 0:
-            blob["version"] = int(rng.choice([0, 2, 99]))  # map schema version
+            blob["version"] = int(rng.choice([0, 3, 99]))  # unsupported map schema versions
         elif f == 1:
             blob["schema"] = str(rng.choice(["torch", "pickle", ""]))
         elif f == 2:  # a tensor of the wrong shape

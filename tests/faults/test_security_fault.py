@@ -164,7 +164,7 @@ def test_weights_are_checked_before_a_hot_swap(system: FaultSystem, easy_query):
     bad_docs = []
     d = json.loads(json.dumps({k: x for k, x in good.items() if k != "tensors"}))
     d["tensors"] = good["tensors"]
-    bad_docs.append(dict(d, version=2))  # map schema version
+    bad_docs.append(dict(d, version=3))  # unsupported map schema version (1 and 2 are read)
     bad_docs.append(dict(d, schema="torch.nn.Module"))
     t = {k: dict(x) for k, x in good["tensors"].items()}
     t[names[0]]["shape"] = [17, 3]

@@ -84,7 +84,7 @@ def test_run_planners_builds_one_wiring_per_variant_with_per_run_seeds(jaco_cupb
     assert [p.config.sampler for p in built] == ["uniform", "pdmp"]
     assert warmed == ["pdmp"]
     assert seeds == [("uniform", 7), ("uniform", 8), ("uniform", 9), ("pdmp", 7), ("pdmp", 8), ("pdmp", 9)]
-    assert r["transport"] == "inproc" and r["producer"] == "thread"
+    assert r["transport"] == "inproc" and r["producer"] == "process"
     pd = {e["sampler"]: e for e in r["results"]}
     assert pd["pdmp"]["producer_warm_up"]["ok"] is True
     for e in r["results"]:

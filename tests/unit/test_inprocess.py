@@ -40,8 +40,8 @@ def test_resolve_query_is_seeded_valid_and_nontrivial(jaco_cupboard):
 
 def test_producer_runs_only_during_queries_and_restarts(jaco_cupboard):
     robot, scene = jaco_cupboard
-    cfg = InProcessConfig(planner="rrtc", sampler="pdmp", seed=0, warmup_s=0.3, batch_size=64,
-                          bucket_capacity=512)
+    cfg = InProcessConfig(planner="rrtc", sampler="pdmp", producer="thread", seed=0, warmup_s=0.3,
+                          batch_size=64, bucket_capacity=512)
     with InProcessPDMP(robot, scene, _random_net(scene), cfg) as pd:
         assert not pd.producer.running
         shares = []
@@ -59,7 +59,8 @@ def test_producer_runs_only_during_queries_and_restarts(jaco_cupboard):
 
 def test_producer_stopped_when_the_planner_raises(jaco_cupboard):
     robot, scene = jaco_cupboard
-    cfg = InProcessConfig(planner="rrtc", sampler="pdmp", seed=0, batch_size=32, bucket_capacity=64)
+    cfg = InProcessConfig(planner="rrtc", sampler="pdmp", producer="thread", seed=0, batch_size=32,
+                          bucket_capacity=64)
     pd = InProcessPDMP(robot, scene, _random_net(scene), cfg)
 
     def boom(*a, **k):
@@ -70,6 +71,23 @@ def test_producer_stopped_when_the_planner_raises(jaco_cupboard):
     with pytest.raises(RuntimeError, match="planner failed"):
         pd.plan(budget_s=1.0)
     assert not pd.producer.running
+    pd.close()
+
+
+def test_process_producer_is_the_default_and_other_robots_fall_back_to_threads(jaco_cupboard):
+    from dataclasses import replace
+
+    from pdmp.bucket import BucketProducer, ProcessBucketProducer
+
+    robot, scene = jaco_cupboard
+    assert InProcessConfig().producer == "process"
+    cfg = InProcessConfig(planner="rrtc", sampler="pdmp", batch_size=32, bucket_capacity=64)
+    pd = InProcessPDMP(robot, scene, _random_net(scene), cfg)
+    assert isinstance(pd.producer, ProcessBucketProducer) and not pd.producer.running  # spawned lazily
+    pd.close()
+    custom = replace(robot, name="my_arm")  # a URDF robot: spawned workers could not rebuild it by name
+    pd = InProcessPDMP(custom, scene, _random_net(scene), cfg)
+    assert isinstance(pd.producer, BucketProducer)
     pd.close()
 
 

@@ -305,3 +305,57 @@ def test_morph_on_cuda_matches_cpu(panda):
     assert np.abs(gpu.morph(Q) - cpu.morph(Q)).max() < 1e-3
     Qs, src = gpu.sample(1000, np.random.default_rng(0))
     assert panda.space.within_limits(Qs).all() and src.shape == (1000,)
+
+
+def test_analytic_fourier_occupancy_net_matches_autograd_and_fd(panda):
+    """The closed form covers the Fourier-feature map (no silent autograd fallback) and agrees with
+    autograd and central differences in float64, directly and through the pulled-back morph gradient."""
+    from pdmp.morph import _analytic_from_net
+    from pdmp.occupancy import OccupancyNet
+
+    torch.manual_seed(7)
+    net = OccupancyNet([-1.0, -1.0, -0.3], [1.0, 1.0, 1.4], hidden=(24, 24), fourier_features=8,
+                       fourier_scale=2.0, seed=3)
+    mlp = _analytic_from_net(net, torch.device("cpu"), torch.float64)
+    assert mlp is not None and mlp.encoding is not None
+    ref = net.double()  # OccupancyNet.double() keeps its class: the autograd reference
+    x = (torch.rand(400, 3, dtype=torch.float64) * torch.tensor([2.0, 2.0, 1.7], dtype=torch.float64)
+         + torch.tensor([-1.0, -1.0, -0.3], dtype=torch.float64)).requires_grad_(True)
+    lg_ref = ref.logits(x)
+    (g_ref,) = torch.autograd.grad(lg_ref.sum(), x)
+    lg, g = mlp(x.detach())
+    assert torch.abs(g).max() > 1e-2  # a non-trivial gradient
+    torch.testing.assert_close(lg, lg_ref.detach(), rtol=0, atol=1e-10)
+    torch.testing.assert_close(g, g_ref, rtol=0, atol=1e-10)
+    h = 1e-6
+    with torch.no_grad():
+        fd = torch.stack([(ref.logits(x.detach() + h * e) - ref.logits(x.detach() - h * e)) / (2 * h)
+                          for e in torch.eye(3, dtype=torch.float64)], dim=1)
+    assert float(torch.abs(g - fd).max()) < 1e-6 * max(1.0, float(torch.abs(fd).max()))
+    net = net.float()
+    Q = panda.space.sample_uniform(np.random.default_rng(4), 24)
+    a = _morpher(panda, net, analytic=True)
+    b = _morpher(panda, net, analytic=False)
+    assert np.allclose(a.cost(Q), b.cost(Q), atol=1e-10)
+    assert np.abs(a.grad(Q) - b.grad(Q)).max() < 1e-9 * max(1.0, np.abs(b.grad(Q)).max())
+    c = _morpher(panda, net, dtype="float32")
+    assert np.abs(c.grad(Q) - a.grad(Q)).max() < 1e-3 * max(1.0, np.abs(a.grad(Q)).max())
+
+
+def test_analytic_mlp_fourier_encoding_without_hidden_layers_matches_autograd():
+    from pdmp.morph import _AnalyticMLP
+
+    g = torch.Generator().manual_seed(9)
+    n_f = 5
+    s = torch.rand(3, generator=g, dtype=torch.float64) + 0.5
+    c = torch.randn(3, generator=g, dtype=torch.float64)
+    piB = np.pi * torch.randn(n_f, 3, generator=g, dtype=torch.float64)
+    ws = [(torch.randn(1, 3 + 2 * n_f, generator=g, dtype=torch.float64), torch.randn(1, generator=g, dtype=torch.float64))]
+    mlp = _AnalyticMLP(ws, [], encoding=(s, c, piB))
+    x = torch.randn(200, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    u = s * x + c
+    feat = torch.cat([u, torch.sin(u @ piB.t()), torch.cos(u @ piB.t())], -1)
+    ref = (feat @ ws[0][0].t() + ws[0][1]).squeeze(-1)
+    (gref,) = torch.autograd.grad(ref.sum(), x)
+    lg, gx = mlp(x.detach())
+    assert torch.allclose(lg, ref.detach(), atol=1e-12) and torch.allclose(gx, gref, atol=1e-12)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pickle
+from dataclasses import replace
 
 import msgpack
 import numpy as np
@@ -77,6 +78,7 @@ def test_warm_start_leaves_the_given_net_untouched(trained):
     shifted = sphere_data(3000, seed=1, r=0.3)
     net2, rep = train_occupancy(shifted, cfg, net=net, progress=False)
     assert net2 is not net and net2.hidden == net.hidden and net2.bounds == net.bounds
+    assert net2.fourier_features == net.fourier_features == 16 and torch.equal(net2.B, net.B)
     for p, q in zip(net.parameters(), before, strict=True):
         torch.testing.assert_close(p, q)
     assert any(not torch.equal(p, q) for p, q in zip(net2.parameters(), before, strict=True))
@@ -112,7 +114,10 @@ def test_bytes_and_file_roundtrip(trained, tmp_path):
     assert meta3 == {"scene": "s", "stats": {"n": 3}}
     doc = msgpack.unpackb(blob)
     assert doc["version"] == MAP_SCHEMA_VERSION and doc["arch"]["hidden"] == [32, 32]
-    assert doc["tensors"]["mlp.0.weight"]["shape"] == [32, 3]
+    assert doc["arch"]["fourier_features"] == SMALL.fourier_features == 16
+    assert doc["tensors"]["mlp.0.weight"]["shape"] == [32, 3 + 2 * SMALL.fourier_features]
+    assert doc["tensors"]["B"]["shape"] == [16, 3]
+    torch.testing.assert_close(net2.B, net.B, rtol=0, atol=0)
 
 
 def _tamper(blob: bytes, fn) -> bytes:
@@ -137,6 +142,14 @@ BAD = [
     ("NaN", _set_nan),
     ("bounds", lambda d: d.update(bounds=[[0, 0, 0], [1, float("nan"), 1]])),
     ("architecture", lambda d: d["arch"].update(activation="relu")),
+    ("'B' has shape", lambda d: d["tensors"]["B"].update(shape=[3, 16])),
+    ("NaN", lambda d: d["tensors"]["B"].update(data=np.full((16, 3), np.nan, "<f4").tobytes())),
+    ("missing", lambda d: d["tensors"].pop("B")),
+    ("fourier_features=8", lambda d: d["arch"].update(fourier_features=8)),
+    ("fourier_features must be", lambda d: d["arch"].update(fourier_features=-2)),
+    ("fourier_scale", lambda d: d["arch"].update(fourier_scale=float("nan"))),
+    ("needs arch.fourier_features", lambda d: d["arch"].pop("fourier_features")),
+    ("version 1 has no Fourier", lambda d: d.update(version=1)),
 ]
 
 
@@ -173,3 +186,77 @@ def test_pickles_and_garbage_are_never_loaded(tmp_path, trained):
     assert not marker.exists()
     with pytest.raises(MapError, match="not found"):
         load_map(tmp_path / "nope.pdmpmap")
+
+
+# ------------------------------------------------------------------------------ Fourier features
+
+
+def test_fourier_config_validation():
+    assert OccupancyConfig().fourier_features == 16 and OccupancyConfig().fourier_scale == 2.0
+    assert OccupancyConfig().pos_weight == 1.0
+    OccupancyConfig(fourier_features=0, pos_weight=None)  # the plain MLP, balanced loss
+    for bad in (-1, 2.5, True):
+        with pytest.raises(MapError, match="fourier_features"):
+            OccupancyConfig(fourier_features=bad)
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(MapError, match="fourier_scale"):
+            OccupancyConfig(fourier_scale=bad)
+    with pytest.raises(MapError, match="pos_weight"):
+        OccupancyConfig(pos_weight=0.0)
+    with pytest.raises(MapError, match="fourier_features"):
+        OccupancyNet(LO, HI, (8,), fourier_features=-3)
+
+
+def test_fourier_net_layout_encoding_and_seeding():
+    plain = OccupancyNet(LO, HI, (8,))
+    assert plain.fourier_features == 0 and not hasattr(plain, "B") and plain.mlp[0].in_features == 3
+    net = OccupancyNet((0.0, -1.0, 0.0), (2.0, 1.0, 4.0), (8,), fourier_features=5, fourier_scale=3.0, seed=7)
+    assert net.B.shape == (5, 3) and net.mlp[0].in_features == 13 and "B" in dict(net.named_buffers())
+    assert "B" not in dict(net.named_parameters())  # fixed, not trained
+    torch.testing.assert_close(net.B, OccupancyNet(LO, HI, (4,), 5, 3.0, seed=7).B, rtol=0, atol=0)
+    assert not torch.equal(net.B, OccupancyNet(LO, HI, (4,), 5, 3.0, seed=8).B)
+    wide = OccupancyNet(LO, HI, (4,), fourier_features=4000, fourier_scale=2.0, seed=1)
+    assert abs(float(wide.B.std()) - 2.0) < 0.1 and abs(float(wide.B.mean())) < 0.1
+    x = torch.tensor([[1.0, 0.0, 2.0], [2.0, 1.0, 4.0]])  # centre and upper corner of the box
+    u = torch.tensor([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]])
+    z = np.pi * u @ net.B.t()
+    torch.testing.assert_close(net.encode(x), torch.cat([u, torch.sin(z), torch.cos(z)], -1))
+    assert net.logits(x).shape == (2,)
+
+
+def _v1_blob(net: OccupancyNet) -> bytes:
+    """A version-1 file as the previous pdmp wrote it: no fourier keys in arch, no B."""
+    doc = msgpack.unpackb(map_to_bytes(net))
+    doc["version"] = 1
+    doc["arch"] = {"input": 3, "hidden": list(net.hidden), "activation": "tanh", "output": "sigmoid"}
+    return msgpack.packb(doc, use_bin_type=True)
+
+
+def test_version_1_maps_still_load():
+    torch.manual_seed(4)
+    net = OccupancyNet(LO, HI, (16, 16))
+    net2, meta = map_from_bytes(_v1_blob(net))
+    assert net2.fourier_features == 0 and net2.hidden == (16, 16) and meta == {}
+    x = torch.rand(64, 3) * 2 - 1
+    torch.testing.assert_close(net2.logits(x), net.logits(x))
+    doc = msgpack.unpackb(map_to_bytes(net))  # a plain net written now: version 2, fourier_features 0
+    assert doc["version"] == MAP_SCHEMA_VERSION == 2 and doc["arch"]["fourier_features"] == 0
+    assert "B" not in doc["tensors"]
+    torch.testing.assert_close(map_from_bytes(map_to_bytes(net))[0].logits(x), net.logits(x))
+
+
+def test_fourier_map_keeps_a_thin_gap_open_where_the_plain_mlp_closes_it():
+    """A 0.2-thick wall with a 0.2-wide slot through it, same small net and training: the encoded map
+    predicts the slot free and the wall occupied; the plain MLP (spectral bias) blurs the slot shut."""
+    torch.set_num_threads(1)
+    x = np.random.default_rng(2).uniform(-1, 1, (16000, 3))
+    data = PointData(x, (np.abs(x[:, 0]) < 0.1) & ~(np.abs(x[:, 1]) < 0.1))
+    g = np.linspace(-0.9, 0.9, 7)
+    probe_slot = np.stack([np.zeros(7), np.zeros(7), g], 1)  # the middle of the slot
+    probe_wall = np.stack([np.zeros(7), np.full(7, 0.5), g], 1)  # the wall beside it
+    cfg = OccupancyConfig(hidden=(32, 32), epochs=25, batch_size=512, lr=1e-2, patience=25, device="cpu")
+    net, rep = train_occupancy(data, cfg, progress=False, workspace=(LO, HI))
+    assert rep.fourier_features == 16 and rep.accuracy >= 0.97 and rep.occupied_recall >= 0.85
+    assert (net.predict(probe_slot) < 0.5).all() and (net.predict(probe_wall) > 0.5).all()
+    plain, _ = train_occupancy(data, replace(cfg, fourier_features=0), progress=False, workspace=(LO, HI))
+    assert plain.fourier_features == 0 and (plain.predict(probe_slot) > 0.5).any()

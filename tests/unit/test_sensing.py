@@ -108,6 +108,29 @@ def test_default_cameras_see_the_workspace_from_all_sides():
     assert set(np.unique(octant)) == set(range(8))
 
 
+
+def _open_box_scene() -> Scene:
+    """A compartment 0.5-0.9 m in front of the base, open only towards it (-x): back, top, bottom, sides."""
+    t = 0.02
+    parts = [("back", (t, 0.5, 0.4), (0.9, 0.0, 0.2)), ("top", (0.4, 0.5, t), (0.7, 0.0, 0.4)),
+             ("bottom", (0.4, 0.5, t), (0.7, 0.0, 0.0)), ("left", (0.4, t, 0.4), (0.7, 0.25, 0.2)),
+             ("right", (0.4, t, 0.4), (0.7, -0.25, 0.2))]
+    return Scene("open_box", tuple(Obstacle(n, "box", sz, Pose(c)) for n, sz, c in parts), WS)
+
+
+def test_robot_view_cameras_see_into_openings_facing_the_robot():
+    scene = _open_box_scene()
+    inside = lambda x: ((x[:, 0] > 0.55) & (x[:, 0] < 0.85) & (np.abs(x[:, 1]) < 0.2)  # noqa: E731
+                        & (x[:, 2] > 0.05) & (x[:, 2] < 0.35))
+    counts = {}
+    for rv in (False, True):
+        cams = default_cameras(scene, width=32, height=24, robot_view=rv)
+        data = simulate_depth(scene, cams, np.random.default_rng(0))
+        counts[rv] = int(inside(data.xyz[data.label == 0]).sum())
+    assert len(default_cameras(scene, robot_view=True)) == len(default_cameras(scene, robot_view=False)) + 4
+    # from outside the box its inside is barely seen; the robot's own view looks straight in
+    assert counts[True] > 3 * max(counts[False], 1) and counts[True] > 200
+
 def test_noise_perturbs_ranges():
     scene = box_scene()
     kw = dict(width=20, height=15, hfov_deg=50.0)

@@ -237,7 +237,7 @@ def run_planners(
     morph_config: Any = None,
     occupancy_config: Any = None,
     warmup_s: float = 0.0,
-    producer: str = "thread",
+    producer: str = "process",
     bucket_capacity: int = 4096,
     batch_size: int = 400,
     cache: Any = True,
@@ -445,8 +445,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="inproc: the --producer fills the bucket in this process; zenoh: the sampler service runs as "
                         "a separate process publishing morphed batches over zenoh (loopback), received into "
                         "the bucket by a subscriber (default inproc)")
-    p.add_argument("--producer", choices=("thread", "process"), default="thread",
-                   help="in-process producer kind for --transport inproc (default thread)")
+    p.add_argument("--producer", choices=("thread", "process"), default="process",
+                   help="in-process producer kind for --transport inproc (default process: a thread producer costs the "
+                        "planner 10-35 %% of its iteration rate on 2 cores)")
     p.add_argument("--warmup", type=float, default=0.0, help="seconds the bucket fills before each PDMP run")
     p.add_argument("--steps", type=int, default=None, help="override MorphConfig.steps")
     p.add_argument("--eta", type=float, default=None, help="override MorphConfig.eta")
