@@ -306,11 +306,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-cache", action="store_true", help="learn the map afresh, do not read/write the cache")
     p.add_argument("--steps", type=int, default=None, help="override MorphConfig.steps (Euler steps)")
     p.add_argument("--eta", type=float, default=None, help="override MorphConfig.eta (step size)")
+    p.add_argument("--softplus-shift", type=float, default=None,
+                   help="override MorphConfig.softplus_shift (where the point cost fades out, in log-odds)")
 
 
 def run_from_args(args: argparse.Namespace) -> dict[str, Any]:
     mcfg = None
-    over = {k: v for k, v in (("steps", args.steps), ("eta", args.eta)) if v is not None}
+    over = {k: v for k, v in (("steps", args.steps), ("eta", args.eta),
+                              ("softplus_shift", getattr(args, "softplus_shift", None))) if v is not None}
     if over:
         from dataclasses import replace
 

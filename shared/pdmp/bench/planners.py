@@ -451,6 +451,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--warmup", type=float, default=0.0, help="seconds the bucket fills before each PDMP run")
     p.add_argument("--steps", type=int, default=None, help="override MorphConfig.steps")
     p.add_argument("--eta", type=float, default=None, help="override MorphConfig.eta")
+    p.add_argument("--softplus-shift", type=float, default=None,
+                   help="override MorphConfig.softplus_shift (where the point cost fades out, in log-odds)")
     p.add_argument("--map-epochs", type=int, default=None,
                    help="override OccupancyConfig.epochs of the scene maps (fewer: faster, coarser)")
     p.add_argument("--no-cache", action="store_true", help="learn the maps afresh (no map cache)")
@@ -464,7 +466,8 @@ def _split(s: str) -> tuple[str, ...]:
 
 def morph_config_from_args(args: argparse.Namespace):
     """MorphConfig defaults with the ``--steps`` / ``--eta`` overrides (None when neither is given)."""
-    over = {k: v for k, v in (("steps", args.steps), ("eta", args.eta)) if v is not None}
+    over = {k: v for k, v in (("steps", args.steps), ("eta", args.eta),
+                              ("softplus_shift", getattr(args, "softplus_shift", None))) if v is not None}
     if not over:
         return None
     from ..morph import MorphConfig

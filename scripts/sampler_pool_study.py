@@ -1,0 +1,136 @@
+"""Does the *distribution* of a sampler help our RRT-Connect? Pre-drawn sample pools, no producer.
+
+Each variant draws a pool of samples once (outside the timed planning) and the planner pops from it
+in a per-run shuffled order, so only where the samples lie differs between variants -- not the cost
+of making them, nor a producer competing for the CPU:
+
+- ``uniform``: the uniform prior over the joint box;
+- ``free``: uniform samples kept when the *exact* checker finds them collision free (an oracle: the
+  best a perfect map could do by rejection);
+- ``mapfree``: uniform samples kept when the learned map predicts every body point free (logit < 0);
+- ``morph`` / ``morph+FIELD=VALUE+...``: the morph (paper eq. 5) of uniform samples with
+  ``MorphConfig`` defaults or the given overrides (epsilon 0: every sample morphed).
+
+Prints per variant the pool's exact feasible share and the planner's successes and median time to
+solution, and writes JSON. Used to find why PDMP-RRT-Connect was slower than uniform (docs/results.md).
+
+    .venv/bin/python scripts/sampler_pool_study.py --robot jaco --scenes divider,lab \\
+        --variants uniform,free,mapfree,morph,morph+softplus_shift=-3 --runs 6 --budget 8 --json out.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+
+import numpy as np
+import torch
+from pdmp.collision import CollisionChecker
+from pdmp.inprocess import resolve_query
+from pdmp.maps import learn_or_load_map
+from pdmp.morph import MorphConfig, Morpher
+from pdmp.planners import default_config, make_planner
+from pdmp.robots import load_robot
+from pdmp.scenes.builtin import get_scene
+from pdmp.types import SampleSource
+
+
+class PoolSampler:
+    """:class:`pdmp.types.Sampler` over a fixed pool, in a seeded shuffled order (cycling)."""
+
+    def __init__(self, Q: np.ndarray, src: np.ndarray, seed: int) -> None:
+        order = np.random.default_rng(seed).permutation(len(Q))
+        self.Q, self.src, self.i, self.dof = Q[order], src[order], 0, Q.shape[1]
+
+    def sample(self) -> tuple[np.ndarray, SampleSource]:
+        i = self.i % len(self.Q)
+        self.i += 1
+        return self.Q[i].copy(), SampleSource(int(self.src[i]))
+
+
+def morph_config(spec: str) -> MorphConfig:
+    """``morph+steps=10+softplus_shift=-3`` -> MorphConfig(epsilon=0, steps=10, softplus_shift=-3)."""
+    kw: dict = {"epsilon": 0.0}
+    fields = {f.name: f for f in dataclasses.fields(MorphConfig)}
+    for part in spec.split("+")[1:]:
+        k, v = part.split("=")
+        if k not in fields:
+            raise SystemExit(f"unknown MorphConfig field {k!r}")
+        default = getattr(MorphConfig(), k)
+        kw[k] = None if v == "None" else (int(v) if default is None or type(default) is int else type(default)(v))
+    return MorphConfig(**kw)
+
+
+def max_logit(morpher: Morpher, net, Q: np.ndarray) -> np.ndarray:
+    """``(B, dof)`` -> ``(B,)`` the largest map log-odds over each configuration's body points."""
+    with torch.no_grad():
+        X = morpher.kin.body_points(torch.as_tensor(Q, dtype=morpher.dtype))
+        return net.logits(X.reshape(-1, 3).float()).reshape(X.shape[0], -1).amax(1).numpy()
+
+
+def pool(variant: str, robot, checker, net, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    sp = robot.space
+    if variant == "uniform":
+        return sp.sample_uniform(rng, n), np.zeros(n, np.uint8)
+    if variant == "free":
+        Q = sp.sample_uniform(rng, 4 * n)
+        Q = Q[np.asarray(checker.is_valid_batch(Q), bool)][:n]
+        return Q, np.zeros(len(Q), np.uint8)
+    m = Morpher(robot, net, config=morph_config(variant))
+    if variant == "mapfree":
+        Q = sp.sample_uniform(rng, 4 * n)
+        Q = Q[max_logit(m, net, Q) < 0][:n]
+        return Q, np.zeros(len(Q), np.uint8)
+    return m.sample(n, rng)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--robot", default="jaco")
+    ap.add_argument("--scenes", default="divider,cupboard,lab")
+    ap.add_argument("--variants", default="uniform,free,mapfree,morph")
+    ap.add_argument("--planner", default="rrtc")
+    ap.add_argument("--runs", type=int, default=6)
+    ap.add_argument("--budget", type=float, default=8.0)
+    ap.add_argument("--pool", type=int, default=30000)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    robot = load_robot(args.robot)
+    out = {"command": "scripts/sampler_pool_study.py " + " ".join(
+        f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if v is not None), "rows": []}
+    for sn in args.scenes.split(","):
+        scene = get_scene(sn, robot.name)
+        checker = CollisionChecker(robot, scene)
+        net, _ = learn_or_load_map(scene, progress=False)
+        start, goal = resolve_query(scene, robot, checker)
+        for variant in args.variants.split(","):
+            t0 = time.perf_counter()
+            Q, src = pool(variant, robot, checker, net, args.pool, np.random.default_rng(123))
+            feasible = float(np.mean(checker.is_valid_batch(Q[:3000])))
+            pool_s = time.perf_counter() - t0
+            times, iters = [], []
+            for k in range(args.runs):
+                pl = make_planner(args.planner, checker, PoolSampler(Q, src, k),
+                                  default_config(args.planner, seed=k, simplify=False))
+                r = pl.plan(start, goal, args.budget)
+                times.append(r.time_to_solution if r.solved else float("inf"))
+                iters.append(r.iterations)
+            tt = np.array(times)
+            row = {"scene": sn, "variant": variant, "pool_feasible": feasible, "pool_seconds": pool_s,
+                   "solved": int(np.isfinite(tt).sum()), "runs": args.runs,
+                   "median_time": float(np.median(tt)), "times": [None if not np.isfinite(t) else float(t) for t in tt],
+                   "mean_iterations": float(np.mean(iters))}
+            out["rows"].append(row)
+            print(f"{sn:9s} {variant:34s} feasible {feasible:.2f}  solved {row['solved']}/{args.runs}  "
+                  f"median {row['median_time']:.2f} s  iterations {row['mean_iterations']:.0f}", flush=True)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=1, default=lambda x: None)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
