@@ -20,6 +20,13 @@ fraction against a prior's 0.63): ``logit`` jaco/lab 0.11 / 0.87 (coverage below
 0.16; ``b = 0`` panda/divider 0.36; ``b = 4`` jaco/divider 0.28 / 1.39, panda/divider 0.28; ``b = 10``
 jaco/divider 0.20 / 1.46, jaco/lab 0.12 / 1.16, panda/divider 0.22; ``b = 14`` (default; final run)
 panda/divider 0.31 / 1.52 (infeasible 0.195), jaco/divider 0.20 / 1.40, jaco/lab 0.13 / 1.08.
+With the sharper Fourier-feature map (:mod:`pdmp.occupancy`) ``b = 14`` gives jaco 0.11 / 0.08 / 0.02
+(divider / cupboard / lab) and panda/divider 0.35. The shift also decides narrow passages: ``b = 14``
+pushes free samples near obstacles too (median 0.67 rad on jaco/divider) and empties the divider gap
+(PDMP-RRT-Connect 1/6 solved against uniform's 5/6), ``b = -3`` moves only samples the map calls clearly
+occupied (6/6, mean time 0.63x uniform's) but misses the one-third target on the Panda (0.57 / 0.41 /
+0.30); see docs/results.md. The default keeps the feasibility target; pass ``softplus_shift=-3`` for
+narrow passages.
 
 Self-collision. The map models the scene only, so ~7 % of uniform Panda and Jaco samples
 self-collide whatever the map says. ``c_self`` is a squared hinge on the overlap of sphere pairs
