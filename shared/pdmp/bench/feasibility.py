@@ -35,6 +35,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import MapError, PlanningError
+from .planners import add_morph_arguments, morph_config_from_args
 
 if TYPE_CHECKING:
     import torch
@@ -304,22 +305,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--map", dest="map_path", default=None, help="use this map file instead of learning one")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-cache", action="store_true", help="learn the map afresh, do not read/write the cache")
-    p.add_argument("--steps", type=int, default=None, help="override MorphConfig.steps (Euler steps)")
-    p.add_argument("--eta", type=float, default=None, help="override MorphConfig.eta (step size)")
-    p.add_argument("--softplus-shift", type=float, default=None,
-                   help="override MorphConfig.softplus_shift (where the point cost fades out, in log-odds)")
+    add_morph_arguments(p)
 
 
 def run_from_args(args: argparse.Namespace) -> dict[str, Any]:
-    mcfg = None
-    over = {k: v for k, v in (("steps", args.steps), ("eta", args.eta),
-                              ("softplus_shift", getattr(args, "softplus_shift", None))) if v is not None}
-    if over:
-        from dataclasses import replace
-
-        from ..morph import MorphConfig
-
-        mcfg = replace(MorphConfig(), **over)
+    mcfg = morph_config_from_args(args)
     return run_feasibility(
         robot=args.robot, scene=args.scene, samples=args.samples, device=args.device, map_path=args.map_path,
         references=args.references, seed=args.seed, morph_config=mcfg, cache=not args.no_cache, progress=True,

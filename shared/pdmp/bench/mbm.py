@@ -36,6 +36,7 @@ from ..errors import PlanningError
 from .planners import (
     PLANNER_OVERRIDES,
     _fmt,
+    add_morph_arguments,
     command_line,
     machine_info,
     morph_config_from_args,
@@ -221,8 +222,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--limit", type=int, default=None, help="first N problems of each set")
     p.add_argument("--seed", type=int, default=0, help="problem k of a set uses seed + k")
     p.add_argument("--warmup", type=float, default=0.0, help="seconds the bucket fills before each PDMP query")
-    p.add_argument("--steps", type=int, default=None, help="override MorphConfig.steps")
-    p.add_argument("--eta", type=float, default=None, help="override MorphConfig.eta")
+    add_morph_arguments(p)
     p.add_argument("--map-epochs", type=int, default=None,
                    help="override OccupancyConfig.epochs of each problem's map (fewer: faster, coarser)")
     p.add_argument("--no-cache", action="store_true", help="learn the maps afresh (no map cache)")

@@ -449,10 +449,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="in-process producer kind for --transport inproc (default process: a thread producer costs the "
                         "planner 10-35 %% of its iteration rate on 2 cores)")
     p.add_argument("--warmup", type=float, default=0.0, help="seconds the bucket fills before each PDMP run")
-    p.add_argument("--steps", type=int, default=None, help="override MorphConfig.steps")
-    p.add_argument("--eta", type=float, default=None, help="override MorphConfig.eta")
-    p.add_argument("--softplus-shift", type=float, default=None,
-                   help="override MorphConfig.softplus_shift (where the point cost fades out, in log-odds)")
+    add_morph_arguments(p)
     p.add_argument("--map-epochs", type=int, default=None,
                    help="override OccupancyConfig.epochs of the scene maps (fewer: faster, coarser)")
     p.add_argument("--no-cache", action="store_true", help="learn the maps afresh (no map cache)")
@@ -464,10 +461,18 @@ def _split(s: str) -> tuple[str, ...]:
     return tuple(x.strip() for x in s.split(",") if x.strip())
 
 
+def add_morph_arguments(p: argparse.ArgumentParser) -> None:
+    """The ``MorphConfig`` overrides every benchmark takes (read back by :func:`morph_config_from_args`)."""
+    p.add_argument("--steps", type=int, default=None, help="override MorphConfig.steps (Euler steps)")
+    p.add_argument("--eta", type=float, default=None, help="override MorphConfig.eta (step size)")
+    p.add_argument("--softplus-shift", type=float, default=None,
+                   help="override MorphConfig.softplus_shift (where the point cost fades out, in log-odds)")
+
+
 def morph_config_from_args(args: argparse.Namespace):
-    """MorphConfig defaults with the ``--steps`` / ``--eta`` overrides (None when neither is given)."""
-    over = {k: v for k, v in (("steps", args.steps), ("eta", args.eta),
-                              ("softplus_shift", getattr(args, "softplus_shift", None))) if v is not None}
+    """MorphConfig defaults with the :func:`add_morph_arguments` overrides (None when none is given)."""
+    over = {k: v for k, v in (("steps", args.steps), ("eta", args.eta), ("softplus_shift", args.softplus_shift))
+            if v is not None}
     if not over:
         return None
     from ..morph import MorphConfig
