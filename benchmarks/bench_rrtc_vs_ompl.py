@@ -35,7 +35,8 @@ def main() -> int:
     ap.add_argument("--overhead", action="store_true", help="measure producer overhead instead")
     ap.add_argument("--producer", default="thread", choices=("thread", "process"))
     ap.add_argument("--iterations", type=int, default=3000,
-                    help="RRT* iterations per overhead run (enough that the producer must refill the bucket)")
+                    help="RRT* iterations per overhead run (enough that the producer must refill the bucket; "
+                         "producer_overhead's default)")
     ap.add_argument("--no-low-water", action="store_true", help="the producer refills whenever the bucket is not full (no low-water mark)")
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -104,12 +105,8 @@ def overhead(args) -> int:
             d = producer_overhead(robot, scene, net, iterations=args.iterations, producer=args.producer,
                                   repeats=max(1, min(args.runs, 5)), low_water=not args.no_low_water)
             d.update(robot=rname, scene=sname)
-            if not np.median(d["morphed_per_s_during_planning"]) > 0:
-                # the planner never drew the bucket below its low-water mark: the producer idled throughout
-                d["valid"] = False
+            if not d["valid"]:
                 print(f"{rname} {sname}: the producer pushed nothing while planning; raise --iterations", flush=True)
-            else:
-                d["valid"] = True
             rows.append(d)
             print(f"{rname:6s} {sname:9s} producer={args.producer} low_water={d['low_water']}: {d['median_without']:.1f} it/s without, "
                   f"{d['median_with']:.1f} it/s with (ratio {d['ratio_with_over_without']:.3f}); "

@@ -253,7 +253,7 @@ class _PopThenUniform:
         return self.uniform.sample()
 
 
-def producer_overhead(robot, scene, net, iterations: int = 300, seed: int = 0, producer: str = "thread",
+def producer_overhead(robot, scene, net, iterations: int = 3000, seed: int = 0, producer: str = "thread",
                       batch_size: int = 400, capacity: int = 800, repeats: int = 3,
                       low_water: bool = True, producer_factory=None) -> dict[str, Any]:
     """Planner iterations per second with the producer running vs not (a benchmark, not a test).
@@ -264,7 +264,9 @@ def producer_overhead(robot, scene, net, iterations: int = 300, seed: int = 0, p
     whole batch fits, the producers' default and how :class:`InProcessPDMP` wires it). The process
     producer is spawned once and paused between runs. ``producer_factory``: ``bucket -> producer``
     measured instead (as in :class:`InProcessPDMP`; it must count its pushed samples in ``produced``),
-    e.g. a feed from a sampler in another process. Returns rates per repeat and their medians.
+    e.g. a feed from a sampler in another process. Returns rates per repeat and their medians, and
+    ``valid``: whether the producer pushed anything while the planner ran (with too few iterations the
+    planner never draws the bucket below its low-water mark, and an idle producer is what gets measured).
     """
     from .bucket import Bucket, BucketProducer, ProcessBucketProducer
     from .collision import CollisionChecker
@@ -296,7 +298,11 @@ def producer_overhead(robot, scene, net, iterations: int = 300, seed: int = 0, p
     finally:
         prod.stop()
     med = {k: float(np.median(v)) for k, v in rates.items()}
-    return {"rates": rates, "median_without": med["without"], "median_with": med["with"],
+    valid = bool(np.median(produced) > 0)
+    if not valid:
+        log.warning("producer_overhead: the producer pushed nothing while planning; raise iterations (%d)",
+                    iterations)
+    return {"valid": valid, "rates": rates, "median_without": med["without"], "median_with": med["with"],
             "ratio_with_over_without": med["with"] / med["without"], "producer": producer,
             "morphed_per_s_during_planning": produced, "iterations": iterations, "low_water": low_water}
 
