@@ -143,6 +143,65 @@ class NearestNeighbors:
         return idx, d[idx]
 
 
+
+class SearchTree:
+    """A tree over a :class:`NearestNeighbors`: parents, children, and the edges ``(parent, child)``
+    already verified at the fine resolution. Cutting a node (:meth:`detach`) marks its whole subtree
+    dead in the nearest-neighbour structure, so a search can drop an edge that failed the dense
+    re-check and go on. Shared by RRT-Connect and RRT* (which adds costs and rewiring)."""
+
+    def __init__(self, space: JointSpace, root: np.ndarray) -> None:
+        self.nn = NearestNeighbors(space)
+        self.nn.add(root)
+        self.parent: list[int] = [-1]
+        self.children: list[list[int]] = [[]]
+        self.fine_ok: set[tuple[int, int]] = set()
+
+    def add(self, q: np.ndarray, parent: int) -> int:
+        j = self.nn.add(q)
+        self.parent.append(parent)
+        self.children.append([])
+        self.children[parent].append(j)
+        return j
+
+    def chain(self, i: int) -> list[int]:
+        """Node indices from ``i`` up to the root."""
+        idx = []
+        while i >= 0:
+            idx.append(i)
+            i = self.parent[i]
+        return idx
+
+    def detach(self, i: int) -> int:
+        """Cut node ``i`` (not the root) and its whole subtree from the tree; returns how many died."""
+        self.children[self.parent[i]].remove(i)
+        dead, stack = [], [i]
+        while stack:
+            x = stack.pop()
+            dead.append(x)
+            stack.extend(self.children[x])
+            self.children[x] = []
+        self.nn.kill(dead)
+        self._detached(dead)
+        return len(dead)
+
+    def _detached(self, dead: list[int]) -> None:
+        """Hook: ``dead`` nodes were just cut (subclasses drop what refers to them)."""
+
+    def verify_chain(self, i: int, validator: StateValidator, fine: float) -> bool:
+        """Fine-check the edges from the root to node ``i``; the first failing edge is cut with its
+        child's subtree (:meth:`detach`) and False returned. Edges are remembered by ``(parent,
+        child)``, so a rewired node's new edge is checked again."""
+        for child in reversed(self.chain(i)[:-1]):
+            key = (self.parent[child], child)
+            if key in self.fine_ok:
+                continue
+            if not validator.motion_valid(self.nn.points[key[0]], self.nn.points[child], resolution=fine):
+                self.detach(child)
+                return False
+            self.fine_ok.add(key)
+        return True
+
 def steer(space: JointSpace, q_from: np.ndarray, q_to: np.ndarray, d: float, max_step: float
           ) -> tuple[np.ndarray, bool]:
     """Move from ``q_from`` towards ``q_to`` by at most ``max_step`` (distance ``d`` between them).

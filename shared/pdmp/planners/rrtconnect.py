@@ -27,8 +27,8 @@ from ..space import JointSpace
 from ..types import PlanResult, PlanStatus, Sampler, StateValidator
 from .common import (
     CommonConfig,
-    NearestNeighbors,
     SampleLog,
+    SearchTree,
     check_budget,
     check_query,
     checks_of,
@@ -53,57 +53,9 @@ class RRTConnectConfig(CommonConfig):
     range_fraction: float = 0.2
 
 
-class _Tree:
-    def __init__(self, space: JointSpace, root: np.ndarray) -> None:
-        self.nn = NearestNeighbors(space)
-        self.parent: list[int] = [-1]
-        self.children: list[list[int]] = [[]]
-        self.fine_ok: set[int] = set()  # nodes whose edge from their parent passed the fine check
-        self.nn.add(root)
-
-    def add(self, q: np.ndarray, parent: int) -> int:
-        j = self.nn.add(q)
-        self.parent.append(parent)
-        self.children.append([])
-        self.children[parent].append(j)
-        return j
-
-    def chain(self, i: int) -> list[int]:
-        """Node indices from ``i`` up to the root."""
-        idx = []
-        while i >= 0:
-            idx.append(i)
-            i = self.parent[i]
-        return idx
-
+class _Tree(SearchTree):
     def path_to_root(self, i: int) -> np.ndarray:
         return self.nn.points[self.chain(i)]
-
-    def detach(self, i: int) -> int:
-        """Cut node ``i`` (not the root) and its whole subtree from the tree; returns how many died."""
-        self.children[self.parent[i]].remove(i)
-        dead, stack = [], [i]
-        while stack:
-            x = stack.pop()
-            dead.append(x)
-            stack.extend(self.children[x])
-            self.children[x] = []
-        self.nn.kill(dead)
-        return len(dead)
-
-    def verify_chain(self, i: int, validator: StateValidator, fine: float) -> bool:
-        """Fine-check the edges from node ``i`` to the root (root side first); the first failing
-        edge is cut with its subtree (:meth:`detach`) and False returned."""
-        chain = self.chain(i)
-        for child in reversed(chain[:-1]):
-            if child in self.fine_ok:
-                continue
-            if not validator.motion_valid(self.nn.points[self.parent[child]], self.nn.points[child],
-                                          resolution=fine):
-                self.detach(child)
-                return False
-            self.fine_ok.add(child)
-        return True
 
 
 class RRTConnect:

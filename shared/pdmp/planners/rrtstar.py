@@ -47,8 +47,8 @@ from ..types import PlanResult, PlanStatus, Sampler, StateValidator
 from .common import (
     GOAL_TOL,
     CommonConfig,
-    NearestNeighbors,
     SampleLog,
+    SearchTree,
     check_budget,
     check_query,
     checks_of,
@@ -307,24 +307,17 @@ class RRTStar:
         return new, reached
 
 
-class _Tree:
+class _Tree(SearchTree):
     """The RRT* tree: nodes in a :class:`NearestNeighbors` (dead ones cut off), parents, children,
     costs from the start, the goal node (-1: none) and the edges verified at the fine resolution."""
 
     def __init__(self, space: JointSpace, root: np.ndarray) -> None:
-        self.nn = NearestNeighbors(space)
-        self.nn.add(root)
-        self.parent: list[int] = [-1]
-        self.children: list[list[int]] = [[]]
+        super().__init__(space, root)
         self.cost = np.zeros(1024)
         self.goal = -1
-        self.fine_ok: set[tuple[int, int]] = set()
 
     def add(self, q: np.ndarray, parent: int, c: float) -> int:
-        new = self.nn.add(q)
-        self.parent.append(parent)
-        self.children.append([])
-        self.children[parent].append(new)
+        new = super().add(q, parent)
         if new == len(self.cost):
             self.cost = np.concatenate([self.cost, np.zeros_like(self.cost)])
         self.cost[new] = c
@@ -342,35 +335,6 @@ class _Tree:
             self.cost[y] += delta
             stack.extend(self.children[y])
 
-    def chain(self, i: int) -> list[int]:
-        idx = []
-        while i >= 0:
-            idx.append(i)
-            i = self.parent[i]
-        return idx
-
-    def verify_chain(self, i: int, validator: StateValidator, fine: float) -> bool:
-        """Fine-check the edges from the root to node ``i``; the first failing edge is cut with its
-        child's subtree (the goal node too, when it is in there) and False returned."""
-        chain = self.chain(i)
-        for child in reversed(chain[:-1]):
-            key = (self.parent[child], child)
-            if key in self.fine_ok:
-                continue
-            if not validator.motion_valid(self.nn.points[key[0]], self.nn.points[child], resolution=fine):
-                self.detach(child)
-                return False
-            self.fine_ok.add(key)
-        return True
-
-    def detach(self, i: int) -> None:
-        self.children[self.parent[i]].remove(i)
-        dead, stack = [], [i]
-        while stack:
-            x = stack.pop()
-            dead.append(x)
-            if x == self.goal:
-                self.goal = -1
-            stack.extend(self.children[x])
-            self.children[x] = []
-        self.nn.kill(dead)
+    def _detached(self, dead: list[int]) -> None:
+        if self.goal in dead:  # the goal node went with a cut subtree
+            self.goal = -1
