@@ -3,7 +3,8 @@
 For each robot x scene: the scene's query (or a seeded one, ``pdmp.inprocess.resolve_query``),
 ``--runs`` runs of each planner (ours seeded 0..runs-1; OMPL's global RNG seeded once), median time to
 solution over all runs (unsolved runs count as the budget), success counts, median checks. Target:
-ours within 2x of OMPL's median. Prints a table and writes JSON.
+ours within 2x of OMPL's median. Ours runs with ``record_sample_validity=False``: like OMPL it checks
+no drawn sample for statistics only. Prints a table and writes JSON.
 
 ``--overhead`` instead measures the in-process PDMP requirement: planner iterations per second with
 the bucket producer morphing in the background vs without (``pdmp.inprocess.producer_overhead``,
@@ -67,7 +68,10 @@ def main() -> int:
             for pname in args.planners:
                 times, checks, ok = [], [], 0
                 for i in range(args.runs):
-                    cfg = default_config(pname, seed=i)
+                    # OMPL checks no drawn sample by itself, so ours does not either (record_sample_validity
+                    # costs one state check per iteration, for Table 1's feasible shares only)
+                    cfg = default_config(pname, seed=i) if pname.startswith("ompl-") else default_config(
+                        pname, seed=i, record_sample_validity=False)
                     sampler = None if pname.startswith("ompl-") else UniformSampler(
                         robot.space, np.random.default_rng(i))
                     r = make_planner(pname, checker, sampler, cfg).plan(start, goal, args.budget)

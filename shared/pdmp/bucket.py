@@ -252,17 +252,33 @@ class BucketSampler:
 
 
 class UniformSampler:
-    """:class:`~pdmp.types.Sampler` of the uniform prior over the joint box (thread-safe)."""
+    """:class:`~pdmp.types.Sampler` of the uniform prior over the joint box (thread-safe).
 
-    def __init__(self, space: JointSpace, rng: np.random.Generator) -> None:
+    Draws ``block`` samples at a time and hands them out one by one (one generator call per block
+    instead of per sample). numpy fills a ``(block, dof)`` uniform array in row order, so the
+    samples are exactly those of single draws from the same generator; only how far ``rng`` has
+    advanced differs (up to ``block - 1`` samples ahead).
+    """
+
+    def __init__(self, space: JointSpace, rng: np.random.Generator, block: int = 256) -> None:
+        if block < 1:
+            raise ValueError(f"UniformSampler.block must be >= 1, got {block!r}")
         self.space = space
         self.dof = space.dof
         self._rng = rng
+        self._block = int(block)
+        self._buf = np.empty((0, space.dof))
+        self._next = 0
         self._lock = threading.Lock()
 
     def sample(self) -> tuple[np.ndarray, SampleSource]:
         with self._lock:
-            return self.space.sample_uniform(self._rng, 1)[0], SampleSource.PRIOR
+            if self._next >= len(self._buf):
+                self._buf = self.space.sample_uniform(self._rng, self._block)
+                self._next = 0
+            q = self._buf[self._next]
+            self._next += 1
+            return q, SampleSource.PRIOR
 
 
 # -------------------------------------------------------------------- producers

@@ -25,6 +25,7 @@ checks. Every state tested, joint-limit failures included, increments ``checks``
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from dataclasses import dataclass
@@ -79,8 +80,14 @@ def bisection_order(n: int) -> np.ndarray:
     """Indices ``1..n-1`` of the intermediate states of an ``n``-step motion in coarse-to-fine order.
 
     The order is that of the van der Corput sequence (midpoint first, then quarter points, ...),
-    with ties broken towards the start. ``(n - 1,)`` int array; empty for ``n <= 1``.
+    with ties broken towards the start. ``(n - 1,)`` int array; empty for ``n <= 1``. A fresh copy
+    of the cached order (:func:`_bisection_fractions` is what the motion check uses).
     """
+    return _bisection_order(int(n)).copy()
+
+
+@functools.lru_cache(maxsize=4096)
+def _bisection_order(n: int) -> np.ndarray:
     if n <= 1:
         return np.zeros(0, dtype=int)
     order: list[int] = []
@@ -99,7 +106,17 @@ def bisection_order(n: int) -> np.ndarray:
             nxt.append((lo, mid))
             nxt.append((mid, hi))
         segments = nxt
-    return np.asarray(order, dtype=int)
+    out = np.asarray(order, dtype=int)
+    out.flags.writeable = False
+    return out
+
+
+@functools.lru_cache(maxsize=4096)
+def _bisection_fractions(n: int) -> np.ndarray:
+    """``bisection_order(n) / n`` (read-only, cached: every motion check of ``n`` steps needs it)."""
+    out = _bisection_order(n) / n
+    out.flags.writeable = False
+    return out
 
 
 def _se3(pose) -> pin.SE3:
@@ -237,12 +254,15 @@ class CollisionChecker:
         NaN / out-of-limit configurations are invalid (False); a wrong length raises ConfigurationError.
         """
         q = self._as_config(q)
-        if self._wrap:
-            q = self.space.normalize(q)
         self.checks += 1
-        # comparisons with NaN are False, so NaN fails here too
+        # comparisons with NaN are False, so NaN fails here too; continuous joints span [-pi, pi], so
+        # an unwrapped angle fails the box and is wrapped only then (planners pass wrapped states)
         if not ((q >= self._lo).all() and (q <= self._hi).all()):
-            return False
+            if not self._wrap:
+                return False
+            q = self.space.normalize(q)
+            if not ((q >= self._lo).all() and (q <= self._hi).all()):
+                return False
         return not self._collides(q)
 
     def _collides_pin(self, qp: np.ndarray) -> bool:
@@ -287,8 +307,7 @@ class CollisionChecker:
             raise ValueError(f"motion resolution must be a positive number of rad, got {resolution!r}")
         d = self.space.difference(q1, q2)
         n = max(1, int(math.ceil(float(np.max(np.abs(d))) / res - 1e-12)))
-        order = bisection_order(n)
-        return self.space.interpolate(q1, q2, order / n)
+        return self.space.interpolate(q1, q2, _bisection_fractions(n))
 
     def motion_valid(self, q1: np.ndarray, q2: np.ndarray, resolution: float | None = None) -> bool:
         """Whether every intermediate state of the straight motion ``q1 -> q2`` is valid.

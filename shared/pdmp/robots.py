@@ -81,14 +81,33 @@ class Robot:
     def to_pin(self, q: np.ndarray) -> np.ndarray:
         """Planning configuration(s) ``(..., dof)`` -> pinocchio configuration(s) ``(..., nq)``."""
         q = np.asarray(q, dtype=float)
-        out = np.zeros(q.shape[:-1] + (self.model.nq,))
-        b = ~self._is_unbounded
-        out[..., self._idx_q[b]] = q[..., b]
-        u = self._is_unbounded
-        if u.any():
-            out[..., self._idx_q[u]] = np.cos(q[..., u])
-            out[..., self._idx_q[u] + 1] = np.sin(q[..., u])
-        return out
+        lay = self._pin_layout()
+        if lay is None:  # pinocchio's q is the planning q (no continuous joints, same order)
+            return np.array(q, dtype=float)
+        uq, perm = lay
+        u = q[..., uq]
+        # [q, cos(q_u), sin(q_u)] gathered into pinocchio's order in one indexing pass
+        return np.concatenate([q, np.cos(u), np.sin(u), np.zeros(q.shape[:-1] + (1,))], axis=-1)[..., perm]
+
+    def _pin_layout(self):
+        """Cached layout of :meth:`to_pin`, or None when the map is the identity: ``(continuous
+        planning idx (U,), perm (nq,))`` where pinocchio's ``q_pin = [q, cos q_u, sin q_u, 0][perm]``."""
+        lay = self.__dict__.get("_pin_layout_cache", False)
+        if lay is False:
+            u = np.asarray(self._is_unbounded, dtype=bool)
+            idx = np.asarray(self._idx_q, dtype=int)
+            nq, dof = self.model.nq, len(idx)
+            if not u.any() and nq == dof and np.array_equal(idx, np.arange(dof)):
+                lay = None
+            else:
+                uq = np.flatnonzero(u)
+                perm = np.full(nq, dof + 2 * len(uq))  # pinocchio entries no planning joint sets: 0
+                perm[idx[~u]] = np.flatnonzero(~u)
+                perm[idx[u]] = dof + np.arange(len(uq))
+                perm[idx[u] + 1] = dof + len(uq) + np.arange(len(uq))
+                lay = (uq, perm)
+            object.__setattr__(self, "_pin_layout_cache", lay)
+        return lay
 
     def from_pin(self, qp: np.ndarray) -> np.ndarray:
         """Pinocchio configuration(s) ``(..., nq)`` -> planning configuration(s) ``(..., dof)``."""

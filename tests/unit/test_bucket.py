@@ -156,6 +156,18 @@ def test_samplers_implement_protocol():
     assert s is SampleSource.PRIOR and space.within_limits(q[None]).all()
 
 
+def test_uniform_sampler_blocks_match_single_draws():
+    """Drawing in blocks hands out exactly the samples single draws from the same seed give."""
+    space = load_robot("kinova").space
+    us = UniformSampler(space, np.random.default_rng(7), block=5)
+    got = np.array([us.sample()[0] for _ in range(13)])  # crosses two block refills
+    rng = np.random.default_rng(7)
+    want = np.array([space.sample_uniform(rng, 1)[0] for _ in range(13)])
+    assert np.array_equal(got, want)
+    with pytest.raises(ValueError, match="block"):
+        UniformSampler(space, np.random.default_rng(0), block=0)
+
+
 class SphereNet(nn.Module):
     def logits(self, x):
         return 20.0 * (0.25 - (x - torch.tensor([0.45, 0.0, 0.45], dtype=x.dtype)).norm(dim=-1))

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ConfigurationError, PlanningError
-from ..space import JointSpace, wrap_angle
+from ..space import TWO_PI, JointSpace
 from ..types import PlanResult, PlanStatus, SampleSource, StateValidator
 
 log = logging.getLogger(__name__)
@@ -99,7 +99,7 @@ class NearestNeighbors:
 
     def add(self, q: np.ndarray) -> int:
         self._grow_to(self.n + 1)
-        self._Q[self.n] = q
+        self._Q[self.n] = self.space.normalize(q) if len(self._cont) else q
         self.n += 1
         return self.n - 1
 
@@ -108,7 +108,7 @@ class NearestNeighbors:
         Q = np.atleast_2d(Q)
         need = self.n + len(Q)
         self._grow_to(need)
-        self._Q[self.n : need] = Q
+        self._Q[self.n : need] = self.space.normalize(Q) if len(self._cont) else Q
         idx = np.arange(self.n, need)
         self.n = need
         return idx
@@ -116,9 +116,13 @@ class NearestNeighbors:
     def distances(self, q: np.ndarray, upto: int | None = None) -> np.ndarray:
         """``(n,)`` distances from ``q`` to the first ``upto`` (default all) points; inf for dead ones."""
         m = self.n if upto is None else upto
+        if len(self._cont):
+            q = self.space.normalize(q)
         D = self._Q[:m] - q
         if len(self._cont):
-            D[:, self._cont] = wrap_angle(D[:, self._cont])
+            # stored points and q are wrapped, so |difference| <= 2 pi: the short way is min(a, 2 pi - a)
+            a = np.abs(D[:, self._cont])
+            D[:, self._cont] = np.minimum(a, TWO_PI - a)
         d = np.sqrt(np.einsum("ij,ij->i", D, D))
         if self.n_dead:
             d[self._dead[:m]] = np.inf
