@@ -99,3 +99,29 @@ def test_simplify_path_direct():
     assert np.allclose(out[0], s) and np.allclose(out[-1], g)
     assert path_cost(world.space, out) < path_cost(world.space, zigzag)
     assert _dense_ok(world, out)
+
+
+class _CoarseWorld(BoxWorld):
+    """Motion checks that really test only the states at ``resolution``: a thin wall between two
+    coarse states is missed, as with the real checker, while the fine re-check (resolution / 5) sees it."""
+
+    def motion_valid(self, q1, q2, resolution=None) -> bool:
+        r = resolution or self.resolution
+        n = max(1, int(np.ceil(float(np.abs(self.space.difference(q1, q2)).max()) / r)))
+        if n < 2:
+            return True
+        self.checks += n - 1
+        return bool(self._free(self.space.interpolate(q1, q2, np.arange(1, n) / n)).all())
+
+
+def test_ompl_path_that_clips_a_wall_is_replanned_not_returned():
+    # a 0.06 wide wall (with a gap at the top) between the query's ends: coarse 0.1 steps jump it
+    world = _CoarseWorld(2, [("wall", [0.47, -1.0], [0.53, 0.8])], resolution=0.1)
+    s, g = np.array([0.1, 0.1]), np.array([0.9, 0.1])
+    repairs = 0
+    for seed in range(6):
+        r = make_planner("ompl-rrtc", world, None, OMPLConfig(seed=seed)).plan(s, g, 10.0)
+        assert r.status is PlanStatus.SOLVED, r.message
+        assert _dense_ok(world, r.path)
+        repairs += r.extra["repairs"]
+    assert repairs > 0  # some first path went through the wall and was planned again

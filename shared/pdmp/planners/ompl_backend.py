@@ -13,6 +13,10 @@ resolution (used only with ``use_our_motion_check=False``) is ``setStateValidity
 resolution ``r``, so OMPL's longest valid segment is ``r`` in its metric -- at least as dense as our
 checker's per-joint (L-inf) step, as ``|d|_inf <= |d|_2 <= |d|_1``.
 
+Every found path is re-checked at the fine resolution (validator resolution / 5) before it is
+returned: OMPL's trees cannot drop an edge that clipped an obstacle between its coarse states, so such
+a path restarts the planner (``SimpleSetup.clear``) within the budget, counted in ``extra['repairs']``.
+
 Quirks of the 2.0.1 wheel handled here: RRT-family planners have no sampler hook (no
 ``setStateSamplerAllocator``), so PDMP sampling goes through ``setValidStateSamplerAllocator`` with a
 Python ``ValidStateSampler`` and works for PRM / PRM* only; ``LazyPRMstar`` is not in the bindings;
@@ -43,6 +47,7 @@ from .common import (
     finish,
     space_of,
     validator_resolution,
+    verify_path,
 )
 
 log = logging.getLogger(__name__)
@@ -305,30 +310,49 @@ class OMPLPlanner:
         if cfg.range is not None and hasattr(planner, "setRange"):
             planner.setRange(float(cfg.range))
         ss.setPlanner(planner)
-        # Termination in C++ only: OMPL's PRM checks the condition from a second thread, and a Python
-        # condition there would wait forever for the GIL that solve() holds.
-        remaining = max(1e-3, budget - (time.perf_counter() - t0))
-        ptc = ob.timedPlannerTerminationCondition(remaining)
         if not cfg.anytime:
             # Any path satisfies an infinite threshold: RRT* / PRM* return their first solution.
             obj = ob.PathLengthOptimizationObjective(osp.si)
             obj.setCostThreshold(ob.Cost(math.inf))
             ss.setOptimizationObjective(obj)
-            ptc = ob.plannerOrTerminationCondition(ptc, ob.exactSolnPlannerTerminationCondition(ss.getProblemDefinition()))
         ss.setup()
+        fine = cfg.verify_resolution or validator_resolution(self.validator) / 5.0
         t_solve = time.perf_counter()
-        status = ss.solve(ptc)
+        repairs = 0
+        path = None
+        status = "not started: no budget left"
+        while True:
+            # Termination in C++ only: OMPL's PRM checks the condition from a second thread, and a Python
+            # condition there would wait forever for the GIL that solve() holds.
+            remaining = budget - (time.perf_counter() - t0)
+            if remaining <= 1e-3:
+                break
+            ptc = ob.timedPlannerTerminationCondition(remaining)
+            if not cfg.anytime:
+                ptc = ob.plannerOrTerminationCondition(
+                    ptc, ob.exactSolnPlannerTerminationCondition(ss.getProblemDefinition()))
+            status = ss.solve(ptc)
+            if not ss.haveExactSolutionPath():
+                break
+            path = osp.path_to_array(ss.getSolutionPath())
+            if verify_path(self.validator, self.space, path, fine)[0]:
+                break
+            # An edge OMPL accepted at the coarse resolution clips an obstacle between its checked
+            # states; OMPL's trees cannot drop it, so start over within the budget (ours cut the edge).
+            path = None
+            repairs += 1
+            ss.clear()
         t = time.perf_counter() - t0
         result = PlanResult.failure(PlanStatus.TIMEOUT, self.space.dof, "", planner=self.name,
                                     sampler="" if self.sampler is not None else "uniform")
         result.planning_time = t
         result.extra["ompl_status"] = str(status)
+        result.extra["repairs"] = repairs
         pd = ob.PlannerData(osp.si)
         planner.getPlannerData(pd)
         result.extra["nodes"] = int(pd.numVertices())
         result.iterations = int(pd.numVertices())  # OMPL exposes no iteration count: its graph size
-        if ss.haveExactSolutionPath():
-            path = osp.path_to_array(ss.getSolutionPath())
+        if path is not None:
             result.status = PlanStatus.SOLVED
             result.path = path
             # Anytime runs cannot observe the first solution's time from Python (see above).
@@ -339,4 +363,6 @@ class OMPLPlanner:
             result.cost_history = [(result.time_to_solution, c)]
         else:
             result.message = f"no exact solution within the budget of {budget:g} s ({status})"
+            if repairs:
+                result.message += f"; {repairs} found path(s) failed the dense re-check at {fine:g} rad"
         return finish(result, self.validator, self.space, cfg, checks0, slog if self.sampler else None)
