@@ -331,8 +331,13 @@ class Morpher:
         self.config = cfg = config or MorphConfig()
         self.space = robot.space
         self.dof = robot.dof
+        if not isinstance(self.config, MorphConfig):
+            raise ConfigurationError(f"Morpher: config must be a MorphConfig, got {type(config).__name__}")
         if kinematics is None:
             kinematics = TorchKinematics(robot, device=cfg.device, dtype=cfg.torch_dtype, config=KinematicsConfig())
+        elif not isinstance(kinematics, TorchKinematics):
+            raise ConfigurationError(f"Morpher: kinematics must be a TorchKinematics, got {type(kinematics).__name__}"
+                                     " (pass the MorphConfig as config=...)")
         self.device = kinematics.device
         self.dtype = kinematics.dtype
         if cfg.device != "auto" and resolve_device(cfg.device) != self.device:

@@ -94,3 +94,7 @@ def test_mbm_cli_uniform_and_pdmp(tmp_path, mbm_dir):
     if s["valid"]:  # the map of the problem's scene was learned, its time reported apart
         assert s["map_seconds"]["median"] > 0 and not math.isnan(s["map_seconds"]["median"])
         assert s["per_problem"][0]["map_cached"] is False
+        # the producer was warmed before the query, its start-up reported apart from planning
+        assert s["per_problem"][0]["producer_warm"] is True
+        assert s["producer_start_seconds"]["median"] > 0
+        assert s["samples"]["morphed"] + s["samples"]["prior"] > 0

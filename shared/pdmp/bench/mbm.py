@@ -11,7 +11,12 @@ For every problem (``sceneNNNN.yaml`` + ``requestNNNN.yaml``, read by
    from the cache) is ``map_seconds``, kept apart from the planning time (the paper's setting: the
    map exists before the query); ``map_train_seconds`` is the training time stored with the map;
 3. the planner answers the query within ``budget`` seconds through
-   :class:`pdmp.inprocess.InProcessPDMP` (uniform prior, or the bucket with a producer thread).
+   :class:`pdmp.inprocess.InProcessPDMP` (uniform prior, or the bucket with its producer). The PDMP
+   producer is started and warmed (:meth:`~pdmp.inprocess.InProcessPDMP.warm_up`: its first batch
+   arrived) before the query, its start-up time is ``producer_start_seconds``, kept apart from
+   planning like the map's, and ``--warmup`` seconds of bucket filling precede the query (the paper's
+   0.2 s). Without the warm-up the spawned workers took 1-4 s to start here, so the easy problems were
+   solved from prior samples alone.
 
 Per set: ``problems``, ``valid``, ``solved`` (within the budget, path re-validated densely),
 ``success_rate = solved / valid``, the median and 95th percentile of the time to solution over
@@ -122,11 +127,19 @@ def run_mbm(
                 cfg = InProcessConfig(planner=planner, sampler=sampler, seed=seed + k, warmup_s=warmup_s,
                                       planner_overrides=PLANNER_OVERRIDES.get(planner, {}))
                 with InProcessPDMP(robot, prob.scene, net, cfg, checker=checker, morph_config=mcfg) as pd:
+                    if sampler == "pdmp":
+                        # spawned producer workers take seconds to start (imports, map): charged to no query,
+                        # as a deployed sampler service runs before the request comes
+                        t0 = time.perf_counter()
+                        rec["producer_warm"] = bool(pd.warm_up())
+                        rec["producer_start_seconds"] = time.perf_counter() - t0
                     r = pd.plan(prob.start, prob.goal, budget)
                 rec.update(status=r.status.value, solved=bool(r.solved),
                            time_to_solution=float(r.time_to_solution) if r.solved else float("nan"),
                            path_length=float(r.cost) if r.solved else float("nan"),
                            samples_morphed=int(r.samples_morphed), samples_prior=int(r.samples_prior),
+                           samples_morphed_valid=int(r.samples_morphed_valid),
+                           samples_prior_valid=int(r.samples_prior_valid),
                            checks=int(r.checks), message=r.message)
                 recs.append(rec)
                 bar.update(1)
@@ -171,6 +184,10 @@ def summarize_set(name: str, recs: list[dict[str, Any]]) -> dict[str, Any]:
         "success_rate": len(solved) / len(valid) if valid else float("nan"),
         "time_to_solution": stats([r["time_to_solution"] for r in solved], ("median", "p95", "mean")),
         "map_seconds": stats(maps, ("median", "mean")),
+        "producer_start_seconds": stats([r["producer_start_seconds"] for r in valid if "producer_start_seconds" in r],
+                                        ("median", "mean")),
+        "samples": {"morphed": sum(r.get("samples_morphed", 0) for r in valid),
+                    "prior": sum(r.get("samples_prior", 0) for r in valid)},
         "map_cached": sum(bool(r.get("map_cached")) for r in valid),
         # the training time recorded with each map (also for maps loaded from the cache)
         "map_train_seconds": stats(trains, ("median", "mean")),

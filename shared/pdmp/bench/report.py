@@ -257,10 +257,17 @@ def write_planners_report(result: dict[str, Any], directory: str | Path) -> Path
     return path
 
 
+def _morphed_share(s: dict[str, Any]) -> str:
+    n = s.get("samples", {})
+    tot = n.get("morphed", 0) + n.get("prior", 0)
+    return f"{n['morphed'] / tot:.2f}" if tot else "-"
+
+
 def mbm_table(results: list[dict[str, Any]]) -> tuple[list[str], list[list[str]]]:
     """One row per (run, set) of :func:`pdmp.bench.mbm.run_mbm` results."""
     headers = ["set", "planner", "sampler", "problems", "valid", "solved", "success", "median tts (s)",
-               "p95 tts (s)", "median map (s)", "maps cached", "median map train (s)", "median path length"]
+               "p95 tts (s)", "median map (s)", "maps cached", "median map train (s)", "median producer start (s)",
+               "morphed share", "median path length"]
     rows = []
     for r in results:
         for s in r["sets"]:
@@ -269,6 +276,7 @@ def mbm_table(results: list[dict[str, Any]]) -> tuple[list[str], list[list[str]]
                          f"{100 * s['success_rate']:.1f}%" if s["valid"] else "-", _f(t["median"], ".3f"),
                          _f(t["p95"], ".3f"), _f(s["map_seconds"]["median"], ".1f"), str(s.get("map_cached", 0)),
                          _f(s.get("map_train_seconds", {}).get("median"), ".1f"),
+                         _f(s.get("producer_start_seconds", {}).get("median"), ".1f"), _morphed_share(s),
                          _f(s["path_length"]["median"], ".2f")])
     return headers, rows
 
