@@ -111,21 +111,24 @@ def main() -> int:
             Q, src = pool(variant, robot, checker, net, args.pool, np.random.default_rng(123))
             feasible = float(np.mean(checker.is_valid_batch(Q[:3000])))
             pool_s = time.perf_counter() - t0
-            times, iters = [], []
+            times, iters, checks = [], [], []
+            over = {"stop_on_first": True} if args.planner == "rrtstar" else {}  # Table 2: first solution
             for k in range(args.runs):
                 pl = make_planner(args.planner, checker, PoolSampler(Q, src, k),
-                                  default_config(args.planner, seed=k, simplify=False))
+                                  default_config(args.planner, seed=k, simplify=False, **over))
                 r = pl.plan(start, goal, args.budget)
                 times.append(r.time_to_solution if r.solved else float("inf"))
                 iters.append(r.iterations)
+                checks.append(r.checks)
             tt = np.array(times)
             row = {"scene": sn, "variant": variant, "pool_feasible": feasible, "pool_seconds": pool_s,
                    "solved": int(np.isfinite(tt).sum()), "runs": args.runs,
                    "median_time": float(np.median(tt)), "times": [None if not np.isfinite(t) else float(t) for t in tt],
-                   "mean_iterations": float(np.mean(iters))}
+                   "mean_iterations": float(np.mean(iters)), "median_checks": float(np.median(checks))}
             out["rows"].append(row)
             print(f"{sn:9s} {variant:34s} feasible {feasible:.2f}  solved {row['solved']}/{args.runs}  "
-                  f"median {row['median_time']:.2f} s  iterations {row['mean_iterations']:.0f}", flush=True)
+                  f"median {row['median_time']:.2f} s  iterations {row['mean_iterations']:.0f}  "
+                  f"median checks {row['median_checks']:.0f}", flush=True)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(out, f, indent=1, default=lambda x: None)
