@@ -272,6 +272,10 @@ def test_bad_inputs(panda):
         m.set_net(nn.Linear(3, 1))
     with pytest.raises(ConfigurationError, match="dtype"):
         Morpher(panda, SphereNet(), TorchKinematics(panda, device="cpu"), MorphConfig(device="cpu", dtype="float64"))
+    with pytest.raises(ConfigurationError, match="kinematics must be a TorchKinematics"):
+        Morpher(panda, SphereNet(), MorphConfig())  # the config in the kinematics slot
+    with pytest.raises(ConfigurationError, match="config must be a MorphConfig"):
+        Morpher(panda, SphereNet(), config={"eta": 0.1})
 
 
 def test_analytic_mlp_relu_layers_match_autograd():
