@@ -48,7 +48,7 @@ import zenoh
 from pdmp.errors import PlanningError
 from pdmp.protocol import Keys, MapWeights, encode, sanitize_id
 
-from .common import BoundedInbox
+from .common import BoundedInbox, undeclare_all
 from .demo import ProcessGroup, free_port, loopback_session
 from .planner import PlannerService, _StreamState
 
@@ -263,12 +263,7 @@ class _SceneSampler:
         for t in (self._drain, self._flow):
             if t is not None:
                 t.join(5.0)
-        for e in reversed(self.entities):
-            try:
-                e.undeclare()
-            except Exception as exc:
-                log.debug("undeclare failed: %s", exc)
-        self.entities.clear()
+        undeclare_all(self.entities)
 
 
 class ZenohBucketFeed:

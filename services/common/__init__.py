@@ -116,6 +116,17 @@ def default_instance(service: str) -> str:
     return sanitize_id(f"{service}-{socket.gethostname()}-{os.getpid()}")
 
 
+def undeclare_all(entities: list[Any]) -> None:
+    """Undeclare zenoh subscribers / queryables / publishers in reverse declaration order, then empty
+    the list; a failing undeclare is logged and the others still go (teardown must finish)."""
+    for e in reversed(entities):
+        try:
+            e.undeclare()
+        except Exception as exc:
+            log.debug("undeclare failed: %s", exc)
+    entities.clear()
+
+
 def payload_bytes(x: Any) -> bytes:
     """Bytes of a zenoh sample/query payload (``b''`` when absent)."""
     p = getattr(x, "payload", None)
@@ -322,12 +333,7 @@ class Service:
             log.exception("teardown of %s failed", self.instance)
         for t in self._threads:
             t.join(timeout=5.0)
-        for e in reversed(self._entities):
-            try:
-                e.undeclare()
-            except Exception as exc:
-                log.debug("undeclare failed: %s", exc)
-        self._entities.clear()
+        undeclare_all(self._entities)
         if self._own_session and self.session is not None:
             try:
                 self.session.close()
