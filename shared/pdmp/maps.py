@@ -108,6 +108,8 @@ def learn_or_load_map(
     :func:`cache_dir`, a directory, or False for no cache. ``meta['cached']`` tells which happened."""
     cfg = config or OccupancyConfig()
     sens = sensing or SensingConfig()
+    if cameras is None:  # built once, for the cache key and for learning
+        cameras = default_cameras(scene, sens.width, sens.height, sens.hfov_deg)
     path = None
     if cache:
         d = cache_dir() if cache is True else Path(cache)
