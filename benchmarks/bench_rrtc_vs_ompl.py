@@ -8,10 +8,11 @@ no drawn sample for statistics only. Prints a table and writes JSON.
 
 ``--overhead`` instead measures the in-process PDMP requirement: planner iterations per second with
 the bucket producer morphing in the background vs without (``pdmp.inprocess.producer_overhead``,
-identical searches; target: within 10%), for ``--producer thread|process``.
+identical searches; target: within 10%), for ``--producer thread|process``: ``--repeats`` paired runs
+in ABBA order, judged by a bootstrap interval of the median paired ratio (met / missed / undecided).
 
     .venv/bin/python benchmarks/bench_rrtc_vs_ompl.py --robots jaco panda --runs 10 --json out.json
-    .venv/bin/python benchmarks/bench_rrtc_vs_ompl.py --overhead --robots jaco --scenes cupboard
+    .venv/bin/python benchmarks/bench_rrtc_vs_ompl.py --overhead --robots jaco --scenes cupboard --repeats 30
 """
 
 from __future__ import annotations
@@ -38,6 +39,8 @@ def main() -> int:
     ap.add_argument("--iterations", type=int, default=3000,
                     help="RRT* iterations per overhead run (enough that the producer must refill the bucket; "
                          "producer_overhead's default)")
+    ap.add_argument("--repeats", type=int, default=5,
+                    help="overhead: paired with/without runs (ABBA order); the verdict's bootstrap interval narrows with more")
     ap.add_argument("--no-low-water", action="store_true", help="the producer refills whenever the bucket is not full (no low-water mark)")
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -107,7 +110,7 @@ def overhead(args) -> int:
             scene = builtin_scene(sname, robot.name)
             net, _ = load_map_for(scene)
             d = producer_overhead(robot, scene, net, iterations=args.iterations, producer=args.producer,
-                                  repeats=max(1, min(args.runs, 5)), low_water=not args.no_low_water)
+                                  repeats=args.repeats, low_water=not args.no_low_water)
             d.update(robot=rname, scene=sname)
             if not d["valid"]:
                 print(f"{rname} {sname}: the producer pushed nothing while planning; raise --iterations", flush=True)
@@ -115,6 +118,11 @@ def overhead(args) -> int:
             print(f"{rname:6s} {sname:9s} producer={args.producer} low_water={d['low_water']}: {d['median_without']:.1f} it/s without, "
                   f"{d['median_with']:.1f} it/s with (ratio {d['ratio_with_over_without']:.3f}); "
                   f"morphed/s during planning {np.median(d['morphed_per_s_during_planning']):.0f}", flush=True)
+            pr = d["paired"]
+            print(f"{'':16s} paired ratio median {pr['median']:.3f}, {pr['confidence']:.0%} interval "
+                  f"[{pr['ci_low']:.3f}, {pr['ci_high']:.3f}] over {pr['repeats']} repeats: bound {pr['bound']} "
+                  f"{pr['verdict']}; planner CPU share without/with {d['cpu_share_median']['without']:.3f}/"
+                  f"{d['cpu_share_median']['with']:.3f}", flush=True)
     out = {"benchmark": "inprocess_producer_overhead", "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
            "machine": platform.platform(), "cuda": torch.cuda.is_available(), "rows": rows}
     with open(args.json, "w") as f:

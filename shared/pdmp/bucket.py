@@ -72,6 +72,9 @@ class BucketStats:
         return d
 
 
+_SOURCES = tuple(SampleSource(i) for i in range(max(SampleSource) + 1))  # uint8 -> enum without a call
+
+
 class Bucket:
     """Bounded thread-safe FIFO of configurations with a uniform-prior fallback.
 
@@ -95,7 +98,7 @@ class Bucket:
         self.capacity = int(capacity)
         self.space = space
         self.dof = space.dof
-        self._rng = rng
+        self._prior = UniformSampler(space, rng)  # blocks: the same samples as single draws, faster
         self._Q = np.zeros((self.capacity, self.dof))
         self._src = np.zeros(self.capacity, dtype=np.uint8)
         self._head = 0  # index of the oldest sample
@@ -124,7 +127,7 @@ class Bucket:
         if not isinstance(rng, np.random.Generator):
             raise ConfigurationError(f"Bucket.reseed: rng must be a numpy.random.Generator, got {type(rng).__name__}")
         with self._lock:
-            self._rng = rng
+            self._prior = UniformSampler(self.space, rng)
 
     def _note_trace_locked(self, force: bool = False) -> None:
         t = time.monotonic() - self._t0
@@ -202,11 +205,13 @@ class Bucket:
         """The oldest sample and its source, or at once a uniform prior sample if empty. Never blocks
         (beyond the lock held for a copy)."""
         with self._lock:
-            if self._size:
-                Q, src = self._take_locked(1)
-                q, s = Q[0], SampleSource(int(src[0]))
+            if self._size:  # one row, no index arrays: the planner's hot path
+                h = self._head
+                q, s = self._Q[h].copy(), _SOURCES[self._src[h]]
+                self._head = (h + 1) % self.capacity
+                self._size -= 1
             else:
-                q, s = self.space.sample_uniform(self._rng, 1)[0], SampleSource.PRIOR
+                q, s = self._prior.sample()
                 self._fallback += 1
             if s is SampleSource.MORPHED:
                 self._popped_m += 1
@@ -223,7 +228,7 @@ class Bucket:
             k = min(n, self._size)
             Q, src = self._take_locked(k)
             if k < n:
-                Q = np.vstack([Q, self.space.sample_uniform(self._rng, n - k)])
+                Q = np.vstack([Q, self._prior.take(n - k)])
                 src = np.concatenate([src, np.full(n - k, SampleSource.PRIOR, dtype=np.uint8)])
                 self._fallback += n - k
             nm = int((src == SampleSource.MORPHED).sum())
@@ -279,6 +284,20 @@ class UniformSampler:
             q = self._buf[self._next]
             self._next += 1
             return q, SampleSource.PRIOR
+
+    def take(self, n: int) -> np.ndarray:
+        """The next ``n`` samples of the same stream as :meth:`sample`, as one ``(n, dof)`` array."""
+        parts = []
+        with self._lock:
+            while n > 0:
+                if self._next >= len(self._buf):
+                    self._buf = self.space.sample_uniform(self._rng, max(self._block, n))
+                    self._next = 0
+                k = min(n, len(self._buf) - self._next)
+                parts.append(self._buf[self._next:self._next + k])
+                self._next += k
+                n -= k
+        return np.concatenate(parts) if parts else np.empty((0, self.dof))
 
 
 # -------------------------------------------------------------------- producers

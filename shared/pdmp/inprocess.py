@@ -255,7 +255,7 @@ class _PopThenUniform:
 
 def producer_overhead(robot, scene, net, iterations: int = 3000, seed: int = 0, producer: str = "thread",
                       batch_size: int = 400, capacity: int = 800, repeats: int = 3,
-                      low_water: bool = True, producer_factory=None) -> dict[str, Any]:
+                      low_water: bool = True, producer_factory=None, bound: float = 0.9) -> dict[str, Any]:
     """Planner iterations per second with the producer running vs not (a benchmark, not a test).
 
     single-tree RRT* (anytime, so it never stops early; the same search as before RRT*-Connect became the default) runs ``iterations`` iterations drawing through
@@ -267,6 +267,12 @@ def producer_overhead(robot, scene, net, iterations: int = 3000, seed: int = 0, 
     e.g. a feed from a sampler in another process. Returns rates per repeat and their medians, and
     ``valid``: whether the producer pushed anything while the planner ran (with too few iterations the
     planner never draws the bucket below its low-water mark, and an idle producer is what gets measured).
+
+    The two modes of a repeat run back to back, in alternating order (ABBA: drift in the machine's
+    speed cancels), and each repeat gives a paired ratio ``with / without``. ``paired``
+    (:func:`paired_ratio_verdict`) carries their median, a bootstrap 95 % interval of it and the
+    verdict against ``bound``; ``cpu_share`` the planner thread's CPU time over its wall time per
+    mode (a starved planner shows it below 1, whatever the machine's noise).
     """
     from .bucket import Bucket, BucketProducer, ProcessBucketProducer
     from .collision import CollisionChecker
@@ -291,10 +297,11 @@ def producer_overhead(robot, scene, net, iterations: int = 3000, seed: int = 0, 
             time.sleep(0.05)
         prod.pause()
     rates: dict[str, list[float]] = {"without": [], "with": []}
+    cpu: dict[str, list[float]] = {"without": [], "with": []}
     produced = []
     try:
         _overhead_runs(robot, checker, bucket, prod, persistent, start, goal, seed, iterations, repeats, rates,
-                       produced)
+                       produced, cpu)
     finally:
         prod.stop()
     med = {k: float(np.median(v)) for k, v in rates.items()}
@@ -304,15 +311,47 @@ def producer_overhead(robot, scene, net, iterations: int = 3000, seed: int = 0, 
                     iterations)
     return {"valid": valid, "rates": rates, "median_without": med["without"], "median_with": med["with"],
             "ratio_with_over_without": med["with"] / med["without"], "producer": producer,
+            "paired": paired_ratio_verdict(rates["without"], rates["with"], bound=bound, seed=seed),
+            "cpu_share": cpu, "cpu_share_median": {k: float(np.median(v)) for k, v in cpu.items()},
             "morphed_per_s_during_planning": produced, "iterations": iterations, "low_water": low_water}
 
 
+def paired_ratio_verdict(without: list[float], with_: list[float], bound: float = 0.9, seed: int = 0,
+                         confidence: float = 0.95, n_resamples: int = 9999) -> dict[str, Any]:
+    """Median of the paired ratios ``with_[i] / without[i]`` and its bootstrap interval
+    (``scipy.stats.bootstrap``, BCa, seeded), judged against a lower ``bound``: ``"met"`` when the whole
+    interval lies at or above it, ``"missed"`` when it lies below, ``"undecided"`` when it straddles it
+    (the machine's noise is larger than the margin; more repeats narrow the interval)."""
+    from scipy.stats import bootstrap
+
+    a, b = np.asarray(without, dtype=float), np.asarray(with_, dtype=float)
+    if a.shape != b.shape or a.size == 0:
+        raise ValueError(f"paired ratios need equal, non-empty lists (got {a.size} and {b.size})")
+    if np.any(a <= 0):
+        raise ValueError("rates without the producer must be positive")
+    r = b / a
+    med = float(np.median(r))
+    if r.size < 3 or np.ptp(r) == 0:  # no spread to resample: the interval is the point
+        lo = hi = med
+    else:
+        ci = bootstrap((r,), np.median, confidence_level=confidence, n_resamples=n_resamples,
+                       method="BCa", rng=np.random.default_rng(seed)).confidence_interval
+        lo, hi = float(ci.low), float(ci.high)
+        if not (np.isfinite(lo) and np.isfinite(hi)):  # BCa degenerates on ties: fall back to percentiles
+            ci = bootstrap((r,), np.median, confidence_level=confidence, n_resamples=n_resamples,
+                           method="percentile", rng=np.random.default_rng(seed)).confidence_interval
+            lo, hi = float(ci.low), float(ci.high)
+    verdict = "met" if lo >= bound else "missed" if hi < bound else "undecided"
+    return {"ratios": r.tolist(), "median": med, "ci_low": lo, "ci_high": hi, "confidence": confidence,
+            "bound": bound, "verdict": verdict, "repeats": int(r.size)}
+
+
 def _overhead_runs(robot, checker, bucket, prod, persistent, start, goal, seed, iterations, repeats, rates,
-                   produced) -> None:
+                   produced, cpu) -> None:
     from .planners import RRTStar, RRTStarConfig
 
-    for _ in range(repeats):
-        for mode in ("without", "with"):
+    for rep in range(repeats):
+        for mode in ("without", "with") if rep % 2 == 0 else ("with", "without"):
             planner = RRTStar(checker, _PopThenUniform(bucket, robot.space, seed),
                               RRTStarConfig(seed=seed, max_iterations=iterations, bidirectional=False))
             bucket.clear()
@@ -323,8 +362,10 @@ def _overhead_runs(robot, checker, bucket, prod, persistent, start, goal, seed, 
                     prod.start()
                 time.sleep(0.2)  # warm: the producer is busy when planning starts
             p0 = prod.produced
+            c0, w0 = time.thread_time(), time.perf_counter()
             try:
                 r = planner.plan(start, goal, 600.0)
+                cpu[mode].append((time.thread_time() - c0) / max(time.perf_counter() - w0, 1e-9))
             finally:
                 if mode == "with":
                     if persistent:
@@ -387,4 +428,5 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
     return r
 
 
-__all__ = ["InProcessConfig", "InProcessPDMP", "load_map_for", "plan_once", "producer_overhead", "resolve_query"]
+__all__ = ["InProcessConfig", "InProcessPDMP", "load_map_for", "paired_ratio_verdict", "plan_once", "producer_overhead",
+           "resolve_query"]

@@ -168,6 +168,25 @@ def test_uniform_sampler_blocks_match_single_draws():
         UniformSampler(space, np.random.default_rng(0), block=0)
 
 
+def test_bucket_prior_fallback_is_the_single_draw_stream_across_pop_pop_many_and_reseed():
+    """The fallback draws in blocks, yet pop and pop_many hand out exactly the prior stream of single
+    draws from the bucket's generator, morphed samples first; reseed starts a fresh stream."""
+    space = load_robot("kinova").space
+    rng = np.random.default_rng(3)
+    want = np.array([space.sample_uniform(rng, 1)[0] for _ in range(700)])
+    b = Bucket(16, space, np.random.default_rng(3))
+    got = [b.pop()[0] for _ in range(5)]
+    b.push_batch(np.zeros((2, space.dof)))
+    Q, src = b.pop_many(300)  # 2 morphed, then 298 prior crossing block refills
+    assert (src[:2] == SampleSource.MORPHED).all() and np.array_equal(Q[:2], np.zeros((2, space.dof)))
+    got += list(Q[2:]) + [b.pop()[0] for _ in range(397)]
+    assert np.array_equal(np.array(got), want)
+    b.reseed(np.random.default_rng(3))
+    assert np.array_equal(b.pop()[0], want[0])
+    st = b.stats()
+    assert st.popped_morphed == 2 and st.prior_fallback == 701
+
+
 class SphereNet(nn.Module):
     def logits(self, x):
         return 20.0 * (0.25 - (x - torch.tensor([0.45, 0.0, 0.45], dtype=x.dtype)).norm(dim=-1))

@@ -115,3 +115,32 @@ def test_process_producer_spawns_once_and_pauses_between_queries(jaco_cupboard):
             assert pids is None or now == pids  # no respawn for the second query
             pids = now
     assert not pd.producer.running
+
+
+def test_paired_ratio_verdict_decides_only_when_the_interval_clears_the_bound():
+    from pdmp.inprocess import paired_ratio_verdict
+
+    rng = np.random.default_rng(0)
+    without = rng.uniform(600, 1300, size=30)  # the machine's noise, shared by each pair
+    close = paired_ratio_verdict(without, without * rng.normal(0.99, 0.01, 30))
+    assert close["verdict"] == "met" and close["ci_low"] >= 0.9 and close["repeats"] == 30
+    starved = paired_ratio_verdict(without, without * rng.normal(0.7, 0.02, 30))
+    assert starved["verdict"] == "missed" and starved["ci_high"] < 0.9
+    noisy = paired_ratio_verdict(without[:4], without[:4] * np.array([0.6, 1.2, 0.8, 1.1]))
+    assert noisy["verdict"] == "undecided" and noisy["ci_low"] < 0.9 <= noisy["ci_high"]
+    assert paired_ratio_verdict([1000.0], [950.0])["median"] == pytest.approx(0.95)
+    with pytest.raises(ValueError, match="equal"):
+        paired_ratio_verdict([1.0, 2.0], [1.0])
+
+
+def test_producer_overhead_pairs_each_repeat_and_reports_cpu_share(jaco_cupboard):
+    from pdmp.inprocess import producer_overhead
+
+    robot, scene = jaco_cupboard
+    d = producer_overhead(robot, scene, _random_net(scene), iterations=300, producer="thread", repeats=3,
+                          capacity=400, batch_size=64)
+    assert len(d["rates"]["without"]) == len(d["rates"]["with"]) == 3
+    assert d["paired"]["repeats"] == 3 and d["paired"]["verdict"] in ("met", "missed", "undecided")
+    assert d["paired"]["ratios"] == pytest.approx(np.array(d["rates"]["with"]) / np.array(d["rates"]["without"]))
+    for mode in ("without", "with"):
+        assert len(d["cpu_share"][mode]) == 3 and all(0.0 < c <= 1.05 for c in d["cpu_share"][mode])
