@@ -13,8 +13,8 @@ and the bucket counts what it handed out by source, over time, for the benchmark
   (one producer serves query after query); also a context manager, so an early return stops it.
 - :class:`ProcessBucketProducer`: the same from worker processes (``multiprocessing`` *spawn*
   context) when the GIL gets in the way. Only plain data crosses the process boundary: the robot's
-  name, config dicts, the map as :func:`pdmp.occupancy.map_to_bytes` bytes (msgpack), and float32
-  batches over a bounded queue.
+  name, config dicts, maps as :class:`pdmp.protocol.MapWeights` and batches as
+  :class:`pdmp.protocol.SampleBatch` msgpack bytes over pipes (no pickled objects).
 - :class:`BucketSampler` / :class:`UniformSampler` implement the :class:`~pdmp.types.Sampler` Protocol.
 """
 
@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import logging
 import multiprocessing as mp
-import queue
 import threading
 import time
 from collections import deque
@@ -422,25 +421,36 @@ class BucketProducer:
             <= self.bucket.capacity
 
 
+_INPROC_MAP_ID = "inprocess"  # map_id of the batches a ProcessBucketProducer's workers send back
+
+
 def _process_worker(
     robot_name: str,
     map_bytes: bytes,
+    map_version: int,
     morph_cfg: dict,
     kin_cfg: dict,
     batch_size: int,
     seed_entropy: int,
     spawn_key: tuple,
     torch_threads: int,
-    out_q,
-    ctrl_q,
+    out_conn,
+    ctrl_conn,
+    slots,
     stop_ev,
 ) -> None:
-    """Entry point of a :class:`ProcessBucketProducer` worker (spawned: rebuilds everything from plain data)."""
+    """Entry point of a :class:`ProcessBucketProducer` worker (spawned: rebuilds everything from plain data).
+
+    Sends each morphed batch as :class:`pdmp.protocol.SampleBatch` bytes (msgpack; morphed and prior
+    rows as two messages, as the sampler service publishes them) after taking one of the shared
+    ``slots`` (the bound on batches in flight); maps arrive on ``ctrl_conn`` as
+    :class:`pdmp.protocol.MapWeights` bytes (an empty message: no map)."""
     import torch
 
     from .kinematics import KinematicsConfig, TorchKinematics
     from .morph import MorphConfig, Morpher
     from .occupancy import map_from_bytes
+    from .protocol import MapWeights, SampleBatch, SampleTag, decode, encode
     from .robots import load_robot
 
     torch.set_num_threads(torch_threads)
@@ -455,42 +465,60 @@ def _process_worker(
     net = map_from_bytes(map_bytes)[0] if map_bytes else None
     morpher = Morpher(robot, net, kin, mcfg)
     rng = np.random.default_rng(np.random.SeedSequence(seed_entropy, spawn_key=spawn_key))
-    while not stop_ev.is_set():
-        try:
-            while True:
-                blob = ctrl_q.get_nowait()
-                morpher.set_net(map_from_bytes(blob)[0] if blob else None)
-        except queue.Empty:
-            pass
-        if not morpher.has_net:
-            stop_ev.wait(0.01)
-            continue
-        Q, src = morpher.sample(batch_size, rng)
-        item = (Q.astype(np.float32), src)
+    seq = 0
+    try:
         while not stop_ev.is_set():
-            try:
-                out_q.put(item, timeout=0.05)
-                break
-            except queue.Full:
+            while ctrl_conn.poll():
+                blob = ctrl_conn.recv_bytes()
+                if blob:
+                    w = decode(blob, MapWeights)
+                    morpher.set_net(map_from_bytes(w.weights)[0])
+                    map_version = w.version
+                else:  # no map: the producer's version moved on too
+                    morpher.set_net(None)
+                    map_version += 1
+            if not morpher.has_net:
+                stop_ev.wait(0.01)
                 continue
+            Q, src = morpher.sample(batch_size, rng)
+            Q = Q.astype(np.float32)
+            morphed = src == SampleSource.MORPHED
+            for tag, rows in ((SampleTag.MORPHED, morphed), (SampleTag.PRIOR, ~morphed)):
+                if not rows.any():
+                    continue
+                while not slots.acquire(timeout=0.05):
+                    if stop_ev.is_set():
+                        return
+                seq += 1
+                out_conn.send_bytes(encode(SampleBatch(robot=robot_name, map_id=_INPROC_MAP_ID,
+                                                       map_version=map_version, source=tag, configs=Q[rows],
+                                                       seq=seq)))
+    except (BrokenPipeError, EOFError, OSError):  # the producer closed its end: it is stopping
+        return
+    finally:
+        out_conn.close()
 
 
 class ProcessBucketProducer:
     """Worker processes (spawn context) morphing batches for a :class:`Bucket` in this process.
 
     ``robot_name``: a built-in robot (each worker loads it); ``net``: an
-    :class:`~pdmp.occupancy.OccupancyNet` (sent as msgpack bytes, never pickled) or ``None``;
-    ``morph_config`` / ``kin_config``: dataclasses sent as dicts. Batches come back as float32
-    arrays over a bounded queue (``queue_batches``; workers wait while it is full) and a drain thread
-    pushes them into the bucket (float32 rounding is re-clipped to the limits). ``set_net`` forwards
-    a new map to every worker. ``start``/``stop`` are repeatable; a stop joins (then terminates
-    stragglers after ``timeout``).
+    :class:`~pdmp.occupancy.OccupancyNet` or ``None``; ``morph_config`` / ``kin_config``: dataclasses
+    sent as dicts of plain values. Nothing application-level is pickled: each worker sends its
+    batches back over its own pipe as :class:`pdmp.protocol.SampleBatch` msgpack bytes
+    (``send_bytes``), and maps go out as :class:`pdmp.protocol.MapWeights` bytes. A drain thread
+    decodes the batches and pushes them into the bucket (float32 rounding is re-clipped to the limits).
+    ``set_net`` forwards a new map to every worker and bumps the map version; batches still in flight
+    from an older map are dropped (``stale_dropped``), so the planner never pops samples morphed by a
+    map it no longer has. Batches that fail to decode are counted in ``rejected`` and dropped.
+    ``start``/``stop`` are repeatable; a stop joins (then terminates stragglers after ``timeout``).
 
-    ``low_water`` (default): the drain thread takes a batch off the queue only when it fits whole
-    in the bucket; the workers then block on the full queue instead of morphing flat out.
-    ``pause`` / ``resume``: between queries the workers stay alive (no respawn, which costs seconds:
-    torch import, robot and map load) but idle -- the drain stops taking batches, the workers block
-    once the queue holds ``queue_batches``; ``resume`` (or ``start``) lets them go on.
+    At most ``queue_batches`` batches are in flight (a shared semaphore: a worker takes a slot before
+    it sends, the drain gives it back when it has read the batch). ``low_water`` (default): the drain
+    reads a batch only when one fits whole in the bucket; the workers then wait for a slot instead of
+    morphing flat out. ``pause`` / ``resume``: between queries the workers stay alive (no respawn,
+    which costs seconds: torch import, robot and map load) but idle -- the drain stops reading, the
+    workers wait once ``queue_batches`` are in flight; ``resume`` (or ``start``) lets them go on.
     """
 
     def __init__(
@@ -521,10 +549,12 @@ class ProcessBucketProducer:
         self.batch_size, self.n_procs = int(batch_size), int(n_procs)
         self.torch_threads, self.queue_batches = int(torch_threads), int(queue_batches)
         self._seq = _seed_sequence(seed)
+        self._map_version = 1
         self._map_bytes = self._to_bytes(net)
         self._ctx = mp.get_context("spawn")
         self._procs: list = []
         self._ctrl: list = []
+        self._conns: list = []
         self._drain: threading.Thread | None = None
         self._lock = threading.Lock()
         self._starts = 0
@@ -533,9 +563,12 @@ class ProcessBucketProducer:
         self._paused = threading.Event()
         self.batches = 0
         self.produced = 0
+        self.stale_dropped = 0
+        self.rejected = 0
 
     @staticmethod
     def _to_bytes(net) -> bytes:
+        """:func:`pdmp.occupancy.map_to_bytes` of the map (b"" for no map)."""
         if net is None:
             return b""
         from .occupancy import OccupancyNet, map_to_bytes
@@ -550,18 +583,27 @@ class ProcessBucketProducer:
         return any(p.is_alive() for p in self._procs)
 
     def set_net(self, net) -> None:
-        """Send a new map (or ``None``) to the workers; used by the next batches they morph."""
+        """Send a new map (or ``None``) to the workers; used by the next batches they morph. Batches
+        of the old map still in flight are dropped (``stale_dropped``)."""
+        from .protocol import MapWeights, encode
+
+        blob = self._to_bytes(net)
         with self._lock:
-            self._map_bytes = self._to_bytes(net)
-            for q in self._ctrl:
-                q.put(self._map_bytes)
+            self._map_version += 1
+            self._map_bytes = blob
+            msg = encode(MapWeights(map_id=_INPROC_MAP_ID, version=self._map_version, weights=blob)) if blob else b""
+            for c in self._ctrl:
+                try:
+                    c.send_bytes(msg)
+                except (BrokenPipeError, OSError):  # a worker that died; start() replaces it
+                    pass
 
     @property
     def paused(self) -> bool:
         return self._paused.is_set()
 
     def pause(self) -> None:
-        """Keep the workers alive but idle: the drain takes no more batches (see the class docstring)."""
+        """Keep the workers alive but idle: the drain reads no more batches (see the class docstring)."""
         self._paused.set()
 
     def resume(self) -> None:
@@ -576,44 +618,76 @@ class ProcessBucketProducer:
             self._paused.clear()
             if self.running:
                 return self
+            self._close_pipes()
             self._stop = self._ctx.Event()
-            self._out = self._ctx.Queue(maxsize=self.queue_batches)
-            self._ctrl = [self._ctx.Queue() for _ in range(self.n_procs)]
+            self._slots = self._ctx.Semaphore(self.queue_batches)
             mcfg, kcfg = asdict(self.morph_config), asdict(self.kin_config)
             self._starts += 1
-            self._procs = []
+            self._procs, self._conns, self._ctrl = [], [], []
             for i in range(self.n_procs):
+                recv_end, send_end = self._ctx.Pipe(duplex=False)
+                ctrl_recv, ctrl_send = self._ctx.Pipe(duplex=False)
                 # a distinct, reproducible stream per worker and per start
                 key = tuple(self._seq.spawn_key) + (self._starts, i)
                 p = self._ctx.Process(
                     target=_process_worker,
-                    args=(self.robot_name, self._map_bytes, mcfg, kcfg, self.batch_size, self._seq.entropy, key,
-                          self.torch_threads, self._out, self._ctrl[i], self._stop),
+                    args=(self.robot_name, self._map_bytes, self._map_version,
+                          mcfg, kcfg, self.batch_size, self._seq.entropy, key, self.torch_threads, send_end,
+                          ctrl_recv, self._slots, self._stop),
                     name=f"pdmp-producer-proc-{i}", daemon=True,
                 )
                 p.start()
+                send_end.close()  # the worker holds it now: EOF on our side once it exits
+                ctrl_recv.close()
                 self._procs.append(p)
-            self._drain = threading.Thread(target=self._drain_loop, args=(self._stop, self._out), daemon=True,
-                                           name="pdmp-producer-drain")
+                self._conns.append(recv_end)
+                self._ctrl.append(ctrl_send)
+            self._drain = threading.Thread(target=self._drain_loop, args=(self._stop, list(self._conns)),
+                                           daemon=True, name="pdmp-producer-drain")
             self._drain.start()
             return self
 
-    def _drain_loop(self, stop, out_q) -> None:
+    def _drain_loop(self, stop, conns) -> None:
+        from multiprocessing.connection import wait
+
+        from .protocol import ProtocolError, SampleBatch, SampleTag, decode
+
         space = self.bucket.space
-        while not stop.is_set():
+        live = list(conns)
+        while live and not stop.is_set():
             if self._paused.is_set() or (self.low_water and not self.bucket.has_room(
                     min(self.batch_size, self.bucket.capacity))):
                 stop.wait(self.idle_s)
                 continue
+            for c in wait(live, timeout=0.05):
+                try:
+                    blob = c.recv_bytes()
+                except (EOFError, OSError):  # that worker exited
+                    live.remove(c)
+                    continue
+                self._slots.release()
+                try:
+                    msg = decode(blob, SampleBatch)
+                except ProtocolError as exc:
+                    self.rejected += 1
+                    log.warning("ProcessBucketProducer: dropped a batch that failed to decode (%s)", exc)
+                    continue
+                if msg.map_version < self._map_version:
+                    self.stale_dropped += len(msg.configs)
+                    continue
+                src = SampleSource.MORPHED if msg.source is SampleTag.MORPHED else SampleSource.PRIOR
+                Q = space.clip(msg.configs.astype(np.float64))
+                self.bucket.push_batch(Q, np.full(len(Q), src, dtype=np.uint8))
+                self.batches += 1
+                self.produced += len(Q)
+
+    def _close_pipes(self) -> None:
+        for c in [*self._conns, *self._ctrl]:
             try:
-                Q, src = out_q.get(timeout=0.05)
-            except queue.Empty:
-                continue
-            except (EOFError, OSError):
-                break
-            self.bucket.push_batch(space.clip(Q.astype(np.float64)), src)
-            self.batches += 1
-            self.produced += len(Q)
+                c.close()
+            except OSError:
+                pass
+        self._conns, self._ctrl = [], []
 
     def stop(self, timeout: float = 10.0) -> None:
         """Stop the workers and the drain thread; join, then terminate any worker still alive."""
@@ -624,22 +698,20 @@ class ProcessBucketProducer:
             if self._drain is not None:
                 self._drain.join(timeout)
             deadline = time.monotonic() + timeout
-            for p in self._procs:
-                # drain so that a worker blocked in put() can see the stop flag
+            for p, c in zip(self._procs, self._conns, strict=True):
+                # read what a worker is sending so that it can see the stop flag
                 while p.is_alive() and time.monotonic() < deadline:
                     try:
-                        self._out.get_nowait()
-                    except (queue.Empty, EOFError, OSError):
+                        while c.poll():
+                            c.recv_bytes()
+                    except (EOFError, OSError):
                         pass
                     p.join(0.05)
                 if p.is_alive():
                     log.warning("ProcessBucketProducer.stop: terminating %s (pid %s)", p.name, p.pid)
                     p.terminate()
                     p.join(1.0)
-            for q in [self._out, *self._ctrl]:
-                q.cancel_join_thread()
-                q.close()
-            self._procs, self._ctrl, self._drain = [], [], None
+            self._close_pipes()
 
     def __enter__(self) -> ProcessBucketProducer:
         return self.start()

@@ -307,3 +307,56 @@ def test_process_producer_spawn_roundtrip():
     assert not prod.running
     with pytest.raises(ConfigurationError, match="OccupancyNet"):
         ProcessBucketProducer(b, "panda", SphereNet())
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+def test_process_producer_drops_batches_of_a_replaced_map():
+    """Batches morphed by the old map and still in flight when set_net sends a new one never reach the bucket."""
+    from pdmp.occupancy import OccupancyNet
+
+    robot = load_robot("panda")
+    torch.manual_seed(0)
+    net = OccupancyNet([-1.0, -1.0, -0.3], [1.0, 1.0, 1.4], hidden=(16, 16))
+    small = Bucket(500, robot.space, np.random.default_rng(0))
+    prod = ProcessBucketProducer(small, "panda", net, MorphConfig(device="cpu", epsilon=0.0), batch_size=200,
+                                 seed=1, queue_batches=3)
+    try:
+        prod.start()
+        assert _wait_until(lambda: len(small) == 400, timeout=120)
+        time.sleep(1.0)  # the workers fill the 3 slots in flight while the bucket has no room
+        prod.pause()
+        torch.manual_seed(1)
+        prod.set_net(OccupancyNet([-1.0, -1.0, -0.3], [1.0, 1.0, 1.4], hidden=(16, 16)))
+        small.pop_many(len(small))
+        prod.resume()
+        assert _wait_until(lambda: len(small) == 400, timeout=60)
+        # the 3 in flight, and the one the worker had morphed while it waited for a slot
+        assert 3 * 200 <= prod.stale_dropped <= 4 * 200 and prod.rejected == 0
+    finally:
+        prod.stop()
+
+
+def test_process_producer_drain_counts_and_drops_undecodable_batches():
+    """The drain decodes SampleBatch bytes; garbage is counted in ``rejected`` and dropped, not raised."""
+    from pdmp.protocol import SampleBatch, SampleTag, encode
+
+    space = load_robot("panda").space
+    b = Bucket(100, space, np.random.default_rng(0))
+    prod = ProcessBucketProducer(b, "panda", None, batch_size=10)
+    ctx = prod._ctx
+    prod._slots = ctx.Semaphore(0)
+    recv_end, send_end = ctx.Pipe(duplex=False)
+    Q = space.sample_uniform(np.random.default_rng(1), 10).astype(np.float32)
+    send_end.send_bytes(b"\x93not a message")
+    send_end.send_bytes(encode(SampleBatch(robot="panda", map_id="inprocess", map_version=1,
+                                           source=SampleTag.PRIOR, configs=Q)))
+    send_end.close()
+    stop = threading.Event()
+    th = threading.Thread(target=prod._drain_loop, args=(stop, [recv_end]))
+    th.start()
+    th.join(10.0)  # ends at EOF: the only sender closed its end
+    assert not th.is_alive()
+    assert prod.rejected == 1 and prod.produced == 10 and len(b) == 10
+    got, src = b.pop_many(10)
+    assert np.allclose(got, Q, atol=1e-6) and (src == SampleSource.PRIOR).all()
