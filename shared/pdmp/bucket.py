@@ -582,6 +582,11 @@ class ProcessBucketProducer:
     def running(self) -> bool:
         return any(p.is_alive() for p in self._procs)
 
+    @property
+    def starts(self) -> int:
+        """How many times workers were spawned (pause/resume and set_net/set_bucket spawn none)."""
+        return self._starts
+
     def set_net(self, net) -> None:
         """Send a new map (or ``None``) to the workers; used by the next batches they morph. Batches
         of the old map still in flight are dropped (``stale_dropped``)."""
@@ -597,6 +602,13 @@ class ProcessBucketProducer:
                     c.send_bytes(msg)
                 except (BrokenPipeError, OSError):  # a worker that died; start() replaces it
                     pass
+
+    def set_bucket(self, bucket: Bucket) -> None:
+        """Feed ``bucket`` (same dof) from now on, e.g. the next query's: the workers stay up."""
+        if bucket.dof != self.bucket.dof:
+            raise ConfigurationError(f"ProcessBucketProducer.set_bucket: dof {bucket.dof} != {self.bucket.dof}")
+        with self._lock:
+            self.bucket = bucket
 
     @property
     def paused(self) -> bool:
@@ -652,7 +664,6 @@ class ProcessBucketProducer:
 
         from .protocol import ProtocolError, SampleBatch, SampleTag, decode
 
-        space = self.bucket.space
         live = list(conns)
         while live and not stop.is_set():
             if self._paused.is_set() or (self.low_water and not self.bucket.has_room(
@@ -676,8 +687,9 @@ class ProcessBucketProducer:
                     self.stale_dropped += len(msg.configs)
                     continue
                 src = SampleSource.MORPHED if msg.source is SampleTag.MORPHED else SampleSource.PRIOR
-                Q = space.clip(msg.configs.astype(np.float64))
-                self.bucket.push_batch(Q, np.full(len(Q), src, dtype=np.uint8))
+                bucket = self.bucket  # set_bucket may swap it between batches
+                Q = bucket.space.clip(msg.configs.astype(np.float64))
+                bucket.push_batch(Q, np.full(len(Q), src, dtype=np.uint8))
                 self.batches += 1
                 self.produced += len(Q)
 

@@ -86,15 +86,18 @@ def test_mbm_cli_uniform_and_pdmp(tmp_path, mbm_dir):
 
     out = tmp_path / "p.json"
     proc = _cli(["mbm", "--problems", str(mbm_dir / "table_pick"), "--planner", "rrtc", "--sampler", "pdmp",
-                 "--budget", "1", "--limit", "1", "--map-epochs", "2", "--json", str(out)], tmp_path)
+                 "--budget", "1", "--limit", "2", "--map-epochs", "2", "--warmup", "0.2", "--json", str(out)], tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     r = json.loads(out.read_text())
     (s,) = r["sets"]
-    assert s["set"] == "table_pick" and s["problems"] == 1
-    if s["valid"]:  # the map of the problem's scene was learned, its time reported apart
+    assert s["set"] == "table_pick" and s["problems"] == 2
+    valid = [p for p in s["per_problem"] if p["valid"]]
+    if valid:  # the map of the problem's scene was learned, its time reported apart
         assert s["map_seconds"]["median"] > 0 and not math.isnan(s["map_seconds"]["median"])
-        assert s["per_problem"][0]["map_cached"] is False
-        # the producer was warmed before the query, its start-up reported apart from planning
-        assert s["per_problem"][0]["producer_warm"] is True
+        assert all(p["map_cached"] is False for p in valid)
+        # the producer was warmed before each query on that problem's map, its start-up reported
+        # apart from planning; one set of workers served both problems (hot-swapped maps)
+        assert all(p["producer_warm"] is True and p["producer_spawns"] == 1 for p in valid)
         assert s["producer_start_seconds"]["median"] > 0
-        assert s["samples"]["morphed"] + s["samples"]["prior"] > 0
+        # the 0.2 s warm-up filled the bucket with the new map's batches before each query
+        assert all(p["samples_morphed"] > 0 for p in valid if p["samples_morphed"] + p["samples_prior"])

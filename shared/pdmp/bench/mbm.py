@@ -11,12 +11,15 @@ For every problem (``sceneNNNN.yaml`` + ``requestNNNN.yaml``, read by
    from the cache) is ``map_seconds``, kept apart from the planning time (the paper's setting: the
    map exists before the query); ``map_train_seconds`` is the training time stored with the map;
 3. the planner answers the query within ``budget`` seconds through
-   :class:`pdmp.inprocess.InProcessPDMP` (uniform prior, or the bucket with its producer). The PDMP
-   producer is started and warmed (:meth:`~pdmp.inprocess.InProcessPDMP.warm_up`: its first batch
-   arrived) before the query, its start-up time is ``producer_start_seconds``, kept apart from
-   planning like the map's, and ``--warmup`` seconds of bucket filling precede the query (the paper's
-   0.2 s). Without the warm-up the spawned workers took 1-4 s to start here, so the easy problems were
-   solved from prior samples alone.
+   :class:`pdmp.inprocess.InProcessPDMP` (uniform prior, or the bucket with its producer). One
+   spawned PDMP producer serves every problem: before each query it is pointed at the query's bucket
+   and hot-swaps the problem's map (``ProcessBucketProducer.set_net``; batches of the previous map
+   are dropped), as a deployed sampler service swaps weights. It is warmed
+   (:meth:`~pdmp.inprocess.InProcessPDMP.warm_up`: a first batch of the new map arrived) before the
+   query; that time is ``producer_start_seconds`` (the spawn, ~2 s here, falls on the first problem
+   only), kept apart from planning like the map's, and ``--warmup`` seconds of bucket filling precede
+   the query (the paper's 0.2 s). Without the warm-up the spawned workers took 1-4 s to start here,
+   so the easy problems were solved from prior samples alone.
 
 Per set: ``problems``, ``valid``, ``solved`` (within the budget, path re-validated densely),
 ``success_rate = solved / valid``, the median and 95th percentile of the time to solution over
@@ -76,6 +79,7 @@ def run_mbm(
     with seed ``seed + k``. ``occupancy_config``: the map's :class:`pdmp.occupancy.OccupancyConfig`
     (None: its defaults); ``cache``: the map cache of :func:`pdmp.maps.learn_or_load_map`.
     """
+    import numpy as np
     import torch
     from tqdm import tqdm
 
@@ -104,6 +108,15 @@ def run_mbm(
                dynamic_ncols=True, desc=f"bench mbm {sampler}-{planner}")
     t_start = time.perf_counter()
     out_sets = []
+    shared = None
+    if sampler == "pdmp":
+        from ..bucket import Bucket, ProcessBucketProducer
+
+        base = InProcessConfig(planner=planner, sampler=sampler, seed=seed)
+        shared = ProcessBucketProducer(Bucket(base.bucket_capacity, robot.space, np.random.default_rng(seed)),
+                                       robot.name, None, morph_config=mcfg, batch_size=base.batch_size,
+                                       n_procs=base.n_producers, torch_threads=base.torch_threads, seed=seed,
+                                       low_water=True)
     try:
         for set_name, probs in sets:
             recs = []
@@ -126,13 +139,16 @@ def run_mbm(
                                map_train_seconds=meta.get("seconds"), map_accuracy=meta.get("accuracy"))
                 cfg = InProcessConfig(planner=planner, sampler=sampler, seed=seed + k, warmup_s=warmup_s,
                                       planner_overrides=PLANNER_OVERRIDES.get(planner, {}))
-                with InProcessPDMP(robot, prob.scene, net, cfg, checker=checker, morph_config=mcfg) as pd:
+                factory = None if shared is None else (lambda b, net=net: _HotSwap(shared, b, net))
+                with InProcessPDMP(robot, prob.scene, net, cfg, checker=checker, morph_config=mcfg,
+                                   producer_factory=factory) as pd:
                     if sampler == "pdmp":
                         # spawned producer workers take seconds to start (imports, map): charged to no query,
                         # as a deployed sampler service runs before the request comes
                         t0 = time.perf_counter()
                         rec["producer_warm"] = bool(pd.warm_up())
                         rec["producer_start_seconds"] = time.perf_counter() - t0
+                        rec["producer_spawns"] = shared.starts  # stays 1: one set of workers for all
                     r = pd.plan(prob.start, prob.goal, budget)
                 rec.update(status=r.status.value, solved=bool(r.solved),
                            time_to_solution=float(r.time_to_solution) if r.solved else float("nan"),
@@ -149,6 +165,8 @@ def run_mbm(
                      s["time_to_solution"]["median"])
     finally:
         bar.close()
+        if shared is not None:
+            shared.stop()
     result = {
         "benchmark": "mbm",
         "problems_dir": str(problems),
@@ -168,6 +186,39 @@ def run_mbm(
     }
     result["targets"] = evaluate_targets(result)
     return result
+
+
+class _HotSwap:
+    """One query's view of the benchmark's shared :class:`~pdmp.bucket.ProcessBucketProducer`: it
+    points the workers at the query's bucket and map, and its ``stop`` only pauses them (they serve
+    the next problem). The producer interface :class:`~pdmp.inprocess.InProcessPDMP` expects."""
+
+    def __init__(self, producer, bucket, net) -> None:
+        producer.pause()
+        producer.set_bucket(bucket)
+        producer.set_net(net)
+        self._p = producer
+
+    @property
+    def produced(self) -> int:
+        return self._p.produced
+
+    @property
+    def running(self) -> bool:
+        return self._p.running
+
+    def start(self):
+        self._p.resume()
+        return self
+
+    def resume(self) -> None:
+        self._p.resume()
+
+    def pause(self) -> None:
+        self._p.pause()
+
+    def stop(self, timeout: float | None = None) -> None:
+        self._p.pause()
 
 
 def summarize_set(name: str, recs: list[dict[str, Any]]) -> dict[str, Any]:
