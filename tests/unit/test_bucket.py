@@ -269,14 +269,19 @@ def test_producer_without_map_pushes_nothing_and_errors_are_kept(panda_morpher):
         BucketProducer(b, Broken(), n_threads=0)
 
 
+def _panda_net(seed: int):
+    """A small random occupancy net over the Panda's workspace (what it says does not matter here)."""
+    from pdmp.occupancy import OccupancyNet
+
+    torch.manual_seed(seed)
+    return OccupancyNet([-1.0, -1.0, -0.3], [1.0, 1.0, 1.4], hidden=(16, 16))
+
+
 @pytest.mark.integration
 @pytest.mark.slow
 def test_process_producer_spawn_roundtrip():
-    from pdmp.occupancy import OccupancyNet
-
     robot = load_robot("panda")
-    torch.manual_seed(0)
-    net = OccupancyNet([-1.0, -1.0, -0.3], [1.0, 1.0, 1.4], hidden=(16, 16))
+    net = _panda_net(0)
     b = Bucket(5000, robot.space, np.random.default_rng(0))
     prod = ProcessBucketProducer(b, "panda", net, MorphConfig(device="cpu", epsilon=0.0), batch_size=200, seed=1)
     for _ in range(2):
@@ -313,21 +318,16 @@ def test_process_producer_spawn_roundtrip():
 @pytest.mark.slow
 def test_process_producer_drops_batches_of_a_replaced_map():
     """Batches morphed by the old map and still in flight when set_net sends a new one never reach the bucket."""
-    from pdmp.occupancy import OccupancyNet
-
     robot = load_robot("panda")
-    torch.manual_seed(0)
-    net = OccupancyNet([-1.0, -1.0, -0.3], [1.0, 1.0, 1.4], hidden=(16, 16))
     small = Bucket(500, robot.space, np.random.default_rng(0))
-    prod = ProcessBucketProducer(small, "panda", net, MorphConfig(device="cpu", epsilon=0.0), batch_size=200,
+    prod = ProcessBucketProducer(small, "panda", _panda_net(0), MorphConfig(device="cpu", epsilon=0.0), batch_size=200,
                                  seed=1, queue_batches=3)
     try:
         prod.start()
         assert _wait_until(lambda: len(small) == 400, timeout=120)
         time.sleep(1.0)  # the workers fill the 3 slots in flight while the bucket has no room
         prod.pause()
-        torch.manual_seed(1)
-        prod.set_net(OccupancyNet([-1.0, -1.0, -0.3], [1.0, 1.0, 1.4], hidden=(16, 16)))
+        prod.set_net(_panda_net(1))
         small.pop_many(len(small))
         prod.resume()
         assert _wait_until(lambda: len(small) == 400, timeout=60)
