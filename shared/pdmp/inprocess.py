@@ -321,7 +321,8 @@ def paired_ratio_verdict(without: list[float], with_: list[float], bound: float 
     """Median of the paired ratios ``with_[i] / without[i]`` and its bootstrap interval
     (``scipy.stats.bootstrap``, BCa, seeded), judged against a lower ``bound``: ``"met"`` when the whole
     interval lies at or above it, ``"missed"`` when it lies below, ``"undecided"`` when it straddles it
-    (the machine's noise is larger than the margin; more repeats narrow the interval)."""
+    (the machine's noise is larger than the margin; more repeats narrow the interval). Fewer than 3
+    repeats bound nothing: the interval is the point and the verdict ``"undecided"``."""
     from scipy.stats import bootstrap
 
     a, b = np.asarray(without, dtype=float), np.asarray(with_, dtype=float)
@@ -341,7 +342,7 @@ def paired_ratio_verdict(without: list[float], with_: list[float], bound: float 
             ci = bootstrap((r,), np.median, confidence_level=confidence, n_resamples=n_resamples,
                            method="percentile", rng=np.random.default_rng(seed)).confidence_interval
             lo, hi = float(ci.low), float(ci.high)
-    verdict = "met" if lo >= bound else "missed" if hi < bound else "undecided"
+    verdict = "undecided" if r.size < 3 else "met" if lo >= bound else "missed" if hi < bound else "undecided"
     return {"ratios": r.tolist(), "median": med, "ci_low": lo, "ci_high": hi, "confidence": confidence,
             "bound": bound, "verdict": verdict, "repeats": int(r.size)}
 

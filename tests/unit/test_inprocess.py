@@ -128,7 +128,8 @@ def test_paired_ratio_verdict_decides_only_when_the_interval_clears_the_bound():
     assert starved["verdict"] == "missed" and starved["ci_high"] < 0.9
     noisy = paired_ratio_verdict(without[:4], without[:4] * np.array([0.6, 1.2, 0.8, 1.1]))
     assert noisy["verdict"] == "undecided" and noisy["ci_low"] < 0.9 <= noisy["ci_high"]
-    assert paired_ratio_verdict([1000.0], [950.0])["median"] == pytest.approx(0.95)
+    one = paired_ratio_verdict([1000.0], [950.0])
+    assert one["median"] == pytest.approx(0.95) and one["verdict"] == "undecided"  # one pair bounds nothing
     with pytest.raises(ValueError, match="equal"):
         paired_ratio_verdict([1.0, 2.0], [1.0])
 
