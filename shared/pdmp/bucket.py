@@ -474,9 +474,8 @@ def _process_worker(
                     w = decode(blob, MapWeights)
                     morpher.set_net(map_from_bytes(w.weights)[0])
                     map_version = w.version
-                else:  # no map: the producer's version moved on too
+                else:  # no map: nothing is morphed until the next map, which carries its version
                     morpher.set_net(None)
-                    map_version += 1
             if not morpher.has_net:
                 stop_ev.wait(0.01)
                 continue
