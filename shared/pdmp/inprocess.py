@@ -91,6 +91,16 @@ class InProcessConfig:
             raise PlanningError(f"InProcessConfig.producer {self.producer!r}: 'thread' or 'process'")
 
 
+def process_producer(bucket, robot_name: str, net, config: InProcessConfig, morph_config=None):
+    """The :class:`pdmp.bucket.ProcessBucketProducer` an :class:`InProcessPDMP` with ``config`` wires
+    (its batch size, worker count, torch threads and seed; low-water refills)."""
+    from .bucket import ProcessBucketProducer
+
+    return ProcessBucketProducer(bucket, robot_name, net, morph_config=morph_config, batch_size=config.batch_size,
+                                 n_procs=config.n_producers, torch_threads=config.torch_threads, seed=config.seed,
+                                 low_water=True)
+
+
 class InProcessPDMP:
     """Plans queries on one scene with the bucket filled by in-process producers.
 
@@ -130,12 +140,7 @@ class InProcessPDMP:
                 self._thread_producer = True
                 self.producer = self._make_thread_producer(cfg.seed)
             else:
-                from .bucket import ProcessBucketProducer
-
-                self.producer = ProcessBucketProducer(self.bucket, robot.name, net, morph_config=morph_config,
-                                                      batch_size=cfg.batch_size, n_procs=cfg.n_producers,
-                                                      torch_threads=cfg.torch_threads, seed=cfg.seed,
-                                                      low_water=True)
+                self.producer = process_producer(self.bucket, robot.name, net, cfg, morph_config)
         self.seed = cfg.seed
         self._make_planner(cfg.seed)
         self.queries = 0
@@ -332,16 +337,14 @@ def paired_ratio_verdict(without: list[float], with_: list[float], bound: float 
         raise ValueError("rates without the producer must be positive")
     r = b / a
     med = float(np.median(r))
-    if r.size < 3 or np.ptp(r) == 0:  # no spread to resample: the interval is the point
-        lo = hi = med
-    else:
-        ci = bootstrap((r,), np.median, confidence_level=confidence, n_resamples=n_resamples,
-                       method="BCa", rng=np.random.default_rng(seed)).confidence_interval
-        lo, hi = float(ci.low), float(ci.high)
-        if not (np.isfinite(lo) and np.isfinite(hi)):  # BCa degenerates on ties: fall back to percentiles
+    lo = hi = med  # fewer than 3 pairs or no spread: nothing to resample, the interval is the point
+    if r.size >= 3 and np.ptp(r) > 0:
+        for method in ("BCa", "percentile"):  # BCa degenerates on ties: fall back to percentiles
             ci = bootstrap((r,), np.median, confidence_level=confidence, n_resamples=n_resamples,
-                           method="percentile", rng=np.random.default_rng(seed)).confidence_interval
+                           method=method, rng=np.random.default_rng(seed)).confidence_interval
             lo, hi = float(ci.low), float(ci.high)
+            if np.isfinite(lo) and np.isfinite(hi):
+                break
     verdict = "undecided" if r.size < 3 else "met" if lo >= bound else "missed" if hi < bound else "undecided"
     return {"ratios": r.tolist(), "median": med, "ci_low": lo, "ci_high": hi, "confidence": confidence,
             "bound": bound, "verdict": verdict, "repeats": int(r.size)}
@@ -429,5 +432,5 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
     return r
 
 
-__all__ = ["InProcessConfig", "InProcessPDMP", "load_map_for", "paired_ratio_verdict", "plan_once", "producer_overhead",
-           "resolve_query"]
+__all__ = ["InProcessConfig", "InProcessPDMP", "load_map_for", "paired_ratio_verdict", "plan_once", "process_producer",
+           "producer_overhead", "resolve_query"]

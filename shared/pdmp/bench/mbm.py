@@ -84,7 +84,7 @@ def run_mbm(
     from tqdm import tqdm
 
     from ..collision import CollisionChecker
-    from ..inprocess import InProcessConfig, InProcessPDMP
+    from ..inprocess import InProcessConfig, InProcessPDMP, process_producer
     from ..maps import learn_or_load_map
     from ..morph import MorphConfig
     from ..occupancy import OccupancyConfig
@@ -109,14 +109,12 @@ def run_mbm(
     t_start = time.perf_counter()
     out_sets = []
     shared = None
-    if sampler == "pdmp":
-        from ..bucket import Bucket, ProcessBucketProducer
+    if sampler == "pdmp":  # each query's _HotSwap points it at that query's bucket and map
+        from ..bucket import Bucket
 
         base = InProcessConfig(planner=planner, sampler=sampler, seed=seed)
-        shared = ProcessBucketProducer(Bucket(base.bucket_capacity, robot.space, np.random.default_rng(seed)),
-                                       robot.name, None, morph_config=mcfg, batch_size=base.batch_size,
-                                       n_procs=base.n_producers, torch_threads=base.torch_threads, seed=seed,
-                                       low_water=True)
+        shared = process_producer(Bucket(base.bucket_capacity, robot.space, np.random.default_rng(seed)),
+                                  robot.name, None, base, mcfg)
     try:
         for set_name, probs in sets:
             recs = []
