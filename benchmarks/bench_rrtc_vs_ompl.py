@@ -35,7 +35,9 @@ def main() -> int:
     ap.add_argument("--planners", nargs="+", default=["rrtc", "ompl-rrtc"])
     ap.add_argument("--json", default="bench_rrtc_vs_ompl.json")
     ap.add_argument("--overhead", action="store_true", help="measure producer overhead instead")
-    ap.add_argument("--producer", default="thread", choices=("thread", "process"))
+    ap.add_argument("--producer", default="thread", choices=("thread", "process", "zenoh"),
+                    help="overhead: the producer measured; zenoh = the sampler service in its own process, "
+                         "publishing over zenoh into the bucket through the planner service's subscriber path")
     ap.add_argument("--iterations", type=int, default=3000,
                     help="RRT* iterations per overhead run (enough that the producer must refill the bucket; "
                          "producer_overhead's default)")
@@ -99,6 +101,15 @@ def main() -> int:
 
 
 def overhead(args) -> int:
+    if args.producer != "zenoh":
+        return _overhead(args, None)
+    from pdmp_services.bench_zenoh import ZenohSamplerFeeds
+
+    with ZenohSamplerFeeds(low_water=not args.no_low_water) as feeds:
+        return _overhead(args, feeds)
+
+
+def _overhead(args, feeds) -> int:
     from pdmp.inprocess import load_map_for, producer_overhead
     from pdmp.robots import load_robot
     from pdmp.scenes.builtin import BUILTIN_SCENES, builtin_scene
@@ -109,9 +120,11 @@ def overhead(args) -> int:
         for sname in args.scenes or BUILTIN_SCENES:
             scene = builtin_scene(sname, robot.name)
             net, _ = load_map_for(scene)
+            factory = None if feeds is None else (
+                lambda b, robot=robot, scene=scene, net=net: feeds(robot, scene, net, b))
             d = producer_overhead(robot, scene, net, iterations=args.iterations, producer=args.producer,
-                                  repeats=args.repeats, low_water=not args.no_low_water)
-            d.update(robot=rname, scene=sname)
+                                  repeats=args.repeats, low_water=not args.no_low_water, producer_factory=factory)
+            d.update(robot=rname, scene=sname, producer=args.producer)
             if not d["valid"]:
                 print(f"{rname} {sname}: the producer pushed nothing while planning; raise --iterations", flush=True)
             rows.append(d)
