@@ -53,6 +53,7 @@ def main() -> int:
     from pdmp.collision import CollisionChecker
     from pdmp.inprocess import resolve_query
     from pdmp.planners import default_config, make_planner
+    from pdmp.planners.common import max_extent
     from pdmp.planners.ompl_backend import seed_ompl
     from pdmp.robots import load_robot
     from pdmp.scenes.builtin import BUILTIN_SCENES, builtin_scene
@@ -69,13 +70,15 @@ def main() -> int:
                 print(f"{rname} {sname}: the scene's query is invalid ({checker.explain(goal)[:80]}); "
                       "using a seeded one", flush=True)
                 start, goal = resolve_query(scene, robot, checker, seed=0, use_scene=False)
-            row = {"robot": rname, "scene": sname, "start": start.tolist(), "goal": goal.tolist()}
+            ours_range = default_config("rrtc").range_fraction * max_extent(robot.space)
+            row = {"robot": rname, "scene": sname, "start": start.tolist(), "goal": goal.tolist(), "range": ours_range}
             for pname in args.planners:
                 times, checks, ok = [], [], 0
                 for i in range(args.runs):
                     # OMPL checks no drawn sample by itself, so ours does not either (record_sample_validity
                     # costs one state check per iteration, for Table 1's feasible shares only)
-                    cfg = default_config(pname, seed=i) if pname.startswith("ompl-") else default_config(
+                    # OMPL steps as far as ours (its own default range is 4x longer, see pdmp.planners.rrtconnect)
+                    cfg = default_config(pname, seed=i, range=ours_range) if pname.startswith("ompl-") else default_config(
                         pname, seed=i, record_sample_validity=False)
                     sampler = None if pname.startswith("ompl-") else UniformSampler(
                         robot.space, np.random.default_rng(i))

@@ -15,6 +15,7 @@ import torch
 from pdmp.bucket import UniformSampler
 from pdmp.collision import CollisionChecker
 from pdmp.planners import default_config, make_planner
+from pdmp.planners.common import max_extent
 from pdmp.planners.ompl_backend import seed_ompl
 from pdmp.robots import load_robot
 from pdmp.scenes.moveit import iter_problem_sets
@@ -25,6 +26,7 @@ def main(folder: str, names: str, budget: float = 10.0, seeds: int = 3) -> int:
     seed_ompl(0)
     robot = load_robot("panda")
     wanted = set(names.split(","))
+    rng_ours = default_config("rrtc").range_fraction * max_extent(robot.space)
     ((_, probs),) = list(iter_problem_sets(folder, robot))
     for prob in probs:
         if prob.name.split("/")[-1] not in wanted:
@@ -33,7 +35,8 @@ def main(folder: str, names: str, budget: float = 10.0, seeds: int = 3) -> int:
         for pname in ("rrtc", "ompl-rrtc"):
             for seed in range(seeds):
                 ompl = pname.startswith("ompl")
-                cfg = default_config(pname, seed=seed) if ompl else default_config(
+                # OMPL steps as far as ours (its own default range is 4x longer)
+                cfg = default_config(pname, seed=seed, range=rng_ours) if ompl else default_config(
                     pname, seed=seed, record_sample_validity=False)
                 sampler = None if ompl else UniformSampler(robot.space, np.random.default_rng(seed))
                 r = make_planner(pname, checker, sampler, cfg).plan(prob.start, prob.goal, budget)

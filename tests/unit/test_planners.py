@@ -163,10 +163,12 @@ def test_rrtstar_single_tree_reaches_the_goal_region_without_goal_samples():
     assert off.status is PlanStatus.TIMEOUT  # without the goal region a sample never lands on it
 
 
-def test_range_default_follows_ompl():
+def test_range_default_is_a_fraction_of_the_extent():
     world, _, _ = wall_world(2)
     p = make_planner("rrtc", world, UniformToySampler(world.space))
-    assert p.range == pytest.approx(0.2 * np.sqrt(2.0)) == pytest.approx(0.2 * max_extent(world.space))
+    assert p.range == pytest.approx(0.05 * np.sqrt(2.0)) == pytest.approx(0.05 * max_extent(world.space))
+    q = make_planner("rrtc", world, UniformToySampler(world.space), default_config("rrtc", range_fraction=0.2))
+    assert q.range == pytest.approx(0.2 * max_extent(world.space))
 
 
 def test_verify_path_names_the_failing_segment():

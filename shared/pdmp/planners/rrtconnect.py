@@ -3,8 +3,15 @@
 Two trees, rooted at the start and at the goal, take turns: the active tree grows one step of at
 most ``range`` towards a random sample (EXTEND); if it advanced, the other tree greedily grows
 towards the new node (CONNECT: repeated EXTEND until it is trapped or reaches it). Reaching it
-joins the trees and the path is read off both. ``range`` defaults to OMPL's ``0.2 x`` the space's
-maximum extent. Every random sample comes from the injected :class:`pdmp.types.Sampler`, which is
+joins the trees and the path is read off both. ``range`` defaults to ``0.05 x`` the space's
+maximum extent (0.52 rad for the Jaco, 0.65 rad for the Panda), a quarter of OMPL's ``0.2 x``: an
+arm in a shelf or behind a divider needs short steps, and most 2.1-2.6 rad steps from a tree node
+collide. Measured (uniform samples, 10 seeds x 10 s; MotionBenchMaker 1 seed x 10 s per problem):
+median time to solution 0.2 -> 0.05 on jaco divider 2.54 -> 0.51 s, jaco lab 0.95 -> 0.45 s, panda
+cupboard 2.43 -> 0.29 s, panda lab 0.60 -> 0.09 s; slower on jaco cupboard (0.31 -> 0.49 s) and
+panda divider (0.08 -> 0.14 s); bookshelf_small 100 / 100 problems solved (0.2: 94-95 / 100 in
+earlier runs, 12 of 24 runs on its 8 hardest problems against 24 of 24), box and table_pick all
+valid problems with lower medians (0.051 -> 0.036 s, 0.023 -> 0.017 s). Every random sample comes from the injected :class:`pdmp.types.Sampler`, which is
 where PDMP plugs in its morphed samples (paper, section 3.3).
 
 Edges are checked at the validator's resolution while searching. A found path is re-checked edge
@@ -47,10 +54,11 @@ TRAPPED, ADVANCED, REACHED = 0, 1, 2
 
 @dataclass(frozen=True)
 class RRTConnectConfig(CommonConfig):
-    """``range``: largest extension step (joint-space distance); None = 0.2 x max extent (OMPL)."""
+    """``range``: largest extension step (joint-space distance); None = ``range_fraction`` x max extent
+    (0.05; OMPL's default is 0.2, see the module docstring)."""
 
     range: float | None = None
-    range_fraction: float = 0.2
+    range_fraction: float = 0.05
 
 
 class _Tree(SearchTree):

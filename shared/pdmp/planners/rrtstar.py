@@ -65,14 +65,17 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class RRTStarConfig(CommonConfig):
-    """``goal_bias`` 0.05 and ``range`` 0.2 x max extent as OMPL; ``stop_on_first`` ends at the first
+    """``goal_bias`` 0.05 as OMPL; ``range`` 0.05 x max extent, as our RRT-Connect (OMPL: 0.2; measured
+    with uniform samples, 10 seeds x 10 s, first solution: jaco divider median 3.70 -> 0.62 s and 9 ->
+    10 of 10 solved, panda lab 1.08 -> 0.15 s, panda cupboard mean 3.63 -> 1.93 s; jaco lab 0.55 ->
+    0.80 s, the rest within noise); ``stop_on_first`` ends at the first
     solution (default: anytime, run the whole budget / iteration cap). ``goal_connect``: new nodes
     within ``range`` of the goal try the edge to it; ``max_goal_steps``: cap on the ``range`` steps
     of one goal-biased extension (or one CONNECT). ``bidirectional`` (default): RRT*-Connect, two
     RRT* trees (see the module docstring); False: the classic single tree from the start."""
 
     range: float | None = None
-    range_fraction: float = 0.2
+    range_fraction: float = 0.05
     goal_bias: float = 0.05
     rewire_factor: float = 1.1
     stop_on_first: bool = False
