@@ -63,7 +63,7 @@ class LazyPRMStarConfig(CommonConfig):
     ``expand_fraction``: share of a round's samples spent on expansion while start and goal lie in
     different roadmap components (each such sample is steered by at most ``range_fraction x`` the
     max extent from its nearest vertex of the smaller component; see the module docstring). 0.1,
-    half of RRT-Connect's OMPL range: steps of 2.6 rad (Panda) out of a shelf mostly collide; with
+    half of OMPL's RRT-Connect range (ours is 0.05): steps of 2.6 rad (Panda) out of a shelf mostly collide; with
     0.1 the Panda cupboard and lab queries (seeds 0, 1) solved in 0.7-3.1 s, with 0.2 two of the four
     timed out at 20 s."""
 
