@@ -6,6 +6,11 @@ solution over all runs (unsolved runs count as the budget), success counts, medi
 ours within 2x of OMPL's median. Ours runs with ``record_sample_validity=False``: like OMPL it checks
 no drawn sample for statistics only. Prints a table and writes JSON.
 
+``rrtc-ompl-metric`` (in ``--planners``, on by default) is ours with OMPL's nearest-neighbour metric:
+L1 (``RRTConnectConfig(metric="l1")``) where OMPL's space is compound (a continuous joint, the Jaco),
+L2 where it is a ``RealVectorStateSpace`` (the Panda). ``ratio_matched_metric`` compares it to OMPL:
+the like-for-like test of the search itself.
+
 ``--overhead`` instead measures the in-process PDMP requirement: planner iterations per second with
 the bucket producer morphing in the background vs without (``pdmp.inprocess.producer_overhead``,
 identical searches; target: within 10%), for ``--producer thread|process``: ``--repeats`` paired runs
@@ -32,7 +37,8 @@ def main() -> int:
     ap.add_argument("--scenes", nargs="+", default=None, help="default: all built-in scenes")
     ap.add_argument("--runs", type=int, default=10)
     ap.add_argument("--budget", type=float, default=10.0)
-    ap.add_argument("--planners", nargs="+", default=["rrtc", "ompl-rrtc"])
+    ap.add_argument("--planners", nargs="+", default=["rrtc", "rrtc-ompl-metric", "ompl-rrtc"],
+                    help="rrtc (ours, L2), rrtc-ompl-metric (ours, OMPL's metric), ompl-rrtc, ...")
     ap.add_argument("--json", default="bench_rrtc_vs_ompl.json")
     ap.add_argument("--overhead", action="store_true", help="measure producer overhead instead")
     ap.add_argument("--producer", default="thread", choices=("thread", "process", "zenoh"),
@@ -78,11 +84,17 @@ def main() -> int:
                     # OMPL checks no drawn sample by itself, so ours does not either (record_sample_validity
                     # costs one state check per iteration, for Table 1's feasible shares only)
                     # OMPL steps as far as ours (its own default range is 4x longer, see pdmp.planners.rrtconnect)
-                    cfg = default_config(pname, seed=i, range=ours_range) if pname.startswith("ompl-") else default_config(
-                        pname, seed=i, record_sample_validity=False)
+                    if pname.startswith("ompl-"):
+                        cfg, base = default_config(pname, seed=i, range=ours_range), pname
+                    elif pname == "rrtc-ompl-metric":
+                        # OMPL's compound space (continuous joints) measures sum_j |d_j|; a RealVector one L2
+                        cfg, base = default_config("rrtc", seed=i, record_sample_validity=False,
+                                                   metric="l1" if robot.space.continuous.any() else "l2"), "rrtc"
+                    else:
+                        cfg, base = default_config(pname, seed=i, record_sample_validity=False), pname
                     sampler = None if pname.startswith("ompl-") else UniformSampler(
                         robot.space, np.random.default_rng(i))
-                    r = make_planner(pname, checker, sampler, cfg).plan(start, goal, args.budget)
+                    r = make_planner(base, checker, sampler, cfg).plan(start, goal, args.budget)
                     ok += r.solved
                     times.append(r.time_to_solution if r.solved else args.budget)
                     checks.append(r.checks)
@@ -90,10 +102,15 @@ def main() -> int:
                               "times_s": times, "median_checks": float(np.median(checks))}
             if "rrtc" in row and "ompl-rrtc" in row:
                 row["ratio_ours_over_ompl"] = row["rrtc"]["median_time_s"] / max(row["ompl-rrtc"]["median_time_s"], 1e-9)
+            if "rrtc-ompl-metric" in row and "ompl-rrtc" in row:
+                row["ratio_matched_metric"] = (row["rrtc-ompl-metric"]["median_time_s"]
+                                               / max(row["ompl-rrtc"]["median_time_s"], 1e-9))
             rows.append(row)
             cells = "  ".join(f"{p}: {row[p]['median_time_s'] * 1e3:8.1f} ms ({row[p]['solved']}/{args.runs}, "
                               f"{row[p]['median_checks']:.0f} checks)" for p in args.planners)
             ratio = f"  ratio {row['ratio_ours_over_ompl']:.2f}" if "ratio_ours_over_ompl" in row else ""
+            if "ratio_matched_metric" in row:
+                ratio += f"  matched-metric ratio {row['ratio_matched_metric']:.2f}"
             print(f"{rname:6s} {sname:9s} {cells}{ratio}", flush=True)
     out = {"benchmark": "rrtc_vs_ompl", "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
            "machine": platform.platform(), "budget_s": args.budget, "runs": args.runs, "rows": rows}

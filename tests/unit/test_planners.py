@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from pdmp.errors import PlanningError
+from pdmp.errors import ConfigurationError, PlanningError
 from pdmp.planners import PLANNER_NAMES, default_config, make_planner
 from pdmp.planners.common import NearestNeighbors, max_extent, verify_path
 from pdmp.space import JointSpace
@@ -50,6 +50,39 @@ def test_nearest_neighbours_match_brute_force_with_wrapping():
     assert np.all(np.diff(dist) >= 0)
     # the wrapped metric: 3.1 and -3.1 are 0.08 apart on the continuous joint
     assert sp.distance(np.array([0, 3.1, 1.0]), np.array([0, -3.1, 1.0])) == pytest.approx(2 * np.pi - 6.2)
+
+
+def test_nearest_neighbours_l1_metric_matches_brute_force_with_wrapping():
+    sp = JointSpace(("a", "b", "c"), np.array([-1.0, -np.pi, 0]), np.array([1.0, np.pi, 2]),
+                    np.array([False, True, False]))
+    Q = sp.sample_uniform(np.random.default_rng(4), 400)
+    nn = NearestNeighbors(sp, metric="l1")
+    nn.add_batch(Q)
+    for q in (np.array([0.0, 3.1, 1.0]), np.array([0.9, -3.0, 0.1])):
+        brute = np.abs(sp.difference(Q, q)).sum(axis=1)  # sum of per-joint short-way distances
+        assert np.allclose(nn.distances(q), brute)
+        idx, _ = nn.k_nearest(q, 5)
+        assert list(idx) == list(np.argsort(brute)[:5])
+        # and it is a different metric: the L2 ranking differs somewhere in the 400
+        assert not np.allclose(nn.distances(q), sp.distance(Q, q))
+    with pytest.raises(ConfigurationError, match="metric"):
+        NearestNeighbors(sp, metric="linf")
+    with pytest.raises(ConfigurationError, match="metric"):
+        default_config("rrtc", metric="manhattan")
+
+
+def test_rrtc_l1_metric_solves_and_is_deterministic():
+    # the slab world of test_solves_3d_with_continuous_joint: the way round crosses the +-pi seam
+    world = BoxWorld(3, [("slab", [0.45, -2.5, -1.0], [0.55, 2.5, 2.0])], continuous=[False, True, False])
+    s, g = np.array([0.1, 3.0, 0.5]), np.array([0.9, 3.0, 0.5])
+    a = _plan("rrtc", world, s, g, seed=5, metric="l1")
+    b = _plan("rrtc", world, s, g, seed=5, metric="l1")
+    c = _plan("rrtc", world, s, g, seed=5)
+    assert a.status is PlanStatus.SOLVED and _dense_ok(world, a.path)
+    assert a.extra["metric"] == "l1" and c.extra["metric"] == "l2"
+    assert np.array_equal(a.path, b.path)
+    # the metric changes which node each sample extends, so the search differs
+    assert a.iterations != c.iterations or not np.array_equal(a.path, c.path)
 
 
 @pytest.mark.parametrize("name", OURS)

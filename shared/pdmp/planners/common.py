@@ -2,7 +2,9 @@
 
 Nearest neighbours use a growing ``(capacity, dof)`` numpy array and one vectorised distance pass
 per query (``O(n dof)`` in C, ~0.1 ms at 1e4 nodes, fast up to ~1e5), with the short way round on
-continuous joints, i.e. the metric of :meth:`pdmp.space.JointSpace.distance`.
+continuous joints: by default the Euclidean metric of :meth:`pdmp.space.JointSpace.distance`, or
+(``metric="l1"``) the sum of per-joint distances, which is the metric of OMPL's compound state space
+(one ``SO2StateSpace`` / ``RealVectorStateSpace(1)`` per joint, as for the Jaco).
 """
 
 from __future__ import annotations
@@ -21,6 +23,14 @@ from ..types import PlanResult, PlanStatus, SampleSource, StateValidator
 log = logging.getLogger(__name__)
 
 GOAL_TOL = 1e-9  # a node this close to the goal (joint-space distance) is the goal
+METRICS = ("l2", "l1")
+
+
+def check_metric(metric: str) -> str:
+    """``metric`` if it is one of :data:`METRICS`, else a :class:`ConfigurationError`."""
+    if metric not in METRICS:
+        raise ConfigurationError(f"metric must be one of {', '.join(METRICS)}, got {metric!r}")
+    return metric
 
 
 def max_extent(space: JointSpace) -> float:
@@ -53,15 +63,19 @@ def checks_of(validator: StateValidator) -> int:
 
 
 class NearestNeighbors:
-    """Growing set of configurations with vectorised (wrapped) Euclidean nearest-neighbour queries.
+    """Growing set of configurations with vectorised (wrapped) nearest-neighbour queries.
+
+    ``metric``: ``"l2"`` (Euclidean, :meth:`pdmp.space.JointSpace.distance`) or ``"l1"`` (sum of the
+    per-joint distances ``sum_j |d_j|``, OMPL's compound-space metric).
 
     Points live in ``points`` ``(n, dof)``; indices are insertion order and never change. A point can
     be marked dead (:meth:`kill`): it keeps its index but is never returned by :meth:`nearest` /
     :meth:`k_nearest` again (how the trees drop a subtree whose edge failed the dense re-check).
     """
 
-    def __init__(self, space: JointSpace, capacity: int = 1024) -> None:
+    def __init__(self, space: JointSpace, capacity: int = 1024, metric: str = "l2") -> None:
         self.space = space
+        self.metric = check_metric(metric)
         self._Q = np.empty((max(16, capacity), space.dof))
         self._dead = np.zeros(self._Q.shape[0], dtype=bool)
         self.n = 0
@@ -123,7 +137,10 @@ class NearestNeighbors:
             # stored points and q are wrapped, so |difference| <= 2 pi: the short way is min(a, 2 pi - a)
             a = np.abs(D[:, self._cont])
             D[:, self._cont] = np.minimum(a, TWO_PI - a)
-        d = np.sqrt(np.einsum("ij,ij->i", D, D))
+        if self.metric == "l1":
+            d = np.abs(D).sum(axis=1)
+        else:
+            d = np.sqrt(np.einsum("ij,ij->i", D, D))
         if self.n_dead:
             d[self._dead[:m]] = np.inf
         return d
@@ -154,8 +171,8 @@ class SearchTree:
     dead in the nearest-neighbour structure, so a search can drop an edge that failed the dense
     re-check and go on. Shared by RRT-Connect and RRT* (which adds costs and rewiring)."""
 
-    def __init__(self, space: JointSpace, root: np.ndarray) -> None:
-        self.nn = NearestNeighbors(space)
+    def __init__(self, space: JointSpace, root: np.ndarray, metric: str = "l2") -> None:
+        self.nn = NearestNeighbors(space, metric=metric)
         self.nn.add(root)
         self.parent: list[int] = [-1]
         self.children: list[list[int]] = [[]]
@@ -209,6 +226,8 @@ class SearchTree:
 def steer(space: JointSpace, q_from: np.ndarray, q_to: np.ndarray, d: float, max_step: float
           ) -> tuple[np.ndarray, bool]:
     """Move from ``q_from`` towards ``q_to`` by at most ``max_step`` (distance ``d`` between them).
+
+    The step is measured in whatever metric ``d`` was: ``q_from + (max_step / d) (q_to - q_from)``.
 
     Returns ``(q_new, reached)``; ``reached`` when ``q_new`` is ``q_to`` itself.
     """

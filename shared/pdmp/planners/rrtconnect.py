@@ -14,6 +14,15 @@ earlier runs, 12 of 24 runs on its 8 hardest problems against 24 of 24), box and
 valid problems with lower medians (0.051 -> 0.036 s, 0.023 -> 0.017 s). Every random sample comes from the injected :class:`pdmp.types.Sampler`, which is
 where PDMP plugs in its morphed samples (paper, section 3.3).
 
+``metric`` picks the nearest-neighbour metric, and so the length of a ``range`` step: ``"l2"``
+(default, Euclidean) or ``"l1"`` (the sum of per-joint distances, OMPL's metric for a compound space
+such as the Jaco's, whose three continuous joints are ``SO2StateSpace`` components). Both take the
+same numeric ``range``. Measured (uniform, 20 seeds x 10 s, median time to solution l2 / l1 / OMPL
+RRTConnect at the same range): jaco divider 0.33-0.45 / 0.13-0.18 / 0.15-0.16 s, jaco cupboard
+0.51 / 0.60 / 0.51 s, jaco lab 0.36 / 0.60 / 0.47 s; panda divider 0.14 / 0.20 s, panda cupboard
+0.24 / 0.42 s. So L1 explains OMPL's lead on jaco divider, and is no better elsewhere: L2 stays the
+default.
+
 Edges are checked at the validator's resolution while searching. A found path is re-checked edge
 by edge at the fine resolution (``verify_resolution``, default validator resolution / 5) before it
 is returned; an edge that fails there (it clipped a corner between coarse states) is cut from its
@@ -37,6 +46,7 @@ from .common import (
     SampleLog,
     SearchTree,
     check_budget,
+    check_metric,
     check_query,
     checks_of,
     draw,
@@ -54,11 +64,16 @@ TRAPPED, ADVANCED, REACHED = 0, 1, 2
 
 @dataclass(frozen=True)
 class RRTConnectConfig(CommonConfig):
-    """``range``: largest extension step (joint-space distance); None = ``range_fraction`` x max extent
-    (0.05; OMPL's default is 0.2, see the module docstring)."""
+    """``range``: largest extension step (joint-space distance in ``metric``); None = ``range_fraction`` x
+    the space's Euclidean max extent (0.05; OMPL's default is 0.2, see the module docstring).
+    ``metric``: ``"l2"`` or ``"l1"`` nearest-neighbour metric (see the module docstring)."""
 
     range: float | None = None
     range_fraction: float = 0.05
+    metric: str = "l2"
+
+    def __post_init__(self) -> None:
+        check_metric(self.metric)
 
 
 class _Tree(SearchTree):
@@ -110,7 +125,7 @@ class RRTConnect:
             return q
         qs, qg = q
         slog = SampleLog(t0, cfg.trace_every_s, cfg.trace_every_n)
-        t_start, t_goal = _Tree(self.space, qs), _Tree(self.space, qg)
+        t_start, t_goal = _Tree(self.space, qs, cfg.metric), _Tree(self.space, qg, cfg.metric)
         result = PlanResult.failure(PlanStatus.TIMEOUT, self.space.dof, "", planner=self.name)
         it = 0
         start_tree = True
@@ -156,6 +171,7 @@ class RRTConnect:
         result.planning_time = t
         result.extra["nodes"] = t_start.nn.n + t_goal.nn.n
         result.extra["range"] = self.range
+        result.extra["metric"] = cfg.metric
         result.extra["repairs"] = repairs
         result.extra["dead_nodes"] = t_start.nn.n_dead + t_goal.nn.n_dead
         if path is not None:
