@@ -129,3 +129,38 @@ def test_process_producer_is_spawned_once_and_warmed(jaco_cupboard):
             assert pd.producer.paused and [p.pid for p in pd.producer._procs] == pids
         procs = list(pd.producer._procs)
     assert not any(p.is_alive() for p in procs)
+
+
+def test_planner_overrides_reach_both_variants_and_bad_ones_fail_first(jaco_cupboard, monkeypatch):
+    from pdmp.errors import ConfigurationError, PlanningError
+
+    robot, scene, _ = jaco_cupboard
+    net = _random_net(scene)
+    learned = []
+
+    def fake_map(sc, **kw):
+        learned.append(sc.name)
+        return net, {"cached": True}
+
+    monkeypatch.setattr("pdmp.maps.learn_or_load_map", fake_map)
+    metrics = []
+
+    class Spy(InProcessPDMP):
+        def plan(self, *a, **kw):
+            r = super().plan(*a, **kw)
+            metrics.append((self.config.sampler, self.planner.config.metric, r.extra["metric"]))
+            return r
+
+    monkeypatch.setattr(inprocess, "InProcessPDMP", Spy)
+    r = bench.run_planners(robot="jaco", scenes=("cupboard",), planners=("rrtc",), runs=1, budget=0.3,
+                           producer="thread", cache=False, planner_overrides={"rrtc": {"metric": "l1"}})
+    assert metrics == [("uniform", "l1", "l1"), ("pdmp", "l1", "l1")]
+    assert r["planner_overrides"] == {"rrtc": {"metric": "l1"}}
+    learned.clear()
+    with pytest.raises(ConfigurationError, match="metric"):
+        bench.run_planners(scenes=("cupboard",), planners=("rrtc",), runs=1, budget=0.1,
+                           planner_overrides={"rrtc": {"metric": "cosine"}})
+    with pytest.raises(PlanningError, match="not among the planners"):
+        bench.run_planners(scenes=("cupboard",), planners=("rrtstar",), runs=1, budget=0.1,
+                           planner_overrides={"rrtc": {"metric": "l1"}})
+    assert learned == []  # both failed before any map was learned

@@ -244,6 +244,7 @@ def run_planners(
     progress: bool = False,
     bucket_feed: Any = None,
     warmup_timeout_s: float = 120.0,
+    planner_overrides: dict[str, dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """Run the benchmark of the module docstring; returns the JSON-able result dict.
 
@@ -258,7 +259,9 @@ def run_planners(
     instead of the in-process producers (``start``/``stop``/``pause``/``resume``, see
     :class:`pdmp.inprocess.InProcessPDMP`); the result's ``producer`` is its ``kind`` and, when it has
     ``describe()``, that dict goes into the result's ``feed``. The caller owns it (closes it). ``warmup_timeout_s``: how long a persistent
-    producer may take to deliver its first batch before the first run.
+    producer may take to deliver its first batch before the first run. ``planner_overrides``: per
+    planner, config fields set on top of :data:`PLANNER_OVERRIDES` (e.g. ``{"rrtc": {"metric": "l1"}}``),
+    for both of its variants; recorded in the result.
     """
     import torch
 
@@ -280,6 +283,17 @@ def run_planners(
         raise PlanningError(f"bench planners: unknown planner(s) {bad}; choose from {', '.join(PLANNERS)}")
     if runs < 1 or not (math.isfinite(budget) and budget > 0):
         raise PlanningError(f"bench planners: runs ({runs}) must be >= 1 and budget ({budget}) positive")
+    from ..planners import default_config
+
+    overrides = {p: dict(PLANNER_OVERRIDES.get(p, {})) for p in planners}
+    for p, kv in (planner_overrides or {}).items():
+        if p not in overrides:
+            raise PlanningError(f"bench planners: settings for {p!r} ({kv}), which is not among the planners "
+                                f"benchmarked ({', '.join(planners)})")
+        overrides[p].update(kv)
+    for p in planners:
+        if p != "stomp" and overrides[p]:
+            default_config(p, **overrides[p])  # a bad field or value fails here, before any map is learned
     torch.set_num_threads(1)
     mcfg = morph_config or MorphConfig()
     rob = load_robot(robot)
@@ -321,7 +335,7 @@ def run_planners(
                         cfg = InProcessConfig(planner=planner, sampler=sampler, seed=seed, warmup_s=warmup_s,
                                               producer=producer, bucket_capacity=bucket_capacity,
                                               batch_size=batch_size,
-                                              planner_overrides=PLANNER_OVERRIDES.get(planner, {}))
+                                              planner_overrides=overrides[planner])
                         factory = None
                         if sampler == "pdmp" and bucket_feed is not None:
                             def factory(bucket, _sc=sc, _net=net):
@@ -358,7 +372,7 @@ def run_planners(
         "bucket_capacity": bucket_capacity,
         "batch_size": batch_size,
         "morph_config": asdict(mcfg),
-        "planner_overrides": PLANNER_OVERRIDES,
+        "planner_overrides": {p: kv for p, kv in overrides.items() if kv},
         "maps": maps,
         "machine": machine_info(),
         "command": command_line(),
@@ -449,6 +463,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="in-process producer kind for --transport inproc (default process: a thread producer costs the "
                         "planner 10-35 %% of its iteration rate on 2 cores)")
     p.add_argument("--warmup", type=float, default=0.0, help="seconds the bucket fills before each PDMP run")
+    p.add_argument("--metric", choices=("l2", "l1"), default=None,
+                   help="RRT-Connect's nearest-neighbour metric (default its config's, l2; l1 is OMPL's compound-space "
+                        "metric, see pdmp.planners.rrtconnect)")
     add_morph_arguments(p)
     p.add_argument("--map-epochs", type=int, default=None,
                    help="override OccupancyConfig.epochs of the scene maps (fewer: faster, coarser)")
@@ -496,6 +513,7 @@ def run_from_args(args: argparse.Namespace, bucket_feed: Any = None) -> dict[str
         budget=args.budget, seed=args.seed, transport=args.transport, morph_config=morph_config_from_args(args),
         occupancy_config=occupancy_config_from_args(args), warmup_s=args.warmup, producer=args.producer,
         cache=not args.no_cache, progress=not args.no_progress, bucket_feed=bucket_feed,
+        planner_overrides={"rrtc": {"metric": args.metric}} if args.metric else None,
     )
     if args.report:
         from .report import write_planners_report
