@@ -86,6 +86,18 @@ def make_uniform_sampler(space: Any, rng: np.random.Generator) -> Any:
     return UniformSampler(space, rng)
 
 
+def planner_config(req: PlanRequest, seed: int, sample_statistics: bool = False) -> Any:
+    """The planner config for one request (raises PlanningError / TypeError for an unknown planner).
+
+    Without ``sample_statistics`` the planner checks no drawn sample just to count the feasible share
+    by source (``record_sample_validity``: one state check per iteration, which the reply does not
+    carry); the search and its path are the same either way, only the checks differ.
+    """
+    from pdmp.planners import default_config
+
+    return default_config(req.planner, seed=seed, simplify=req.simplify, record_sample_validity=sample_statistics)
+
+
 def push_batch(bucket: Any, Q: np.ndarray, source: SampleSource) -> None:
     bucket.push_batch(np.asarray(Q, dtype=float), np.full(len(Q), int(source), dtype=np.uint8))
 
@@ -275,7 +287,7 @@ class PlannerService(Service):
     def handle(self, req: PlanRequest, local_checkers: dict, queue_s: float = 0.0) -> PlanReply:
         """Run one request (worker thread) and build its reply; typed errors for bad requests."""
         from pdmp.collision import CheckerConfig, CollisionChecker
-        from pdmp.planners import default_config, make_planner
+        from pdmp.planners import make_planner
 
         def err(kind: ErrorKind, msg: str) -> PlanReply:
             return PlanReply.error(req.request_id, kind, msg, instance=self.instance, queue_s=queue_s)
@@ -321,7 +333,7 @@ class PlannerService(Service):
         else:
             sampler = make_uniform_sampler(robot.space, np.random.default_rng(seed))
         try:
-            cfg = default_config(req.planner, seed=seed, simplify=req.simplify)
+            cfg = planner_config(req, seed, sample_statistics=getattr(self.args, "sample_statistics", False))
             planner = make_planner(req.planner, checker, sampler, cfg)
         except (PlanningError, TypeError) as exc:
             return err(ErrorKind.UNKNOWN_PLANNER, str(exc))
@@ -379,6 +391,10 @@ def register_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bucket", type=int, default=20000, help="capacity of each (robot, map) bucket in configurations")
     p.add_argument("--ring", type=int, default=256, help="sample batches buffered by the subscriber (drop oldest)")
     p.add_argument("--warm", action="store_true", help="build the collision checkers at start, not on first use")
+    p.add_argument("--sample-statistics", action="store_true",
+                   default=os.environ.get("PDMP_SAMPLE_STATISTICS", "") not in ("", "0"),
+                   help="also check every drawn sample for the feasible-share counts (one state check per "
+                        "iteration; off by default, the reply does not carry them; env PDMP_SAMPLE_STATISTICS)")
     add_service_args(p, "planner")
 
 
