@@ -1,7 +1,9 @@
 """Sweep: every planner (uniform sampling) on the built-in scenes of jaco and panda, a few seeds.
 
 Prints one line per (robot, scene, planner) with solved/runs, median time to first solution (unsolved
-runs count as the budget), median cost and the statuses seen; writes JSON.
+runs count as the budget), median cost and the statuses seen; writes JSON. OMPL's RRT-family planners
+step as far as ours (``--ompl-range-fraction``, default our RRT-Connect's 0.05 x max extent; OMPL's own
+default, 0.2 x its L1 extent, mostly collides out of the scenes' shelf pockets: ``--ompl-range-fraction 0``).
 
     .venv/bin/python benchmarks/sweep_planners.py --budget 20 --seeds 0 1 2 --json sweep.json
 """
@@ -26,6 +28,8 @@ def main() -> int:
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     ap.add_argument("--budget", type=float, default=20.0)
     ap.add_argument("--resolution", type=float, default=None, help="checker resolution (rad)")
+    ap.add_argument("--ompl-range-fraction", type=float, default=None,
+                    help="OMPL RRT-family range as a fraction of our max extent (default: our RRT-Connect's; 0: OMPL's own)")
     ap.add_argument("--json", default="sweep_planners.json")
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -33,6 +37,7 @@ def main() -> int:
     from pdmp.collision import CheckerConfig, CollisionChecker
     from pdmp.inprocess import resolve_query
     from pdmp.planners import default_config, make_planner
+    from pdmp.planners.common import max_extent
     from pdmp.planners.ompl_backend import seed_ompl
     from pdmp.robots import load_robot
     from pdmp.scenes.builtin import BUILTIN_SCENES, builtin_scene
@@ -45,6 +50,8 @@ def main() -> int:
             ccfg = CheckerConfig() if args.resolution is None else CheckerConfig(resolution=args.resolution)
             checker = CollisionChecker(robot, scene, ccfg)
             start, goal = resolve_query(scene, robot, checker, seed=0)
+            frac = default_config("rrtc").range_fraction if args.ompl_range_fraction is None else args.ompl_range_fraction
+            ompl_range = frac * max_extent(robot.space) if frac > 0 else None
             for pname in args.planners:
                 times, costs, statuses, extra = [], [], Counter(), []
                 for seed in args.seeds:
@@ -52,6 +59,8 @@ def main() -> int:
                     over = {"seed": seed}
                     if pname == "rrtstar":
                         over["stop_on_first"] = True
+                    if pname.startswith("ompl-") and ompl_range is not None:
+                        over["range"] = ompl_range  # PRM-family planners have no range (ignored)
                     cfg = default_config(pname, **over)
                     sampler = None if pname.startswith("ompl-") else UniformSampler(
                         robot.space, np.random.default_rng(seed))
@@ -73,7 +82,7 @@ def main() -> int:
                       f"{dict(statuses)}", flush=True)
     out = {"benchmark": "sweep_planners", "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
            "machine": platform.platform(), "budget_s": args.budget, "seeds": args.seeds,
-           "resolution": args.resolution, "rows": rows}
+           "resolution": args.resolution, "ompl_range_fraction": args.ompl_range_fraction, "rows": rows}
     with open(args.json, "w") as f:
         json.dump(out, f, indent=1)
     print(f"wrote {args.json}")
