@@ -1,9 +1,10 @@
 """Sweep: every planner (uniform sampling) on the built-in scenes of jaco and panda, a few seeds.
 
 Prints one line per (robot, scene, planner) with solved/runs, median time to first solution (unsolved
-runs count as the budget), median cost and the statuses seen; writes JSON. OMPL's RRT-family planners
-step as far as ours (``--ompl-range-fraction``, default our RRT-Connect's 0.05 x max extent; OMPL's own
-default, 0.2 x its L1 extent, mostly collides out of the scenes' shelf pockets: ``--ompl-range-fraction 0``).
+runs count as the budget), median cost and the statuses seen; writes JSON. ``--ompl-range-fraction F``
+gives OMPL's RRT-family planners the range ``F`` x our max extent (default: OMPL's own, 0.2 x its L1
+extent). Our RRT-Connect's 0.05 does not suit OMPL's single-tree RRTstar: at 0.05 it solved none of 3 Jaco
+runs (divider 2 seeds, cupboard 1) in 60 s, against Jaco cupboard in 2.1 s at its own range.
 
     .venv/bin/python benchmarks/sweep_planners.py --budget 20 --seeds 0 1 2 --json sweep.json
 """
@@ -29,7 +30,7 @@ def main() -> int:
     ap.add_argument("--budget", type=float, default=20.0)
     ap.add_argument("--resolution", type=float, default=None, help="checker resolution (rad)")
     ap.add_argument("--ompl-range-fraction", type=float, default=None,
-                    help="OMPL RRT-family range as a fraction of our max extent (default: our RRT-Connect's; 0: OMPL's own)")
+                    help="OMPL RRT-family range as a fraction of our max extent (default: OMPL's own)")
     ap.add_argument("--json", default="sweep_planners.json")
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -50,8 +51,8 @@ def main() -> int:
             ccfg = CheckerConfig() if args.resolution is None else CheckerConfig(resolution=args.resolution)
             checker = CollisionChecker(robot, scene, ccfg)
             start, goal = resolve_query(scene, robot, checker, seed=0)
-            frac = default_config("rrtc").range_fraction if args.ompl_range_fraction is None else args.ompl_range_fraction
-            ompl_range = frac * max_extent(robot.space) if frac > 0 else None
+            frac = args.ompl_range_fraction
+            ompl_range = frac * max_extent(robot.space) if frac else None
             for pname in args.planners:
                 times, costs, statuses, extra = [], [], Counter(), []
                 for seed in args.seeds:
