@@ -11,6 +11,10 @@ of making them, nor a producer competing for the CPU:
 - ``morph`` / ``morph+FIELD=VALUE+...``: the morph (paper eq. 5) of uniform samples with
   ``MorphConfig`` defaults or the given overrides (epsilon 0: every sample morphed).
 
+With ``--fresh-pools`` every run draws its own pool, so the runs are independent draws of the sampler;
+by default one pool per variant is shared by its runs (cheaper, but then a variant's runs are not
+independent, and a lucky or unlucky pool moves all of them).
+
 Prints per variant the pool's exact feasible share and the planner's successes and median time to
 solution, and writes JSON. Used to find why PDMP-RRT-Connect was slower than uniform (docs/results.md).
 
@@ -95,6 +99,10 @@ def main() -> int:
     ap.add_argument("--runs", type=int, default=6)
     ap.add_argument("--budget", type=float, default=8.0)
     ap.add_argument("--pool", type=int, default=30000)
+    ap.add_argument("--pool-seed", type=int, default=123, help="seed of the pool (default 123, as the recorded studies)")
+    ap.add_argument("--fresh-pools", action="store_true",
+                    help="draw a new pool for every run (seed pool-seed + run), so runs are independent draws of the "
+                         "sampler; default: one pool per variant, shared by its runs")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -108,12 +116,14 @@ def main() -> int:
         start, goal = resolve_query(scene, robot, checker)
         for variant in args.variants.split(","):
             t0 = time.perf_counter()
-            Q, src = pool(variant, robot, checker, net, args.pool, np.random.default_rng(123))
+            Q, src = pool(variant, robot, checker, net, args.pool, np.random.default_rng(args.pool_seed))
             feasible = float(np.mean(checker.is_valid_batch(Q[:3000])))
             pool_s = time.perf_counter() - t0
             times, iters, checks = [], [], []
             over = {"stop_on_first": True} if args.planner == "rrtstar" else {}  # Table 2: first solution
             for k in range(args.runs):
+                if args.fresh_pools and k > 0:
+                    Q, src = pool(variant, robot, checker, net, args.pool, np.random.default_rng(args.pool_seed + k))
                 pl = make_planner(args.planner, checker, PoolSampler(Q, src, k),
                                   default_config(args.planner, seed=k, simplify=False, **over))
                 r = pl.plan(start, goal, args.budget)
