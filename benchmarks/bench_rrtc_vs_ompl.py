@@ -59,8 +59,8 @@ def main() -> int:
     from pdmp.collision import CollisionChecker
     from pdmp.inprocess import resolve_query
     from pdmp.planners import default_config, make_planner
-    from pdmp.planners.common import max_extent
-    from pdmp.planners.ompl_backend import seed_ompl
+    from pdmp.planners.common import step_range
+    from pdmp.planners.ompl_backend import ompl_metric, seed_ompl
     from pdmp.robots import load_robot
     from pdmp.scenes.builtin import BUILTIN_SCENES, builtin_scene
 
@@ -76,7 +76,7 @@ def main() -> int:
                 print(f"{rname} {sname}: the scene's query is invalid ({checker.explain(goal)[:80]}); "
                       "using a seeded one", flush=True)
                 start, goal = resolve_query(scene, robot, checker, seed=0, use_scene=False)
-            ours_range = default_config("rrtc").range_fraction * max_extent(robot.space)
+            ours_range = step_range(default_config("rrtc"), robot.space)
             row = {"robot": rname, "scene": sname, "start": start.tolist(), "goal": goal.tolist(), "range": ours_range}
             for pname in args.planners:
                 times, checks, ok = [], [], 0
@@ -87,9 +87,8 @@ def main() -> int:
                     if pname.startswith("ompl-"):
                         cfg, base = default_config(pname, seed=i, range=ours_range), pname
                     elif pname == "rrtc-ompl-metric":
-                        # OMPL's compound space (continuous joints) measures sum_j |d_j|; a RealVector one L2
                         cfg, base = default_config("rrtc", seed=i, record_sample_validity=False,
-                                                   metric="l1" if robot.space.continuous.any() else "l2"), "rrtc"
+                                                   metric=ompl_metric(robot.space)), "rrtc"
                     else:
                         cfg, base = default_config(pname, seed=i, record_sample_validity=False), pname
                     sampler = None if pname.startswith("ompl-") else UniformSampler(

@@ -15,7 +15,7 @@ import torch
 from pdmp.bucket import UniformSampler
 from pdmp.collision import CollisionChecker
 from pdmp.planners import default_config, make_planner
-from pdmp.planners.common import max_extent
+from pdmp.planners.common import step_range
 from pdmp.planners.ompl_backend import seed_ompl
 from pdmp.robots import load_robot
 from pdmp.scenes.moveit import iter_problem_sets
@@ -26,7 +26,7 @@ def main(folder: str, names: str, budget: float = 10.0, seeds: int = 3) -> int:
     seed_ompl(0)
     robot = load_robot("panda")
     wanted = set(names.split(","))
-    rng_ours = default_config("rrtc").range_fraction * max_extent(robot.space)
+    rng_ours = step_range(default_config("rrtc"), robot.space)
     ((_, probs),) = list(iter_problem_sets(folder, robot))
     for prob in probs:
         if prob.name.split("/")[-1] not in wanted:

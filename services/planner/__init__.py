@@ -333,7 +333,7 @@ class PlannerService(Service):
         else:
             sampler = make_uniform_sampler(robot.space, np.random.default_rng(seed))
         try:
-            cfg = planner_config(req, seed, sample_statistics=getattr(self.args, "sample_statistics", False))
+            cfg = planner_config(req, seed, sample_statistics=self.args.sample_statistics)
             planner = make_planner(req.planner, checker, sampler, cfg)
         except (PlanningError, TypeError) as exc:
             return err(ErrorKind.UNKNOWN_PLANNER, str(exc))

@@ -449,6 +449,8 @@ def format_summary(r: dict[str, Any]) -> str:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``pdmp bench planners``."""
+    from ..planners.common import METRICS
+
     p.add_argument("--robot", default="jaco", help="panda, ur5 or jaco (default jaco)")
     p.add_argument("--scenes", default="divider,cupboard,lab", help="comma-separated built-in scenes or files")
     p.add_argument("--planners", default=",".join(PLANNERS), help=f"comma-separated, of {', '.join(PLANNERS)}")
@@ -463,7 +465,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="in-process producer kind for --transport inproc (default process: a thread producer costs the "
                         "planner 10-35 %% of its iteration rate on 2 cores)")
     p.add_argument("--warmup", type=float, default=0.0, help="seconds the bucket fills before each PDMP run")
-    p.add_argument("--metric", choices=("l2", "l1"), default=None,
+    p.add_argument("--metric", choices=METRICS, default=None,
                    help="RRT-Connect's nearest-neighbour metric (default its config's, l2; l1 is OMPL's compound-space "
                         "metric, see pdmp.planners.rrtconnect)")
     add_morph_arguments(p)

@@ -40,6 +40,12 @@ def max_extent(space: JointSpace) -> float:
     return float(np.linalg.norm(ext))
 
 
+def step_range(config, space: JointSpace) -> float:
+    """An RRT planner's extension step: ``config.range``, else ``config.range_fraction`` x
+    :func:`max_extent` (what the OMPL baselines are given so that both step alike)."""
+    return float(config.range or config.range_fraction * max_extent(space))
+
+
 def space_of(validator: StateValidator, space: JointSpace | None) -> JointSpace:
     """The planning space: given explicitly, or the validator's ``space`` attribute."""
     if space is not None:

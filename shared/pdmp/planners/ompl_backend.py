@@ -105,6 +105,13 @@ def _converters(space: JointSpace):
     return to_array_c, fill_c
 
 
+def ompl_metric(space: JointSpace) -> str:
+    """The metric of the OMPL space :class:`OMPLSpace` builds, in our names: ``"l1"`` for the compound
+    space of a robot with a continuous joint (OMPL sums the per-joint distances), ``"l2"`` for the
+    ``RealVectorStateSpace`` otherwise (see the module docstring)."""
+    return "l1" if np.any(space.continuous) else "l2"
+
+
 class OMPLSpace:
     """An OMPL ``SpaceInformation`` over ``space`` whose validity is ``validator.is_valid``.
 
@@ -118,7 +125,7 @@ class OMPLSpace:
         ob, og, _ = _ompl()
         self.space = space
         self.validator = validator
-        self.compound = bool(np.any(space.continuous))
+        self.compound = ompl_metric(space) == "l1"
         if not self.compound:
             ss = ob.RealVectorStateSpace(space.dof)
             b = ob.RealVectorBounds(space.dof)

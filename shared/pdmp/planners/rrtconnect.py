@@ -51,9 +51,9 @@ from .common import (
     checks_of,
     draw,
     finish,
-    max_extent,
     space_of,
     steer,
+    step_range,
     validator_resolution,
 )
 
@@ -97,7 +97,7 @@ class RRTConnect:
         self.sampler = sampler
         self.config = config or RRTConnectConfig()
         self.space = space_of(validator, space)
-        self.range = self.config.range or self.config.range_fraction * max_extent(self.space)
+        self.range = step_range(self.config, self.space)
 
     def _grow(self, tree: _Tree, q: np.ndarray, q_valid: bool | None) -> tuple[int, int]:
         """EXTEND ``tree`` one step towards ``q``: ``(status, new node index or -1)``.

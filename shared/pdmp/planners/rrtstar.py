@@ -54,9 +54,9 @@ from .common import (
     checks_of,
     draw,
     finish,
-    max_extent,
     space_of,
     steer,
+    step_range,
     validator_resolution,
 )
 
@@ -100,7 +100,7 @@ class RRTStar:
         self.sampler = sampler
         self.config = config or RRTStarConfig()
         self.space = space_of(validator, space)
-        self.range = self.config.range or self.config.range_fraction * max_extent(self.space)
+        self.range = step_range(self.config, self.space)
         d = self.space.dof
         self.k_rrg = self.config.rewire_factor * (math.e + math.e / d)
 
