@@ -14,7 +14,9 @@ and the bucket counts what it handed out by source, over time, for the benchmark
 - :class:`ProcessBucketProducer`: the same from worker processes (``multiprocessing`` *spawn*
   context) when the GIL gets in the way. Only plain data crosses the process boundary: the robot's
   name, config dicts, maps as :class:`pdmp.protocol.MapWeights` and batches as
-  :class:`pdmp.protocol.SampleBatch` msgpack bytes over pipes (no pickled objects).
+  :class:`pdmp.protocol.SampleBatch` msgpack bytes over pipes (no pickled objects). By default the
+  thread that pops takes delivery (:meth:`Bucket.set_feeder`: a non-blocking read every few pops), so
+  the planner's process runs no second Python thread to hand the GIL to.
 - :class:`BucketSampler` / :class:`UniformSampler` implement the :class:`~pdmp.types.Sampler` Protocol.
 """
 
@@ -103,6 +105,9 @@ class Bucket:
         self._head = 0  # index of the oldest sample
         self._size = 0
         self._lock = threading.Lock()
+        self._feeder = None  # called from pop (see set_feeder)
+        self._feed_every = 16
+        self._feed_left = 0
         self.trace_interval = float(trace_interval)
         self._trace: deque[tuple[float, int, int]] = deque(maxlen=int(trace_max))
         self._reset_counts_locked()
@@ -157,6 +162,53 @@ class Bucket:
         """True when ``n`` more samples fit without dropping any (the producers' low-water mark)."""
         return len(self) + int(n) <= self.capacity
 
+    # ---------------------------------------------------------------- feeder
+    def set_feeder(self, feeder, every: int = 16) -> None:
+        """Let the popping thread take delivery: ``feeder()`` (e.g. :meth:`ProcessBucketProducer.pull`)
+        is called from :meth:`pop` / :meth:`pop_many` every ``every`` pops, and at every pop while the
+        bucket is empty; ``None`` removes it. A feeder must not block: it pushes what has already
+        arrived and returns. This keeps a second Python thread (and its GIL hand-offs) out of the
+        planner's process."""
+        if feeder is not None and not callable(feeder):
+            raise ConfigurationError(f"Bucket.set_feeder: a callable or None, got {type(feeder).__name__}")
+        if int(every) < 1:
+            raise ConfigurationError(f"Bucket.set_feeder: every = {every} must be >= 1")
+        self._feed_every = int(every)
+        self._feed_left = 0
+        self._feeder = feeder
+
+    @property
+    def feeder(self):
+        return self._feeder
+
+    def refill(self) -> None:
+        """Call the feeder now (no-op without one)."""
+        f = self._feeder
+        if f is not None:
+            self._feed_left = self._feed_every
+            f()
+
+    def _maybe_feed(self) -> None:
+        # outside the lock: the feeder pushes, which takes it
+        self._feed_left -= 1
+        if self._feed_left <= 0 or self._size == 0:
+            self._feed_left = self._feed_every
+            self._feeder()
+
+    def wait_for(self, seconds: float, until=None, step_s: float = 0.005) -> bool:
+        """Sleep up to ``seconds`` in ``step_s`` steps, calling the feeder at each (a bucket fed from
+        :meth:`pop` fills only when someone asks); stop early once ``until(self)`` holds. Returns
+        ``until(self)`` at the end (True without ``until``). Warm-ups use this instead of sleeping."""
+        t_end = time.monotonic() + float(seconds)
+        while True:
+            self.refill()
+            if until is not None and until(self):
+                return True
+            left = t_end - time.monotonic()
+            if left <= 0:
+                return until is None or bool(until(self))
+            time.sleep(min(step_s, left))
+
     # ---------------------------------------------------------------- push / pop
     def push_batch(self, Q: np.ndarray, sources: np.ndarray | None = None) -> int:
         """Append ``Q (n, dof)`` (``sources (n,)``, default all MORPHED); returns how many old samples
@@ -202,7 +254,9 @@ class Bucket:
 
     def pop(self) -> tuple[np.ndarray, SampleSource]:
         """The oldest sample and its source, or at once a uniform prior sample if empty. Never blocks
-        (beyond the lock held for a copy)."""
+        (beyond the lock held for a copy, and a feeder's non-blocking delivery)."""
+        if self._feeder is not None:
+            self._maybe_feed()
         with self._lock:
             if self._size:  # one row, no index arrays: the planner's hot path
                 h = self._head
@@ -223,6 +277,8 @@ class Bucket:
         """``n`` samples: ``(Q (n, dof), sources (n,) uint8)``, from the bucket first, the rest prior."""
         if n < 0:
             raise ConfigurationError(f"Bucket.pop_many: n = {n} must be >= 0")
+        if self._feeder is not None:
+            self._maybe_feed()
         with self._lock:
             k = min(n, self._size)
             Q, src = self._take_locked(k)
@@ -512,6 +568,14 @@ class ProcessBucketProducer:
     map it no longer has. Batches that fail to decode are counted in ``rejected`` and dropped.
     ``start``/``stop`` are repeatable; a stop joins (then terminates stragglers after ``timeout``).
 
+    ``delivery``: who reads the pipes. ``"pull"`` (default): the thread that pops does, through the
+    bucket's feeder (:meth:`Bucket.set_feeder` -> :meth:`pull`: a non-blocking ``poll`` every few
+    pops, a batch read when one fits), so the planner's process runs no second Python thread.
+    ``"thread"``: a drain thread reads them and pushes, for buckets nobody pops from while they
+    should fill. Measured (``scripts/overhead_interference.py``, Jaco cupboard): the morphing worker
+    alone, held to the producer's rate, costs the planner 0.3 % of its iterations/s; the drain
+    thread's GIL hand-offs cost it about 6 %.
+
     At most ``queue_batches`` batches are in flight (a shared semaphore: a worker takes a slot before
     it sends, the drain gives it back when it has read the batch). ``low_water`` (default): the drain
     reads a batch only when one fits whole in the bucket; the workers then wait for a slot instead of
@@ -534,6 +598,7 @@ class ProcessBucketProducer:
         queue_batches: int = 4,
         low_water: bool = True,
         idle_s: float = 0.005,
+        delivery: str = "pull",
     ) -> None:
         from .kinematics import KinematicsConfig
         from .morph import MorphConfig
@@ -541,6 +606,9 @@ class ProcessBucketProducer:
         if batch_size < 1 or n_procs < 1 or torch_threads < 1 or queue_batches < 1:
             raise ConfigurationError("ProcessBucketProducer: batch_size, n_procs, torch_threads and "
                                      "queue_batches must be >= 1")
+        if delivery not in ("pull", "thread"):
+            raise ConfigurationError(f"ProcessBucketProducer: delivery {delivery!r}: 'pull' or 'thread'")
+        self.delivery = delivery
         self.bucket = bucket
         self.robot_name = robot_name
         self.morph_config = morph_config or MorphConfig()
@@ -555,6 +623,8 @@ class ProcessBucketProducer:
         self._ctrl: list = []
         self._conns: list = []
         self._drain: threading.Thread | None = None
+        self._live: list = []  # pull delivery: the pipes of live workers
+        self._pull_lock = threading.Lock()
         self._lock = threading.Lock()
         self._starts = 0
         self.low_water = bool(low_water)
@@ -607,7 +677,11 @@ class ProcessBucketProducer:
         if bucket.dof != self.bucket.dof:
             raise ConfigurationError(f"ProcessBucketProducer.set_bucket: dof {bucket.dof} != {self.bucket.dof}")
         with self._lock:
-            self.bucket = bucket
+            old, self.bucket = self.bucket, bucket
+            if self.delivery == "pull" and self._procs:
+                if old is not bucket and old.feeder == self.pull:
+                    old.set_feeder(None)
+                bucket.set_feeder(self.pull)
 
     @property
     def paused(self) -> bool:
@@ -653,20 +727,68 @@ class ProcessBucketProducer:
                 self._procs.append(p)
                 self._conns.append(recv_end)
                 self._ctrl.append(ctrl_send)
-            self._drain = threading.Thread(target=self._drain_loop, args=(self._stop, list(self._conns)),
-                                           daemon=True, name="pdmp-producer-drain")
-            self._drain.start()
+            if self.delivery == "thread":
+                self._drain = threading.Thread(target=self._drain_loop, args=(self._stop, list(self._conns)),
+                                               daemon=True, name="pdmp-producer-drain")
+                self._drain.start()
+            else:
+                self._live = list(self._conns)
+                self.bucket.set_feeder(self.pull)
             return self
+
+    def _wants_batch(self) -> bool:
+        return not self.low_water or self.bucket.has_room(min(self.batch_size, self.bucket.capacity))
+
+    def pull(self) -> int:
+        """Read the batches that have arrived (``"pull"`` delivery), while one fits whole in the
+        bucket under ``low_water``, and push them; never blocks. Returns the samples pushed. Called
+        by the bucket's feeder from the popping thread; a concurrent call returns 0 at once."""
+        if self._paused.is_set() or not self._pull_lock.acquire(blocking=False):
+            return 0
+        n = 0
+        try:
+            for c in list(self._live):
+                while self._wants_batch():
+                    try:
+                        if not c.poll(0):
+                            break
+                        blob = c.recv_bytes()
+                    except (EOFError, OSError):  # that worker exited
+                        self._live.remove(c)
+                        break
+                    n += self._accept(blob)
+        finally:
+            self._pull_lock.release()
+        return n
+
+    def _accept(self, blob: bytes) -> int:
+        """One batch off a pipe: give its slot back, decode, drop stale or malformed, push."""
+        from .protocol import ProtocolError, SampleBatch, SampleTag, decode
+
+        self._slots.release()
+        try:
+            msg = decode(blob, SampleBatch)
+        except ProtocolError as exc:
+            self.rejected += 1
+            log.warning("ProcessBucketProducer: dropped a batch that failed to decode (%s)", exc)
+            return 0
+        if msg.map_version < self._map_version:
+            self.stale_dropped += len(msg.configs)
+            return 0
+        src = SampleSource.MORPHED if msg.source is SampleTag.MORPHED else SampleSource.PRIOR
+        bucket = self.bucket  # set_bucket may swap it between batches
+        Q = bucket.space.clip(msg.configs.astype(np.float64))
+        bucket.push_batch(Q, np.full(len(Q), src, dtype=np.uint8))
+        self.batches += 1
+        self.produced += len(Q)
+        return len(Q)
 
     def _drain_loop(self, stop, conns) -> None:
         from multiprocessing.connection import wait
 
-        from .protocol import ProtocolError, SampleBatch, SampleTag, decode
-
         live = list(conns)
         while live and not stop.is_set():
-            if self._paused.is_set() or (self.low_water and not self.bucket.has_room(
-                    min(self.batch_size, self.bucket.capacity))):
+            if self._paused.is_set() or not self._wants_batch():
                 stop.wait(self.idle_s)
                 continue
             for c in wait(live, timeout=0.05):
@@ -675,22 +797,7 @@ class ProcessBucketProducer:
                 except (EOFError, OSError):  # that worker exited
                     live.remove(c)
                     continue
-                self._slots.release()
-                try:
-                    msg = decode(blob, SampleBatch)
-                except ProtocolError as exc:
-                    self.rejected += 1
-                    log.warning("ProcessBucketProducer: dropped a batch that failed to decode (%s)", exc)
-                    continue
-                if msg.map_version < self._map_version:
-                    self.stale_dropped += len(msg.configs)
-                    continue
-                src = SampleSource.MORPHED if msg.source is SampleTag.MORPHED else SampleSource.PRIOR
-                bucket = self.bucket  # set_bucket may swap it between batches
-                Q = bucket.space.clip(msg.configs.astype(np.float64))
-                bucket.push_batch(Q, np.full(len(Q), src, dtype=np.uint8))
-                self.batches += 1
-                self.produced += len(Q)
+                self._accept(blob)
 
     def _close_pipes(self) -> None:
         for c in [*self._conns, *self._ctrl]:
@@ -708,6 +815,9 @@ class ProcessBucketProducer:
             self._stop.set()
             if self._drain is not None:
                 self._drain.join(timeout)
+            if self.bucket.feeder == self.pull:
+                self.bucket.set_feeder(None)
+            self._live = []
             deadline = time.monotonic() + timeout
             for p, c in zip(self._procs, self._conns, strict=True):
                 # read what a worker is sending so that it can see the stop flag

@@ -7,7 +7,8 @@ exceptions and early returns (a ``try/finally``), and restarts for the next quer
 bucket and fresh counters -- the two runtime bugs of the original code not repeated.
 
 ``producer="process"`` (default) uses :class:`pdmp.bucket.ProcessBucketProducer` (spawned workers,
-built-in robots only; other robots get the thread producer); ``"thread"`` uses
+built-in robots only; other robots get the thread producer), whose batches the planner's own thread
+takes off the pipes as it pops (pull delivery: no drain thread in this process); ``"thread"`` uses
 :class:`pdmp.bucket.BucketProducer` (torch releases the GIL in its kernels, but the Python between
 them still competes with the planner: on 2 cores the planner kept 0.64-0.91 of its iteration rate
 with a thread producer against 0.94-1.12 with a process one, ``producer_overhead``, issue 4's bound
@@ -184,12 +185,9 @@ class InProcessPDMP:
         producers, which start in milliseconds, and without a producer)."""
         if self.producer is None or not hasattr(self.producer, "pause"):
             return True
-        t_end = time.monotonic() + float(timeout_s)
         self.producer.resume()
         try:
-            while len(self.bucket) == 0 and time.monotonic() < t_end:
-                time.sleep(0.05)
-            got = len(self.bucket) > 0
+            got = self.bucket.wait_for(float(timeout_s), until=len, step_s=0.05)
         finally:
             self.producer.pause()
         self.bucket.clear()
@@ -219,8 +217,8 @@ class InProcessPDMP:
         else:
             self.producer.start()
         try:
-            if self.config.warmup_s > 0:
-                time.sleep(self.config.warmup_s)
+            if self.config.warmup_s > 0:  # the bucket fills (a pulling producer delivers on request)
+                self.bucket.wait_for(self.config.warmup_s)
             r = self.planner.plan(start, goal, budget_s)
         finally:
             if persistent:
@@ -297,9 +295,7 @@ def producer_overhead(robot, scene, net, iterations: int = 3000, seed: int = 0, 
     persistent = hasattr(prod, "pause")
     if persistent:  # spawn the workers once (seconds of imports and loading), then pause/resume
         prod.start()
-        t_end = time.monotonic() + 120.0
-        while len(bucket) == 0 and time.monotonic() < t_end:
-            time.sleep(0.05)
+        bucket.wait_for(120.0, until=len, step_s=0.05)
         prod.pause()
     rates: dict[str, list[float]] = {"without": [], "with": []}
     cpu: dict[str, list[float]] = {"without": [], "with": []}
@@ -364,7 +360,7 @@ def _overhead_runs(robot, checker, bucket, prod, persistent, start, goal, seed, 
                     prod.resume()
                 else:
                     prod.start()
-                time.sleep(0.2)  # warm: the producer is busy when planning starts
+                bucket.wait_for(0.2)  # warm: the producer is busy when planning starts
             p0 = prod.produced
             c0, w0 = time.thread_time(), time.perf_counter()
             try:

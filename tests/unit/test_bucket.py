@@ -277,41 +277,62 @@ def _panda_net(seed: int):
     return OccupancyNet([-1.0, -1.0, -0.3], [1.0, 1.0, 1.4], hidden=(16, 16))
 
 
+def _filled(bucket, n, timeout):
+    """Wait until ``bucket`` holds ``n`` samples, asking its feeder (a pulling producer delivers on request)."""
+    return bucket.wait_for(timeout, until=lambda b: len(b) >= n)
+
+
 @pytest.mark.integration
 @pytest.mark.slow
-def test_process_producer_spawn_roundtrip():
+@pytest.mark.parametrize("delivery", ["pull", "thread"])
+def test_process_producer_spawn_roundtrip(delivery):
     robot = load_robot("panda")
     net = _panda_net(0)
     b = Bucket(5000, robot.space, np.random.default_rng(0))
-    prod = ProcessBucketProducer(b, "panda", net, MorphConfig(device="cpu", epsilon=0.0), batch_size=200, seed=1)
+    prod = ProcessBucketProducer(b, "panda", net, MorphConfig(device="cpu", epsilon=0.0), batch_size=200, seed=1,
+                                 delivery=delivery)
     for _ in range(2):
         prod.start()
-        assert _wait_until(lambda: len(b) >= 400, timeout=120), "worker process produced nothing"
+        assert _filled(b, 400, timeout=120), "worker process produced nothing"
+        # pull: the popping thread reads the pipes through the bucket's feeder; no drain thread
+        assert (b.feeder == prod.pull) == (delivery == "pull")
+        assert any(t.name == "pdmp-producer-drain" for t in threading.enumerate()) == (delivery == "thread")
         prod.stop()
-        assert not prod.running
+        assert not prod.running and b.feeder is None
         Q, src = b.pop_many(len(b))
         assert robot.space.within_limits(Q).all() and (src == SampleSource.MORPHED).all()
     # pause / resume keeps the same workers; the low-water mark caps the bucket at whole batches
     small = Bucket(500, robot.space, np.random.default_rng(0))
     prod = ProcessBucketProducer(small, "panda", net, MorphConfig(device="cpu", epsilon=0.0), batch_size=200,
-                                 seed=1)
+                                 seed=1, delivery=delivery)
     try:
         prod.start()
-        assert _wait_until(lambda: len(small) == 400, timeout=120)
+        assert _filled(small, 400, timeout=120)
+        small.wait_for(0.3)
+        assert len(small) == 400  # a third batch does not fit whole
         pids = [p.pid for p in prod._procs]
         prod.pause()
-        time.sleep(0.3)
+        small.wait_for(0.3)
         small.pop_many(len(small))
-        time.sleep(0.3)
+        small.wait_for(0.3)
         assert len(small) == 0 and prod.running  # paused: alive, nothing taken
         prod.resume()
-        assert _wait_until(lambda: len(small) == 400, timeout=30)
+        assert _filled(small, 400, timeout=30)
         assert [p.pid for p in prod._procs] == pids and small.stats().dropped == 0
+        # a new bucket takes the feeder with it
+        other = Bucket(500, robot.space, np.random.default_rng(1))
+        prod.set_bucket(other)
+        if delivery == "pull":
+            assert other.feeder == prod.pull and small.feeder is None
+        small.pop_many(len(small))
+        assert _filled(other, 400, timeout=30) and len(small) == 0
     finally:
         prod.stop()
     assert not prod.running
     with pytest.raises(ConfigurationError, match="OccupancyNet"):
         ProcessBucketProducer(b, "panda", SphereNet())
+    with pytest.raises(ConfigurationError, match="delivery"):
+        ProcessBucketProducer(b, "panda", None, delivery="push")
 
 
 @pytest.mark.integration
@@ -324,13 +345,13 @@ def test_process_producer_drops_batches_of_a_replaced_map():
                                  seed=1, queue_batches=3)
     try:
         prod.start()
-        assert _wait_until(lambda: len(small) == 400, timeout=120)
-        time.sleep(1.0)  # the workers fill the 3 slots in flight while the bucket has no room
+        assert _filled(small, 400, timeout=120)
+        small.wait_for(1.0)  # the workers fill the 3 slots in flight while the bucket has no room
         prod.pause()
         prod.set_net(_panda_net(1))
         small.pop_many(len(small))
         prod.resume()
-        assert _wait_until(lambda: len(small) == 400, timeout=60)
+        assert _filled(small, 400, timeout=60)
         # the 3 in flight, and the one the worker had morphed while it waited for a slot
         assert 3 * 200 <= prod.stale_dropped <= 4 * 200 and prod.rejected == 0
     finally:
@@ -360,3 +381,56 @@ def test_process_producer_drain_counts_and_drops_undecodable_batches():
     assert prod.rejected == 1 and prod.produced == 10 and len(b) == 10
     got, src = b.pop_many(10)
     assert np.allclose(got, Q, atol=1e-6) and (src == SampleSource.PRIOR).all()
+
+
+def test_process_producer_pull_counts_and_drops_undecodable_batches():
+    """The pull path (the planner's own thread, through the bucket's feeder) decodes like the drain:
+    garbage is counted in ``rejected`` and dropped, a good batch lands, EOF retires the pipe."""
+    from pdmp.protocol import SampleBatch, SampleTag, encode
+
+    space = load_robot("panda").space
+    b = Bucket(100, space, np.random.default_rng(0))
+    prod = ProcessBucketProducer(b, "panda", None, batch_size=10)
+    ctx = prod._ctx
+    prod._slots = ctx.Semaphore(0)
+    recv_end, send_end = ctx.Pipe(duplex=False)
+    Q = space.sample_uniform(np.random.default_rng(1), 10).astype(np.float32)
+    send_end.send_bytes(b"\x93not a message")
+    send_end.send_bytes(encode(SampleBatch(robot="panda", map_id="inprocess", map_version=1,
+                                           source=SampleTag.PRIOR, configs=Q)))
+    send_end.close()
+    prod._live = [recv_end]
+    b.set_feeder(prod.pull)
+    q, s = b.pop()  # an empty bucket asks the feeder first
+    assert prod.rejected == 1 and prod.produced == 10 and s is SampleSource.PRIOR
+    assert np.allclose(q, Q[0], atol=1e-6) and len(b) == 9 and prod._live == []
+    prod._paused.set()
+    assert prod.pull() == 0  # paused: nothing read
+
+
+def test_bucket_feeder_is_called_every_n_pops_and_on_every_empty_pop():
+    space = load_robot("panda").space
+    b = Bucket(1000, space, np.random.default_rng(0))
+    calls = []
+    b.set_feeder(lambda: calls.append(len(b)), every=4)
+    for _ in range(3):
+        b.pop()  # empty: every pop asks
+    assert len(calls) == 3
+    b.push_batch(space.sample_uniform(np.random.default_rng(1), 100))
+    calls.clear()
+    for _ in range(12):
+        b.pop()
+    assert len(calls) == 3  # every 4th pop
+    b.pop_many(5)  # the 13th pop: not yet
+    b.refill()  # now, and the count starts again
+    assert len(calls) == 4
+    assert b.wait_for(10.0, until=lambda bb: len(calls) >= 7)  # wait_for asks at every step
+    assert not b.wait_for(0.02, until=lambda bb: False)
+    b.set_feeder(None)
+    b.pop()
+    b.refill()
+    assert b.feeder is None
+    with pytest.raises(ConfigurationError):
+        b.set_feeder(42)
+    with pytest.raises(ConfigurationError):
+        b.set_feeder(lambda: None, every=0)
