@@ -66,7 +66,9 @@ class InProcessConfig:
     """Wiring of one in-process PDMP planner.
 
     ``planner``: a name of :data:`pdmp.planners.PLANNER_NAMES` (not ``stomp``); ``sampler``: ``pdmp``
-    (bucket) or ``uniform``; ``producer``: ``thread`` | ``process``; ``warmup_s``: wait after
+    (bucket) or ``uniform``; ``producer``: ``thread`` | ``process``; ``delivery``: how a process
+    producer's batches reach the bucket, ``pull`` (the popping thread reads them) or ``thread`` (a
+    drain thread; see :class:`pdmp.bucket.ProcessBucketProducer`); ``warmup_s``: wait after
     starting the producer before planning (the paper's bucket warms in ~0.2 s); ``planner_overrides``:
     fields of the planner's config (``simplify``, ``max_iterations``...).
     """
@@ -77,6 +79,7 @@ class InProcessConfig:
     bucket_capacity: int = 4096
     batch_size: int = 400
     producer: str = "process"
+    delivery: str = "pull"
     n_producers: int = 1
     torch_threads: int = 1
     warmup_s: float = 0.0
@@ -90,16 +93,18 @@ class InProcessConfig:
             raise PlanningError(f"InProcessConfig.sampler {self.sampler!r}: one of {', '.join(SAMPLERS)}")
         if self.producer not in ("thread", "process"):
             raise PlanningError(f"InProcessConfig.producer {self.producer!r}: 'thread' or 'process'")
+        if self.delivery not in ("pull", "thread"):
+            raise PlanningError(f"InProcessConfig.delivery {self.delivery!r}: 'pull' or 'thread'")
 
 
 def process_producer(bucket, robot_name: str, net, config: InProcessConfig, morph_config=None):
     """The :class:`pdmp.bucket.ProcessBucketProducer` an :class:`InProcessPDMP` with ``config`` wires
-    (its batch size, worker count, torch threads and seed; low-water refills)."""
+    (its batch size, worker count, torch threads, seed and delivery; low-water refills)."""
     from .bucket import ProcessBucketProducer
 
     return ProcessBucketProducer(bucket, robot_name, net, morph_config=morph_config, batch_size=config.batch_size,
                                  n_procs=config.n_producers, torch_threads=config.torch_threads, seed=config.seed,
-                                 low_water=True)
+                                 low_water=True, delivery=config.delivery)
 
 
 class InProcessPDMP:

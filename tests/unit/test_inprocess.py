@@ -84,6 +84,10 @@ def test_process_producer_is_the_default_and_other_robots_fall_back_to_threads(j
     cfg = InProcessConfig(planner="rrtc", sampler="pdmp", batch_size=32, bucket_capacity=64)
     pd = InProcessPDMP(robot, scene, _random_net(scene), cfg)
     assert isinstance(pd.producer, ProcessBucketProducer) and not pd.producer.running  # spawned lazily
+    assert pd.producer.delivery == "pull"
+    pd.close()
+    pd = InProcessPDMP(robot, scene, _random_net(scene), replace(cfg, delivery="thread"))
+    assert pd.producer.delivery == "thread"
     pd.close()
     custom = replace(robot, name="my_arm")  # a URDF robot: spawned workers could not rebuild it by name
     pd = InProcessPDMP(custom, scene, _random_net(scene), cfg)
@@ -96,6 +100,8 @@ def test_config_rejects_unknown_names():
         InProcessConfig(planner="nope")
     with pytest.raises(PlanningError, match="sampler"):
         InProcessConfig(sampler="gaussian")
+    with pytest.raises(PlanningError, match="delivery"):
+        InProcessConfig(delivery="push")
 
 
 @pytest.mark.integration

@@ -72,12 +72,14 @@ def run_mbm(
     warmup_s: float = 0.0,
     cache: Any = True,
     progress: bool = False,
+    delivery: str = "pull",
 ) -> dict[str, Any]:
     """Run the benchmark of the module docstring on the set folder(s) in ``problems``.
 
     ``limit``: the first ``limit`` problems of each set (None: all); problem ``k`` of a set plans
     with seed ``seed + k``. ``occupancy_config``: the map's :class:`pdmp.occupancy.OccupancyConfig`
-    (None: its defaults); ``cache``: the map cache of :func:`pdmp.maps.learn_or_load_map`.
+    (None: its defaults); ``cache``: the map cache of :func:`pdmp.maps.learn_or_load_map`;
+    ``delivery``: the shared process producer's (``pull`` | ``thread``).
     """
     import numpy as np
     import torch
@@ -112,7 +114,7 @@ def run_mbm(
     if sampler == "pdmp":  # each query's _HotSwap points it at that query's bucket and map
         from ..bucket import Bucket
 
-        base = InProcessConfig(planner=planner, sampler=sampler, seed=seed)
+        base = InProcessConfig(planner=planner, sampler=sampler, seed=seed, delivery=delivery)
         shared = process_producer(Bucket(base.bucket_capacity, robot.space, np.random.default_rng(seed)),
                                   robot.name, None, base, mcfg)
     try:
@@ -175,6 +177,7 @@ def run_mbm(
         "limit": limit,
         "seed": seed,
         "warmup_s": warmup_s,
+        "delivery": delivery if sampler == "pdmp" else None,
         "morph_config": asdict(mcfg) if sampler == "pdmp" else None,
         "occupancy_config": asdict(ocfg) if sampler == "pdmp" else None,
         "machine": machine_info(),
@@ -288,6 +291,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--limit", type=int, default=None, help="first N problems of each set")
     p.add_argument("--seed", type=int, default=0, help="problem k of a set uses seed + k")
     p.add_argument("--warmup", type=float, default=0.0, help="seconds the bucket fills before each PDMP query")
+    p.add_argument("--delivery", choices=("pull", "thread"), default="pull",
+                   help="how the producer's batches reach the bucket: pull (the planner's thread reads them, default) "
+                        "or thread (a drain thread)")
     add_morph_arguments(p)
     p.add_argument("--map-epochs", type=int, default=None,
                    help="override OccupancyConfig.epochs of each problem's map (fewer: faster, coarser)")
@@ -300,7 +306,7 @@ def run_from_args(args: argparse.Namespace) -> dict[str, Any]:
     result = run_mbm(args.problems, planner=args.planner, sampler=args.sampler, budget=args.budget,
                      limit=args.limit, seed=args.seed, morph_config=morph_config_from_args(args),
                      occupancy_config=occupancy_config_from_args(args), warmup_s=args.warmup, cache=not args.no_cache,
-                     progress=not args.no_progress)
+                     progress=not args.no_progress, delivery=args.delivery)
     if args.report:
         from .report import write_mbm_report
 

@@ -238,6 +238,7 @@ def run_planners(
     occupancy_config: Any = None,
     warmup_s: float = 0.0,
     producer: str = "process",
+    delivery: str = "pull",
     bucket_capacity: int = 4096,
     batch_size: int = 400,
     cache: Any = True,
@@ -251,7 +252,8 @@ def run_planners(
     ``scenes``: built-in names or scene files; ``planners``: names of :data:`PLANNERS`;
     ``morph_config``: a :class:`pdmp.morph.MorphConfig` (None: its defaults); ``occupancy_config``: the
     maps' :class:`pdmp.occupancy.OccupancyConfig` (None: its defaults); ``warmup_s``: the bucket
-    fills this long before each PDMP run (not counted in its time); ``cache``: the map cache of
+    fills this long before each PDMP run (not counted in its time); ``delivery``: a process producer's
+    (``pull`` | ``thread``, :class:`pdmp.bucket.ProcessBucketProducer`); ``cache``: the map cache of
     :func:`pdmp.maps.learn_or_load_map`.
 
     ``bucket_feed`` (required for ``transport='zenoh'``, else optional): a factory
@@ -333,7 +335,8 @@ def run_planners(
                     else:
                         # one planner wiring (and, for PDMP, one producer) for all runs of this variant
                         cfg = InProcessConfig(planner=planner, sampler=sampler, seed=seed, warmup_s=warmup_s,
-                                              producer=producer, bucket_capacity=bucket_capacity,
+                                              producer=producer, delivery=delivery,
+                                              bucket_capacity=bucket_capacity,
                                               batch_size=batch_size,
                                               planner_overrides=overrides[planner])
                         factory = None
@@ -369,6 +372,7 @@ def run_planners(
         "transport": transport,
         "producer": producer if bucket_feed is None else getattr(bucket_feed, "kind", "bucket_feed"),
         "warmup_s": warmup_s,
+        "delivery": delivery if producer == "process" and bucket_feed is None else None,
         "bucket_capacity": bucket_capacity,
         "batch_size": batch_size,
         "morph_config": asdict(mcfg),
@@ -464,6 +468,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--producer", choices=("thread", "process"), default="process",
                    help="in-process producer kind for --transport inproc (default process: a thread producer costs the "
                         "planner 10-35 %% of its iteration rate on 2 cores)")
+    p.add_argument("--delivery", choices=("pull", "thread"), default="pull",
+                   help="--producer process: how its batches reach the bucket, pull (the planner's thread reads them, "
+                        "default) or thread (a drain thread)")
     p.add_argument("--warmup", type=float, default=0.0, help="seconds the bucket fills before each PDMP run")
     p.add_argument("--metric", choices=METRICS, default=None,
                    help="RRT-Connect's nearest-neighbour metric (default its config's, l2; l1 is OMPL's compound-space "
@@ -514,7 +521,7 @@ def run_from_args(args: argparse.Namespace, bucket_feed: Any = None) -> dict[str
         robot=args.robot, scenes=_split(args.scenes), planners=_split(args.planners), runs=args.runs,
         budget=args.budget, seed=args.seed, transport=args.transport, morph_config=morph_config_from_args(args),
         occupancy_config=occupancy_config_from_args(args), warmup_s=args.warmup, producer=args.producer,
-        cache=not args.no_cache, progress=not args.no_progress, bucket_feed=bucket_feed,
+        delivery=args.delivery, cache=not args.no_cache, progress=not args.no_progress, bucket_feed=bucket_feed,
         planner_overrides={"rrtc": {"metric": args.metric}} if args.metric else None,
     )
     if args.report:
