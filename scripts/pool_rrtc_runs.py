@@ -1,4 +1,4 @@
-"""Pool the RRT-Connect runs of several ``pdmp bench planners`` JSON files: PDMP against uniform.
+"""Pool the RRT-Connect (or ``--planner``) runs of several ``pdmp bench planners`` JSON files: PDMP against uniform.
 
 PDMP runs are never repeats of each other (the producer process decides which morphed samples a run
 draws), so every PDMP run of every file is kept. Uniform runs are deterministic per seed, so a seed
@@ -20,7 +20,7 @@ import numpy as np
 from scipy.stats import bootstrap
 
 
-def load_runs(files: list[str]) -> tuple[dict[tuple[str, str], list[float]], float]:
+def load_runs(files: list[str], planner: str = "rrtc") -> tuple[dict[tuple[str, str], list[float]], float]:
     """``{(scene, sampler): [tts or nan]}`` over ``files``, uniform deduplicated by seed; and the budget."""
     runs: dict[tuple[str, str], list[float]] = {}
     seen: dict[tuple[str, str], set[int]] = {}
@@ -30,7 +30,7 @@ def load_runs(files: list[str]) -> tuple[dict[tuple[str, str], list[float]], flo
             d = json.load(fh)
         budgets.add(float(d["budget_s"]))
         for e in d["results"]:
-            if e["planner"] != "rrtc":
+            if e["planner"] != planner:
                 continue
             key = (e["scene"], e["sampler"])
             for x in e["per_run"]:
@@ -51,8 +51,10 @@ def _ratio_of(stat):
     return f
 
 
-def pool(files: list[str], seed: int = 0) -> dict:
-    runs, budget = load_runs(files)
+def pool(files: list[str], seed: int = 0, planner: str = "rrtc") -> dict:
+    runs, budget = load_runs(files, planner)
+    if not runs:
+        raise SystemExit(f"no {planner} runs in {files}")
     rng = np.random.default_rng(seed)
     rows = []
     for scene in dict.fromkeys(s for s, _ in runs):
@@ -73,7 +75,7 @@ def pool(files: list[str], seed: int = 0) -> dict:
             "ratio_median_ci95": [float(cim.low), float(cim.high)],
             "pdmp_runs_over_3s": int((pc > 3).sum()), "uniform_runs_over_3s": int((uc > 3).sum()),
         })
-    return {"analysis": "pooled PDMP vs uniform RRT-Connect", "files": files, "budget_s": budget,
+    return {"analysis": f"pooled PDMP vs uniform {planner}", "planner": planner, "files": files, "budget_s": budget,
             "note": "uniform runs deduplicated by seed (deterministic); every PDMP run kept",
             "bootstrap": "percentile, 5000 resamples, unsolved runs counted as the budget", "rows": rows}
 
@@ -81,9 +83,10 @@ def pool(files: list[str], seed: int = 0) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("files", nargs="+", help="bench planners JSON files (same robot and budget)")
+    ap.add_argument("--planner", default="rrtc", help="which planner's runs to pool (default rrtc; e.g. rrtstar)")
     ap.add_argument("--json", default="pooled_rrtc.json")
     args = ap.parse_args()
-    out = pool(args.files)
+    out = pool(args.files, planner=args.planner)
     for r in out["rows"]:
         print(f"{r['scene']:9s} runs pdmp/uniform {r['runs_pdmp']}/{r['runs_uniform']}  solved "
               f"{r['solved_pdmp']}/{r['solved_uniform']}  mean ratio (solved) {r['ratio_mean_solved']:.2f}, "
