@@ -358,8 +358,8 @@ def test_process_producer_drops_batches_of_a_replaced_map():
         prod.stop()
 
 
-def test_process_producer_drain_counts_and_drops_undecodable_batches():
-    """The drain decodes SampleBatch bytes; garbage is counted in ``rejected`` and dropped, not raised."""
+def _garbage_then_a_batch_on_a_pipe():
+    """A producer (no workers) and a closed pipe holding garbage, then a good 10-row PRIOR batch."""
     from pdmp.protocol import SampleBatch, SampleTag, encode
 
     space = load_robot("panda").space
@@ -373,6 +373,12 @@ def test_process_producer_drain_counts_and_drops_undecodable_batches():
     send_end.send_bytes(encode(SampleBatch(robot="panda", map_id="inprocess", map_version=1,
                                            source=SampleTag.PRIOR, configs=Q)))
     send_end.close()
+    return b, prod, recv_end, Q
+
+
+def test_process_producer_drain_counts_and_drops_undecodable_batches():
+    """The drain decodes SampleBatch bytes; garbage is counted in ``rejected`` and dropped, not raised."""
+    b, prod, recv_end, Q = _garbage_then_a_batch_on_a_pipe()
     stop = threading.Event()
     th = threading.Thread(target=prod._drain_loop, args=(stop, [recv_end]))
     th.start()
@@ -386,19 +392,7 @@ def test_process_producer_drain_counts_and_drops_undecodable_batches():
 def test_process_producer_pull_counts_and_drops_undecodable_batches():
     """The pull path (the planner's own thread, through the bucket's feeder) decodes like the drain:
     garbage is counted in ``rejected`` and dropped, a good batch lands, EOF retires the pipe."""
-    from pdmp.protocol import SampleBatch, SampleTag, encode
-
-    space = load_robot("panda").space
-    b = Bucket(100, space, np.random.default_rng(0))
-    prod = ProcessBucketProducer(b, "panda", None, batch_size=10)
-    ctx = prod._ctx
-    prod._slots = ctx.Semaphore(0)
-    recv_end, send_end = ctx.Pipe(duplex=False)
-    Q = space.sample_uniform(np.random.default_rng(1), 10).astype(np.float32)
-    send_end.send_bytes(b"\x93not a message")
-    send_end.send_bytes(encode(SampleBatch(robot="panda", map_id="inprocess", map_version=1,
-                                           source=SampleTag.PRIOR, configs=Q)))
-    send_end.close()
+    b, prod, recv_end, Q = _garbage_then_a_batch_on_a_pipe()
     prod._live = [recv_end]
     b.set_feeder(prod.pull)
     q, s = b.pop()  # an empty bucket asks the feeder first
