@@ -478,6 +478,7 @@ class BucketProducer:
 
 
 _INPROC_MAP_ID = "inprocess"  # map_id of the batches a ProcessBucketProducer's workers send back
+DELIVERIES = ("pull", "thread")  # how a ProcessBucketProducer's batches reach its bucket
 
 
 def _process_worker(
@@ -606,8 +607,8 @@ class ProcessBucketProducer:
         if batch_size < 1 or n_procs < 1 or torch_threads < 1 or queue_batches < 1:
             raise ConfigurationError("ProcessBucketProducer: batch_size, n_procs, torch_threads and "
                                      "queue_batches must be >= 1")
-        if delivery not in ("pull", "thread"):
-            raise ConfigurationError(f"ProcessBucketProducer: delivery {delivery!r}: 'pull' or 'thread'")
+        if delivery not in DELIVERIES:
+            raise ConfigurationError(f"ProcessBucketProducer: delivery {delivery!r}: one of {', '.join(DELIVERIES)}")
         self.delivery = delivery
         self.bucket = bucket
         self.robot_name = robot_name

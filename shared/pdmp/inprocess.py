@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from .bucket import DELIVERIES
 from .errors import PlanningError
 from .planners import PLANNER_NAMES, default_config, make_planner
 from .planners.common import max_extent
@@ -93,8 +94,8 @@ class InProcessConfig:
             raise PlanningError(f"InProcessConfig.sampler {self.sampler!r}: one of {', '.join(SAMPLERS)}")
         if self.producer not in ("thread", "process"):
             raise PlanningError(f"InProcessConfig.producer {self.producer!r}: 'thread' or 'process'")
-        if self.delivery not in ("pull", "thread"):
-            raise PlanningError(f"InProcessConfig.delivery {self.delivery!r}: 'pull' or 'thread'")
+        if self.delivery not in DELIVERIES:
+            raise PlanningError(f"InProcessConfig.delivery {self.delivery!r}: one of {', '.join(DELIVERIES)}")
 
 
 def process_producer(bucket, robot_name: str, net, config: InProcessConfig, morph_config=None):

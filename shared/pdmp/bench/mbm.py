@@ -291,7 +291,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--limit", type=int, default=None, help="first N problems of each set")
     p.add_argument("--seed", type=int, default=0, help="problem k of a set uses seed + k")
     p.add_argument("--warmup", type=float, default=0.0, help="seconds the bucket fills before each PDMP query")
-    p.add_argument("--delivery", choices=("pull", "thread"), default="pull",
+    from ..bucket import DELIVERIES
+
+    p.add_argument("--delivery", choices=DELIVERIES, default="pull",
                    help="how the producer's batches reach the bucket: pull (the planner's thread reads them, default) "
                         "or thread (a drain thread)")
     add_morph_arguments(p)

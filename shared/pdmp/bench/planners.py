@@ -453,6 +453,7 @@ def format_summary(r: dict[str, Any]) -> str:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``pdmp bench planners``."""
+    from ..bucket import DELIVERIES
     from ..planners.common import METRICS
 
     p.add_argument("--robot", default="jaco", help="panda, ur5 or jaco (default jaco)")
@@ -468,7 +469,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--producer", choices=("thread", "process"), default="process",
                    help="in-process producer kind for --transport inproc (default process: a thread producer costs the "
                         "planner 10-35 %% of its iteration rate on 2 cores)")
-    p.add_argument("--delivery", choices=("pull", "thread"), default="pull",
+    p.add_argument("--delivery", choices=DELIVERIES, default="pull",
                    help="--producer process: how its batches reach the bucket, pull (the planner's thread reads them, "
                         "default) or thread (a drain thread)")
     p.add_argument("--warmup", type=float, default=0.0, help="seconds the bucket fills before each PDMP run")
