@@ -31,7 +31,6 @@ import argparse
 import json
 import logging
 import multiprocessing as mp
-import platform
 import time
 
 import numpy as np
@@ -122,9 +121,17 @@ class Neighbour:
             self._proc.terminate()
 
 
+def real_producer(bucket, robot_name: str, net, delivery: str, seed: int = 0):
+    """The in-process producer as :class:`pdmp.inprocess.InProcessPDMP` wires it (batch 400, one worker,
+    one torch thread, low water), with ``delivery`` named."""
+    from pdmp.inprocess import InProcessConfig, process_producer
+
+    return process_producer(bucket, robot_name, net, InProcessConfig(seed=seed, delivery=delivery))
+
+
 def compare_deliveries(robot, scene, net, repeats: int, iterations: int, seed: int = 0) -> dict:
     """Planner iterations/s with a pull-delivery producer against a thread-delivery one, ABBA-paired."""
-    from pdmp.bucket import Bucket, ProcessBucketProducer
+    from pdmp.bucket import Bucket
     from pdmp.collision import CollisionChecker
     from pdmp.inprocess import _PopThenUniform, paired_ratio_verdict, resolve_query
     from pdmp.planners import RRTStar, RRTStarConfig
@@ -136,8 +143,7 @@ def compare_deliveries(robot, scene, net, repeats: int, iterations: int, seed: i
     for rep in range(repeats):
         for d in ("thread", "pull") if rep % 2 == 0 else ("pull", "thread"):
             bucket = Bucket(800, robot.space, np.random.default_rng(seed))
-            prod = ProcessBucketProducer(bucket, robot.name, net, batch_size=400, n_procs=1, torch_threads=1,
-                                         seed=seed, low_water=True, delivery=d)
+            prod = real_producer(bucket, robot.name, net, d, seed)
             prod.start()
             try:
                 if not bucket.wait_for(120.0, until=len, step_s=0.05):
@@ -174,7 +180,7 @@ def main() -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
 
     import torch
-    from pdmp.bucket import ProcessBucketProducer
+    from pdmp.bench.planners import command_line, machine_info
     from pdmp.inprocess import load_map_for, producer_overhead
     from pdmp.occupancy import map_to_bytes
     from pdmp.robots import load_robot
@@ -185,20 +191,15 @@ def main() -> int:
     scene = builtin_scene(args.scene, robot.name)
     net, _ = load_map_for(scene)
     blob = map_to_bytes(net)
-    if args.compare_deliveries:
-        rows = [compare_deliveries(robot, scene, net, args.repeats, args.iterations)]
-        args.conditions = []
-    else:
-        rows = []
-    for cond in args.conditions:
+    rows = [compare_deliveries(robot, scene, net, args.repeats, args.iterations)] if args.compare_deliveries else []
+    for cond in [] if args.compare_deliveries else args.conditions:
         kind, _, r = cond.partition("@")
         if kind not in ("spin", "morph", "process", "process-thread") or (r and kind != "morph"):
             ap.error(f"unknown condition {cond!r}")
         rate = float(r) if r else 0.0
         def factory(b, kind=kind, rate=rate):
-            if kind.startswith("process"):  # as producer_overhead builds it, with the delivery named
-                return ProcessBucketProducer(b, robot.name, net, batch_size=400, n_procs=1, torch_threads=1, seed=0,
-                                             low_water=True, delivery="thread" if kind == "process-thread" else "pull")
+            if kind.startswith("process"):
+                return real_producer(b, robot.name, net, "thread" if kind == "process-thread" else "pull")
             return Neighbour(b, kind, robot.name, blob, rate)
         t0 = time.perf_counter()
         d = producer_overhead(robot, scene, net, iterations=args.iterations, producer="process",
@@ -211,7 +212,7 @@ def main() -> int:
               f"neighbour work/s {np.median(d['morphed_per_s_during_planning']):.0f}; cpu share "
               f"{d['cpu_share_median']['without']:.3f}/{d['cpu_share_median']['with']:.3f}", flush=True)
     out = {"benchmark": "overhead_interference", "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-           "machine": platform.platform(), "cuda": torch.cuda.is_available(), "argv": vars(args), "rows": rows}
+           "machine": machine_info(), "command": command_line(), "argv": vars(args), "rows": rows}
     with open(args.json, "w") as f:
         json.dump(out, f, indent=1)
     print(f"wrote {args.json}")
