@@ -10,12 +10,11 @@ and had to be repaired (``extra['repairs']``: edges cut from the trees). Prints 
 from __future__ import annotations
 
 import argparse
-import json
-import platform
 import time
 
 import numpy as np
 import torch
+from pdmp.bench.planners import command_line, machine_info, write_json
 
 
 def main() -> int:
@@ -65,10 +64,8 @@ def main() -> int:
               f"checks/s {tot['checks'] / tot['time']:.0f}, repairs {tot['repairs']} "
               f"(runs with a repair {tot['runs_with_repair']}/{tot['runs']})", flush=True)
     out = {"benchmark": "resolution", "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-           "machine": platform.platform(), "budget_s": args.budget, "rows": rows}
-    with open(args.json, "w") as f:
-        json.dump(out, f, indent=1)
-    print(f"wrote {args.json}")
+           "machine": machine_info(), "command": command_line(), "budget_s": args.budget, "rows": rows}
+    print(f"wrote {write_json(args.json, out)}")
     return 0
 
 

@@ -23,12 +23,11 @@ in ABBA order, judged by a bootstrap interval of the median paired ratio (met / 
 from __future__ import annotations
 
 import argparse
-import json
-import platform
 import time
 
 import numpy as np
 import torch
+from pdmp.bench.planners import command_line, machine_info, write_json
 
 
 def main() -> int:
@@ -112,10 +111,8 @@ def main() -> int:
                 ratio += f"  matched-metric ratio {row['ratio_matched_metric']:.2f}"
             print(f"{rname:6s} {sname:9s} {cells}{ratio}", flush=True)
     out = {"benchmark": "rrtc_vs_ompl", "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-           "machine": platform.platform(), "budget_s": args.budget, "runs": args.runs, "rows": rows}
-    with open(args.json, "w") as f:
-        json.dump(out, f, indent=1)
-    print(f"wrote {args.json}")
+           "machine": machine_info(), "command": command_line(), "budget_s": args.budget, "runs": args.runs, "rows": rows}
+    print(f"wrote {write_json(args.json, out)}")
     return 0
 
 
@@ -156,10 +153,8 @@ def _overhead(args, feeds) -> int:
                   f"{pr['verdict']}; planner CPU share without/with {d['cpu_share_median']['without']:.3f}/"
                   f"{d['cpu_share_median']['with']:.3f}", flush=True)
     out = {"benchmark": "inprocess_producer_overhead", "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-           "machine": platform.platform(), "cuda": torch.cuda.is_available(), "rows": rows}
-    with open(args.json, "w") as f:
-        json.dump(out, f, indent=1)
-    print(f"wrote {args.json}")
+           "machine": machine_info(), "command": command_line(), "cuda": torch.cuda.is_available(), "rows": rows}
+    print(f"wrote {write_json(args.json, out)}")
     return 0
 
 

@@ -12,13 +12,12 @@ runs (divider 2 seeds, cupboard 1) in 60 s, against Jaco cupboard in 2.1 s at it
 from __future__ import annotations
 
 import argparse
-import json
-import platform
 import time
 from collections import Counter
 
 import numpy as np
 import torch
+from pdmp.bench.planners import command_line, machine_info, write_json
 
 
 def main() -> int:
@@ -82,11 +81,9 @@ def main() -> int:
                       f"{row['median_time_s']:7.2f} s  cost {row['median_cost'] or float('nan'):6.2f}  "
                       f"{dict(statuses)}", flush=True)
     out = {"benchmark": "sweep_planners", "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-           "machine": platform.platform(), "budget_s": args.budget, "seeds": args.seeds,
+           "machine": machine_info(), "command": command_line(), "budget_s": args.budget, "seeds": args.seeds,
            "resolution": args.resolution, "ompl_range_fraction": args.ompl_range_fraction, "rows": rows}
-    with open(args.json, "w") as f:
-        json.dump(out, f, indent=1)
-    print(f"wrote {args.json}")
+    print(f"wrote {write_json(args.json, out)}")
     return 0
 
 

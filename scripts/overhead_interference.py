@@ -28,7 +28,6 @@ delivery's idle drain thread is not in the process while one is measured.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import multiprocessing as mp
 import time
@@ -180,7 +179,7 @@ def main() -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
 
     import torch
-    from pdmp.bench.planners import command_line, machine_info
+    from pdmp.bench.planners import command_line, machine_info, write_json
     from pdmp.inprocess import load_map_for, producer_overhead
     from pdmp.occupancy import map_to_bytes
     from pdmp.robots import load_robot
@@ -213,9 +212,7 @@ def main() -> int:
               f"{d['cpu_share_median']['without']:.3f}/{d['cpu_share_median']['with']:.3f}", flush=True)
     out = {"benchmark": "overhead_interference", "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
            "machine": machine_info(), "command": command_line(), "argv": vars(args), "rows": rows}
-    with open(args.json, "w") as f:
-        json.dump(out, f, indent=1)
-    print(f"wrote {args.json}")
+    print(f"wrote {write_json(args.json, out)}")
     return 0
 
 

@@ -17,6 +17,7 @@ import argparse
 import json
 
 import numpy as np
+from pdmp.bench.planners import write_json
 from scipy.stats import bootstrap
 
 
@@ -95,9 +96,7 @@ def main() -> int:
               f"{r['median_uniform']:.2f} s = {r['ratio_median']:.2f} "
               f"[{r['ratio_median_ci95'][0]:.2f}, {r['ratio_median_ci95'][1]:.2f}]  runs > 3 s "
               f"{r['pdmp_runs_over_3s']} / {r['uniform_runs_over_3s']}")
-    with open(args.json, "w") as f:
-        json.dump(out, f, indent=1)
-    print(f"wrote {args.json}")
+    print(f"wrote {write_json(args.json, out)}")
     return 0
 
 

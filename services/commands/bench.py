@@ -11,23 +11,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
-import math
-from pathlib import Path
 from typing import Any
 
 BENCHMARKS = ("feasibility", "planners", "mbm")
-
-
-def _clean(x: Any) -> Any:
-    """JSON has no NaN/inf: write them as null."""
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    return x
 
 
 def _run_planners(mod, args: argparse.Namespace) -> dict[str, Any]:
@@ -57,10 +43,9 @@ def _runner(mod):
             result = mod.run_from_args(args)
         print(mod.format_summary(result))
         if args.json:
-            path = Path(args.json)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(json.dumps(_clean(result), indent=2) + "\n")
-            print(f"wrote {path}")
+            from pdmp.bench.planners import write_json
+
+            print(f"wrote {write_json(args.json, result)}")
         return 0
 
     return run

@@ -22,17 +22,21 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--warmup", type=float, default=0.0, help="seconds the bucket fills before planning")
     p.add_argument("--simplify", action="store_true", help="OMPL shortcutting + smoothing of the path")
+    from pdmp.bench.planners import add_defensive_argument
+
+    add_defensive_argument(p)
     p.add_argument("--json", type=Path, default=None, help="write the PlanResult fields to FILE")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     import torch
+    from pdmp.bench.planners import defensive_from_args
     from pdmp.inprocess import plan_once
 
     torch.set_num_threads(1)
     r = plan_once(args.robot, args.scene, planner=args.planner, sampler=args.sampler, budget_s=args.budget,
-                  seed=args.seed, simplify=args.simplify, warmup_s=args.warmup)
+                  seed=args.seed, simplify=args.simplify, warmup_s=args.warmup, defensive=defensive_from_args(args))
     d = r.to_dict()
     d["extra"] = {k: v for k, v in d["extra"].items() if k != "unverified_path"}
     tts = "-" if d["time_to_solution"] is None else f"{d['time_to_solution']:.3f} s"

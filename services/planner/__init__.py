@@ -74,10 +74,12 @@ def make_bucket(capacity: int, space: Any, rng: np.random.Generator) -> Any:
     return Bucket(capacity, space, rng)
 
 
-def make_bucket_sampler(bucket: Any) -> Any:
+def make_bucket_sampler(bucket: Any, defensive: Any = None, seed: int = 0) -> Any:
+    """A per-request sampler over ``bucket``, with the ``defensive`` mixture (``pdmp.mixture``) seeded by ``seed``."""
     from pdmp.bucket import BucketSampler
+    from pdmp.mixture import coin_rng
 
-    return BucketSampler(bucket)
+    return BucketSampler(bucket, defensive, rng=coin_rng(seed))
 
 
 def make_uniform_sampler(space: Any, rng: np.random.Generator) -> Any:
@@ -106,10 +108,12 @@ class PlannerService(Service):
     service = "planner"
 
     def setup(self) -> None:
+        from pdmp.mixture import DEFAULT, DefensiveMixture
         from pdmp.robots import load_robot
         from pdmp.scenes.builtin import get_scene
 
         a = self.args
+        self.defensive = DEFAULT if a.defensive is None else DefensiveMixture.parse(a.defensive)
         self.robots = {}
         for name in a.robots:
             robot = load_robot(name)
@@ -329,7 +333,7 @@ class PlannerService(Service):
         st = self._stream(robot.name, map_id, create=False) if map_id else None
         use_bucket = req.sampler is SamplerMode.PDMP and st is not None
         if use_bucket:
-            sampler = make_bucket_sampler(st.bucket)
+            sampler = make_bucket_sampler(st.bucket, self.defensive, seed)
         else:
             sampler = make_uniform_sampler(robot.space, np.random.default_rng(seed))
         try:
@@ -395,6 +399,10 @@ def register_args(p: argparse.ArgumentParser) -> None:
                    default=os.environ.get("PDMP_SAMPLE_STATISTICS", "") not in ("", "0"),
                    help="also check every drawn sample for the feasible-share counts (one state check per "
                         "iteration; off by default, the reply does not carry them; env PDMP_SAMPLE_STATISTICS)")
+    p.add_argument("--defensive", default=os.environ.get("PDMP_DEFENSIVE") or None, metavar="START_S,RAMP_S,SHARE",
+                   help="defensive mixture of PDMP requests (pdmp.mixture): START_S seconds into a request the prior's "
+                        "share begins to grow, reaching SHARE RAMP_S seconds later; 'off': the paper's sampler "
+                        "(default: pdmp.mixture.DEFAULT, 1,2,1; env PDMP_DEFENSIVE)")
     add_service_args(p, "planner")
 
 

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from .errors import ConfigurationError
+from .mixture import DefensiveMixture
 from .space import JointSpace
 from .types import SampleSource
 
@@ -46,7 +47,9 @@ class BucketStats:
     ``popped_morphed`` / ``popped_prior``: samples handed out by source (``popped_prior`` includes
     ``prior_fallback``, the samples drawn because the bucket was empty, and prior samples a
     producer pushed, the epsilon-mixture). ``pushed``: samples accepted; ``dropped``: oldest samples
-    overwritten (or pushed beyond capacity) before anyone popped them.
+    overwritten (or pushed beyond capacity) before anyone popped them; ``prior_defensive``: prior
+    samples a :class:`BucketSampler`'s defensive mixture drew instead of popping (counted in
+    ``popped_prior`` too; :mod:`pdmp.mixture`).
     """
 
     capacity: int
@@ -57,6 +60,7 @@ class BucketStats:
     popped_prior: int
     prior_fallback: int
     elapsed_s: float
+    prior_defensive: int = 0
 
     @property
     def popped(self) -> int:
@@ -116,7 +120,7 @@ class Bucket:
     def _reset_counts_locked(self) -> None:
         self._t0 = time.monotonic()
         self._pushed = self._dropped = 0
-        self._popped_m = self._popped_p = self._fallback = 0
+        self._popped_m = self._popped_p = self._fallback = self._defensive = 0
         self._trace.clear()
         self._trace.append((0.0, 0, 0))
         self._last_trace = 0.0
@@ -142,7 +146,7 @@ class Bucket:
     def stats(self) -> BucketStats:
         with self._lock:
             return BucketStats(self.capacity, self._size, self._pushed, self._dropped, self._popped_m,
-                               self._popped_p, self._fallback, time.monotonic() - self._t0)
+                               self._popped_p, self._fallback, time.monotonic() - self._t0, self._defensive)
 
     def trace(self) -> list[tuple[float, int, int]]:
         """Cumulative ``(t seconds, popped morphed, popped prior)`` since the last reset, ending now."""
@@ -273,6 +277,16 @@ class Bucket:
             self._note_trace_locked()
             return q, s
 
+    def pop_prior(self) -> tuple[np.ndarray, SampleSource]:
+        """A uniform prior sample from the bucket's prior stream, counted as handed out (and as
+        ``prior_defensive``), leaving the held samples where they are: a defensive mixture's draw."""
+        with self._lock:
+            q, s = self._prior.sample()
+            self._popped_p += 1
+            self._defensive += 1
+            self._note_trace_locked()
+            return q, s
+
     def pop_many(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """``n`` samples: ``(Q (n, dof), sources (n,) uint8)``, from the bucket first, the rest prior."""
         if n < 0:
@@ -301,14 +315,48 @@ class Bucket:
 
 # -------------------------------------------------------------------- samplers (pdmp.types.Sampler)
 class BucketSampler:
-    """:class:`~pdmp.types.Sampler` over a :class:`Bucket`: morphed samples when there are, else prior."""
+    """:class:`~pdmp.types.Sampler` over a :class:`Bucket`: morphed samples when there are, else prior.
 
-    def __init__(self, bucket: Bucket) -> None:
+    ``defensive``: a :class:`~pdmp.mixture.DefensiveMixture`; a sample drawn ``t`` seconds after
+    :meth:`reset` (a query's start; construction counts as one) then comes from the prior
+    (:meth:`Bucket.pop_prior`) with probability ``defensive.share(t)``, decided by ``rng`` (seeded;
+    required with an enabled mixture). ``clock``: seconds, monotonic (injectable for tests).
+    """
+
+    _BLOCK = 256  # uniforms drawn per generator call for the mixture's coin
+
+    def __init__(self, bucket: Bucket, defensive: DefensiveMixture | None = None,
+                 rng: np.random.Generator | None = None, clock=time.monotonic) -> None:
         self.bucket = bucket
         self.dof = bucket.dof
+        self.defensive = defensive if defensive is not None and defensive.enabled else None
+        if self.defensive is not None and not isinstance(rng, np.random.Generator):
+            raise ConfigurationError("BucketSampler: a defensive mixture needs rng, a numpy.random.Generator")
+        self._rng = rng
+        self._clock = clock
+        self.reset()
+
+    def reset(self, rng: np.random.Generator | None = None) -> None:
+        """Start a new query: the mixture's clock back to 0 (and its coin on ``rng`` if given)."""
+        if rng is not None:
+            self._rng = rng
+        self._t0 = self._clock()
+        self._coins = np.empty(0)
+        self._next = 0
 
     def sample(self) -> tuple[np.ndarray, SampleSource]:
-        return self.bucket.pop()
+        d = self.defensive
+        if d is None:
+            return self.bucket.pop()
+        t = self._clock() - self._t0
+        if t < d.start_s:  # the paper's sampler until then: no coin drawn
+            return self.bucket.pop()
+        if self._next >= len(self._coins):
+            self._coins = self._rng.random(self._BLOCK)
+            self._next = 0
+        u = self._coins[self._next]
+        self._next += 1
+        return self.bucket.pop_prior() if u < d.share(t) else self.bucket.pop()
 
 
 class UniformSampler:

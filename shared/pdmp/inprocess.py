@@ -30,6 +30,7 @@ import numpy as np
 
 from .bucket import DELIVERIES
 from .errors import PlanningError
+from .mixture import DEFAULT, DefensiveMixture, coin_rng
 from .planners import PLANNER_NAMES, default_config, make_planner
 from .planners.common import max_extent
 from .robots import BUILTIN_ROBOTS
@@ -70,8 +71,10 @@ class InProcessConfig:
     (bucket) or ``uniform``; ``producer``: ``thread`` | ``process``; ``delivery``: how a process
     producer's batches reach the bucket, ``pull`` (the popping thread reads them) or ``thread`` (a
     drain thread; see :class:`pdmp.bucket.ProcessBucketProducer`); ``warmup_s``: wait after
-    starting the producer before planning (the paper's bucket warms in ~0.2 s); ``planner_overrides``:
-    fields of the planner's config (``simplify``, ``max_iterations``...).
+    starting the producer before planning (the paper's bucket warms in ~0.2 s); ``defensive``: the
+    :class:`pdmp.mixture.DefensiveMixture` of a PDMP query (the prior's share as the query's time goes on;
+    :data:`pdmp.mixture.OFF` is the paper's sampler, :data:`~pdmp.mixture.DEFAULT` the default);
+    ``planner_overrides``: fields of the planner's config (``simplify``, ``max_iterations``...).
     """
 
     planner: str = "rrtc"
@@ -84,6 +87,7 @@ class InProcessConfig:
     n_producers: int = 1
     torch_threads: int = 1
     warmup_s: float = 0.0
+    defensive: DefensiveMixture = DEFAULT
     planner_overrides: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -96,6 +100,9 @@ class InProcessConfig:
             raise PlanningError(f"InProcessConfig.producer {self.producer!r}: 'thread' or 'process'")
         if self.delivery not in DELIVERIES:
             raise PlanningError(f"InProcessConfig.delivery {self.delivery!r}: one of {', '.join(DELIVERIES)}")
+        if not isinstance(self.defensive, DefensiveMixture):
+            raise PlanningError(f"InProcessConfig.defensive: a pdmp.mixture.DefensiveMixture, "
+                                f"got {type(self.defensive).__name__}")
 
 
 def process_producer(bucket, robot_name: str, net, config: InProcessConfig, morph_config=None):
@@ -133,7 +140,7 @@ class InProcessPDMP:
         self._thread_producer = False
         if cfg.sampler == "pdmp":
             self.bucket = Bucket(cfg.bucket_capacity, robot.space, np.random.default_rng(cfg.seed))
-            self.sampler = BucketSampler(self.bucket)
+            self.sampler = BucketSampler(self.bucket, cfg.defensive, rng=coin_rng(cfg.seed))
             if producer_factory is not None:
                 self.producer = producer_factory(self.bucket)
             elif cfg.producer == "thread" or robot.name not in BUILTIN_ROBOTS:
@@ -177,6 +184,7 @@ class InProcessPDMP:
         seed = int(seed)
         if self.bucket is not None:
             self.bucket.reseed(np.random.default_rng(seed))
+            self.sampler.reset(coin_rng(seed))
             if self._thread_producer:  # stopped between queries: a new one costs nothing (the Morpher is kept)
                 self.producer.stop()
                 self.producer = self._make_thread_producer(seed)
@@ -225,6 +233,7 @@ class InProcessPDMP:
         try:
             if self.config.warmup_s > 0:  # the bucket fills (a pulling producer delivers on request)
                 self.bucket.wait_for(self.config.warmup_s)
+            self.sampler.reset()  # the defensive mixture's clock starts with the planner's
             r = self.planner.plan(start, goal, budget_s)
         finally:
             if persistent:
@@ -394,8 +403,9 @@ def load_map_for(scene, progress: bool = False):
 
 def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: str = "uniform",
               budget_s: float = 5.0, seed: int = 0, simplify: bool = False, net=None,
-              warmup_s: float = 0.0, **overrides: Any) -> PlanResult:
+              warmup_s: float = 0.0, defensive: DefensiveMixture | None = None, **overrides: Any) -> PlanResult:
     """Plan one query on a built-in robot and scene (or a scene YAML path): the ``pdmp plan`` core.
+    ``defensive``: the PDMP query's :class:`pdmp.mixture.DefensiveMixture` (None: InProcessConfig's).
 
     ``planner='stomp'`` runs the STOMP baseline on the map's cost; the other planners go through
     :class:`InProcessPDMP` (``sampler='pdmp'`` learns or loads the scene's map when ``net`` is None).
@@ -424,7 +434,8 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
         r.sampler = "none"
         return r
     cfg = InProcessConfig(planner=planner, sampler=sampler, seed=seed, warmup_s=warmup_s,
-                          planner_overrides=dict(simplify=simplify, **overrides))
+                          planner_overrides=dict(simplify=simplify, **overrides),
+                          **({} if defensive is None else {"defensive": defensive}))
     with InProcessPDMP(robot, scene, net if sampler == "pdmp" else None, cfg) as pd:
         warm = pd.warm_up()  # a spawned producer's start-up (seconds) is charged to no query
         r = pd.plan(budget_s=budget_s)

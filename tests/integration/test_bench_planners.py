@@ -26,7 +26,8 @@ def _cli(args: list[str], tmp_path: Path, timeout: int = 420) -> subprocess.Comp
 def test_planners_cli_writes_json_tables_and_plots(tmp_path):
     out, rep = tmp_path / "res" / "p.json", tmp_path / "rep"
     proc = _cli(["planners", "--robot", "jaco", "--scenes", "divider", "--planners", "rrtc,prmstar", "--runs", "2",
-                 "--budget", "1", "--seed", "5", "--map-epochs", "2", "--json", str(out), "--report", str(rep)],
+                 "--budget", "1", "--seed", "5", "--map-epochs", "2", "--defensive", "0.5,1,0.5", "--json", str(out),
+                 "--report", str(rep)],
                 tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "all targets met" in proc.stdout
@@ -34,6 +35,7 @@ def test_planners_cli_writes_json_tables_and_plots(tmp_path):
     r = json.loads(out.read_text())
     assert r["machine"]["gpu"] and r["machine"]["cores"] >= 1 and "bench planners" in r["command"]
     assert r["runs"] == 2 and r["transport"] == "inproc"
+    assert r["defensive"] == {"start_s": 0.5, "ramp_s": 1.0, "max_share": 0.5}
     combos = {(e["scene"], e["planner"], e["sampler"]) for e in r["results"]}
     assert combos == {("divider", p, s) for p in ("rrtc", "prmstar") for s in ("uniform", "pdmp")}
     for e in r["results"]:
@@ -58,6 +60,7 @@ def test_planners_cli_writes_json_tables_and_plots(tmp_path):
                 assert x["bucket"]["popped_morphed"] >= x["morphed"]
     text = (rep / "report.md").read_text()
     assert "Table 1" in text and "Table 2" in text and "PDMP-RRT-Connect" in text
+    assert "defensive mixture: the prior's share grows from 0.5 s over 1 s to 0.5" in text
     for png in ("success_rate.png", "pct_morphed.png"):
         assert (rep / png).read_bytes()[:4] == b"\x89PNG"
 
@@ -86,9 +89,11 @@ def test_mbm_cli_uniform_and_pdmp(tmp_path, mbm_dir):
 
     out = tmp_path / "p.json"
     proc = _cli(["mbm", "--problems", str(mbm_dir / "table_pick"), "--planner", "rrtc", "--sampler", "pdmp",
-                 "--budget", "1", "--limit", "2", "--map-epochs", "2", "--warmup", "0.2", "--json", str(out)], tmp_path)
+                 "--budget", "1", "--limit", "2", "--map-epochs", "2", "--warmup", "0.2", "--defensive", "off",
+                 "--json", str(out)], tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     r = json.loads(out.read_text())
+    assert r["defensive"] == {"start_s": 1.0, "ramp_s": 2.0, "max_share": 0.0}
     (s,) = r["sets"]
     assert s["set"] == "table_pick" and s["problems"] == 2
     valid = [p for p in s["per_problem"] if p["valid"]]

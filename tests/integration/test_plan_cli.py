@@ -50,3 +50,5 @@ def test_plan_bad_arguments_fail_cleanly(tmp_path):
     assert p.returncode == 2 and "LazyPRMstar" in p.stderr
     p = _run(["plan", "--planner", "bogus"], tmp_path)
     assert p.returncode == 2 and "invalid choice" in p.stderr
+    p = _run(["plan", "--sampler", "uniform", "--defensive", "1,2"], tmp_path)
+    assert p.returncode == 2 and "START_S,RAMP_S,MAX_SHARE" in p.stderr and "Traceback" not in p.stderr

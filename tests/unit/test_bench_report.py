@@ -53,10 +53,27 @@ def test_aggregate_counts_and_fractions():
     assert e["feasible_fraction"]["total"] == pytest.approx(32 / 40)
     assert e["feasible_fraction"]["morphed"] == pytest.approx(0.9)
     assert e["feasible_fraction"]["prior"] == pytest.approx(0.5)
+    assert e["morphed_share"]["mean"] == pytest.approx(0.75) and e["morphed_share"]["median"] == pytest.approx(0.75)
+    assert e["samples_defensive"] == 0  # no bucket stats in these records
     u = _result()["results"][0]
     assert u["success_rate"] == pytest.approx(2 / 3)
     assert u["time_to_solution"]["mean"] == pytest.approx(2.5)  # unsolved runs are left out
     assert math.isnan(u["feasible_fraction"]["morphed"])  # uniform draws no morphed samples
+
+
+def test_aggregate_reads_the_mixture_draws_from_the_bucket_stats():
+    runs = [dict(_rec(i, True, 1.0, morphed=30, prior=10), bucket={"prior_defensive": d}) for i, d in enumerate((0, 6))]
+    assert aggregate("a", "rrtc", "pdmp", runs, 10.0)["samples_defensive"] == pytest.approx(3.0)
+
+
+def test_write_json_makes_folders_and_writes_nan_as_null(tmp_path):
+    import json
+
+    from pdmp.bench.planners import write_json
+
+    path = write_json(tmp_path / "a" / "b.json", {"x": float("nan"), "y": [1.0, float("inf")], "z": {"w": 2}})
+    assert path == tmp_path / "a" / "b.json"
+    assert json.loads(path.read_text()) == {"x": None, "y": [1.0, None], "z": {"w": 2}}
 
 
 def test_targets_name_what_failed():
@@ -122,6 +139,7 @@ def test_write_planners_report(tmp_path):
     text = path.read_text()
     assert "Table 1" in text and "Table 2" in text and "pdmp bench planners --runs 3" in text
     assert "no GPU" in text and "**missed**" in text
+    assert "no defensive mixture" in text  # these results carry none
     for png in ("success_rate.png", "pct_morphed.png"):
         data = (tmp_path / "rep" / png).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and 2_000 < len(data) < 500_000

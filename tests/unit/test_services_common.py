@@ -117,3 +117,32 @@ def test_bounded_inbox_drops_oldest_and_refuses_oversize():
         box.on_sample(_Sample(f"m/{i}", b"y" * 400))
     assert len(box) == 2 and box.pop(0)[0] == "m/1"
     assert c.snapshot()[0]["dropped_samples"] == 3
+
+
+def test_planner_service_defensive_flag_and_its_sampler(monkeypatch):
+    import numpy as np
+    from pdmp.bucket import Bucket
+    from pdmp.mixture import DEFAULT, DefensiveMixture
+    from pdmp.space import JointSpace
+    from pdmp.types import SampleSource
+    from pdmp_services.planner import make_bucket_sampler, register_args
+
+    monkeypatch.delenv("PDMP_DEFENSIVE", raising=False)
+    p = argparse.ArgumentParser()
+    register_args(p)
+    assert p.parse_args([]).defensive is None  # the service then uses pdmp.mixture.DEFAULT
+    assert DefensiveMixture.parse(p.parse_args(["--defensive", "0.5,1,0.25"]).defensive) == DefensiveMixture(0.5, 1, 0.25)
+    monkeypatch.setenv("PDMP_DEFENSIVE", "off")
+    p = argparse.ArgumentParser()
+    register_args(p)
+    assert not DefensiveMixture.parse(p.parse_args([]).defensive).enabled
+    assert DEFAULT.enabled
+
+    space = JointSpace(("a", "b"), np.zeros(2), np.ones(2), np.zeros(2, bool))
+    b = Bucket(16, space, np.random.default_rng(0))
+    b.push_batch(np.full((16, 2), 0.5), np.full(16, SampleSource.MORPHED, dtype=np.uint8))
+    s = make_bucket_sampler(b, DefensiveMixture(0.0, 0.0, 1.0), seed=3)  # every draw the prior's, at once
+    assert all(s.sample()[1] is SampleSource.PRIOR for _ in range(10))
+    assert len(b) == 16 and b.stats().prior_defensive == 10
+    s = make_bucket_sampler(b, None, seed=3)  # no mixture: the bucket's samples
+    assert s.sample()[1] is SampleSource.MORPHED

@@ -44,12 +44,15 @@ from ..errors import PlanningError
 from .planners import (
     PLANNER_OVERRIDES,
     _fmt,
+    add_defensive_argument,
     add_morph_arguments,
     command_line,
+    defensive_from_args,
     machine_info,
     morph_config_from_args,
     occupancy_config_from_args,
     stats,
+    write_json,
 )
 
 log = logging.getLogger(__name__)
@@ -73,13 +76,15 @@ def run_mbm(
     cache: Any = True,
     progress: bool = False,
     delivery: str = "pull",
+    defensive: Any = None,
 ) -> dict[str, Any]:
     """Run the benchmark of the module docstring on the set folder(s) in ``problems``.
 
     ``limit``: the first ``limit`` problems of each set (None: all); problem ``k`` of a set plans
     with seed ``seed + k``. ``occupancy_config``: the map's :class:`pdmp.occupancy.OccupancyConfig`
     (None: its defaults); ``cache``: the map cache of :func:`pdmp.maps.learn_or_load_map`;
-    ``delivery``: the shared process producer's (``pull`` | ``thread``).
+    ``delivery``: the shared process producer's (``pull`` | ``thread``); ``defensive``: the PDMP
+    queries' :class:`pdmp.mixture.DefensiveMixture` (None: InProcessConfig's default).
     """
     import numpy as np
     import torch
@@ -104,6 +109,7 @@ def run_mbm(
     torch.set_num_threads(1)
     robot = load_robot("panda")
     mcfg = morph_config or MorphConfig()
+    defensive_kw = {} if defensive is None else {"defensive": defensive}
     ocfg = occupancy_config or OccupancyConfig()
     sets = [(name, probs[:limit] if limit else probs) for name, probs in iter_problem_sets(problems, robot)]
     bar = tqdm(total=sum(len(p) for _, p in sets), unit="problem", disable=not progress, file=sys.stderr,
@@ -114,7 +120,7 @@ def run_mbm(
     if sampler == "pdmp":  # each query's _HotSwap points it at that query's bucket and map
         from ..bucket import Bucket
 
-        base = InProcessConfig(planner=planner, sampler=sampler, seed=seed, delivery=delivery)
+        base = InProcessConfig(planner=planner, sampler=sampler, seed=seed, delivery=delivery, **defensive_kw)
         shared = process_producer(Bucket(base.bucket_capacity, robot.space, np.random.default_rng(seed)),
                                   robot.name, None, base, mcfg)
     try:
@@ -138,7 +144,7 @@ def run_mbm(
                     rec.update(map_seconds=time.perf_counter() - t0, map_cached=bool(meta.get("cached")),
                                map_train_seconds=meta.get("seconds"), map_accuracy=meta.get("accuracy"))
                 cfg = InProcessConfig(planner=planner, sampler=sampler, seed=seed + k, warmup_s=warmup_s,
-                                      planner_overrides=PLANNER_OVERRIDES.get(planner, {}))
+                                      planner_overrides=PLANNER_OVERRIDES.get(planner, {}), **defensive_kw)
                 factory = None if shared is None else (lambda b, net=net: _HotSwap(shared, b, net))
                 with InProcessPDMP(robot, prob.scene, net, cfg, checker=checker, morph_config=mcfg,
                                    producer_factory=factory) as pd:
@@ -178,6 +184,8 @@ def run_mbm(
         "seed": seed,
         "warmup_s": warmup_s,
         "delivery": delivery if sampler == "pdmp" else None,
+        "defensive": (defensive if defensive is not None else InProcessConfig().defensive).to_dict()
+        if sampler == "pdmp" else None,
         "morph_config": asdict(mcfg) if sampler == "pdmp" else None,
         "occupancy_config": asdict(ocfg) if sampler == "pdmp" else None,
         "machine": machine_info(),
@@ -297,6 +305,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="how the producer's batches reach the bucket: pull (the planner's thread reads them, default) "
                         "or thread (a drain thread)")
     add_morph_arguments(p)
+    add_defensive_argument(p)
     p.add_argument("--map-epochs", type=int, default=None,
                    help="override OccupancyConfig.epochs of each problem's map (fewer: faster, coarser)")
     p.add_argument("--no-cache", action="store_true", help="learn the maps afresh (no map cache)")
@@ -308,9 +317,11 @@ def run_from_args(args: argparse.Namespace) -> dict[str, Any]:
     result = run_mbm(args.problems, planner=args.planner, sampler=args.sampler, budget=args.budget,
                      limit=args.limit, seed=args.seed, morph_config=morph_config_from_args(args),
                      occupancy_config=occupancy_config_from_args(args), warmup_s=args.warmup, cache=not args.no_cache,
-                     progress=not args.no_progress, delivery=args.delivery)
+                     progress=not args.no_progress, delivery=args.delivery, defensive=defensive_from_args(args))
     if args.report:
         from .report import write_mbm_report
 
+        if getattr(args, "json", None):  # the runs first: a report that fails must not lose them
+            write_json(args.json, result)
         result["report"] = str(write_mbm_report([result], args.report))
     return result

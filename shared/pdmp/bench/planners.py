@@ -42,6 +42,7 @@ PDMP success rate at least uniform's for every planner, median PDMP-RRT-Connect 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import math
 import os
@@ -50,6 +51,7 @@ import shlex
 import sys
 import time
 from dataclasses import asdict, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -135,7 +137,9 @@ def aggregate(scene: str, planner: str, sampler: str, runs: list[dict[str, Any]]
 
     ``samples``: mean per run of the total / morphed / prior samples drawn (``samples_std`` their
     standard deviations); ``feasible_fraction``: mean per run of valid / drawn for each source (runs
-    that drew none of a source are left out of that mean).
+    that drew none of a source are left out of that mean); ``morphed_share``: mean / std / median over
+    runs of each run's morphed / drawn; ``samples_defensive``: mean per run of the prior samples the
+    defensive mixture drew (:mod:`pdmp.mixture`; 0 without a bucket).
     """
     tot = [r["morphed"] + r["prior"] for r in runs]
     tot_v = [r["morphed_valid"] + r["prior_valid"] for r in runs]
@@ -158,6 +162,8 @@ def aggregate(scene: str, planner: str, sampler: str, runs: list[dict[str, Any]]
                     "prior": ms([r["prior"] for r in runs])["mean"]},
         "samples_std": {"total": ms(tot)["std"], "morphed": ms([r["morphed"] for r in runs])["std"],
                         "prior": ms([r["prior"] for r in runs])["std"]},
+        "morphed_share": ms([_frac(r["morphed"], n) for r, n in zip(runs, tot, strict=True)]),
+        "samples_defensive": ms([(r.get("bucket") or {}).get("prior_defensive", 0) for r in runs])["mean"],
         "feasible_fraction": {"total": ms(f_tot)["mean"], "morphed": ms(f_m)["mean"], "prior": ms(f_p)["mean"]},
         "feasible_fraction_std": {"total": ms(f_tot)["std"], "morphed": ms(f_m)["std"], "prior": ms(f_p)["std"]},
         "path_cost": ms([r["cost"] for r in runs]),
@@ -216,6 +222,26 @@ def command_line() -> str:
     return shlex.join(argv)
 
 
+def json_clean(x: Any) -> Any:
+    """JSON has no NaN/inf: write them as null (nested dicts, lists and tuples)."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: json_clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_clean(v) for v in x]
+    return x
+
+
+def write_json(path: str | os.PathLike, result: dict[str, Any]) -> Path:
+    """Write a benchmark's ``result`` as JSON to ``path`` (folders made, NaN/inf as null); returns the path.
+    Benchmarks record :func:`machine_info` and :func:`command_line` in ``result`` themselves."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(json.dumps(json_clean(result), indent=1) + "\n")
+    return p
+
+
 # ------------------------------------------------------------------------------- the benchmark
 
 
@@ -246,6 +272,7 @@ def run_planners(
     bucket_feed: Any = None,
     warmup_timeout_s: float = 120.0,
     planner_overrides: dict[str, dict[str, Any]] | None = None,
+    defensive: Any = None,
 ) -> dict[str, Any]:
     """Run the benchmark of the module docstring; returns the JSON-able result dict.
 
@@ -253,7 +280,9 @@ def run_planners(
     ``morph_config``: a :class:`pdmp.morph.MorphConfig` (None: its defaults); ``occupancy_config``: the
     maps' :class:`pdmp.occupancy.OccupancyConfig` (None: its defaults); ``warmup_s``: the bucket
     fills this long before each PDMP run (not counted in its time); ``delivery``: a process producer's
-    (``pull`` | ``thread``, :class:`pdmp.bucket.ProcessBucketProducer`); ``cache``: the map cache of
+    (``pull`` | ``thread``, :class:`pdmp.bucket.ProcessBucketProducer`); ``defensive``: the PDMP
+    queries' :class:`pdmp.mixture.DefensiveMixture` (None: :class:`~pdmp.inprocess.InProcessConfig`'s
+    default); ``cache``: the map cache of
     :func:`pdmp.maps.learn_or_load_map`.
 
     ``bucket_feed`` (required for ``transport='zenoh'``, else optional): a factory
@@ -298,6 +327,7 @@ def run_planners(
             default_config(p, **overrides[p])  # a bad field or value fails here, before any map is learned
     torch.set_num_threads(1)
     mcfg = morph_config or MorphConfig()
+    defensive_kw = {} if defensive is None else {"defensive": defensive}
     rob = load_robot(robot)
     n_variants = sum(1 if p == "stomp" else 2 for p in planners)
     total_runs = len(scenes) * n_variants * runs
@@ -335,7 +365,7 @@ def run_planners(
                     else:
                         # one planner wiring (and, for PDMP, one producer) for all runs of this variant
                         cfg = InProcessConfig(planner=planner, sampler=sampler, seed=seed, warmup_s=warmup_s,
-                                              producer=producer, delivery=delivery,
+                                              producer=producer, delivery=delivery, **defensive_kw,
                                               bucket_capacity=bucket_capacity,
                                               batch_size=batch_size,
                                               planner_overrides=overrides[planner])
@@ -373,6 +403,7 @@ def run_planners(
         "producer": producer if bucket_feed is None else getattr(bucket_feed, "kind", "bucket_feed"),
         "warmup_s": warmup_s,
         "delivery": delivery if producer == "process" and bucket_feed is None else None,
+        "defensive": (defensive if defensive is not None else InProcessConfig().defensive).to_dict(),
         "bucket_capacity": bucket_capacity,
         "batch_size": batch_size,
         "morph_config": asdict(mcfg),
@@ -477,6 +508,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="RRT-Connect's nearest-neighbour metric (default its config's, l2; l1 is OMPL's compound-space "
                         "metric, see pdmp.planners.rrtconnect)")
     add_morph_arguments(p)
+    add_defensive_argument(p)
     p.add_argument("--map-epochs", type=int, default=None,
                    help="override OccupancyConfig.epochs of the scene maps (fewer: faster, coarser)")
     p.add_argument("--no-cache", action="store_true", help="learn the maps afresh (no map cache)")
@@ -494,6 +526,22 @@ def add_morph_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--eta", type=float, default=None, help="override MorphConfig.eta (step size)")
     p.add_argument("--softplus-shift", type=float, default=None,
                    help="override MorphConfig.softplus_shift (where the point cost fades out, in log-odds)")
+
+
+def add_defensive_argument(p: argparse.ArgumentParser) -> None:
+    """``--defensive START_S,RAMP_S,MAX_SHARE | off`` (read back by :func:`defensive_from_args`)."""
+    p.add_argument("--defensive", default=None, metavar="START_S,RAMP_S,SHARE",
+                   help="PDMP's defensive mixture (pdmp.mixture): START_S seconds into a query the prior's share begins "
+                        "to grow, reaching SHARE RAMP_S seconds later; 'off' is the paper's sampler (default 1,2,1)")
+
+
+def defensive_from_args(args: argparse.Namespace):
+    """The :class:`pdmp.mixture.DefensiveMixture` of ``--defensive`` (None when not given)."""
+    if getattr(args, "defensive", None) is None:
+        return None
+    from ..mixture import DefensiveMixture
+
+    return DefensiveMixture.parse(args.defensive)
 
 
 def morph_config_from_args(args: argparse.Namespace):
@@ -524,9 +572,12 @@ def run_from_args(args: argparse.Namespace, bucket_feed: Any = None) -> dict[str
         occupancy_config=occupancy_config_from_args(args), warmup_s=args.warmup, producer=args.producer,
         delivery=args.delivery, cache=not args.no_cache, progress=not args.no_progress, bucket_feed=bucket_feed,
         planner_overrides={"rrtc": {"metric": args.metric}} if args.metric else None,
+        defensive=defensive_from_args(args),
     )
     if args.report:
         from .report import write_planners_report
 
+        if getattr(args, "json", None):  # the runs first: a report that fails must not lose them
+            write_json(args.json, result)
         result["report"] = str(write_planners_report(result, args.report))
     return result

@@ -191,6 +191,16 @@ def _legend_below(fig, ax) -> None:
     fig.legend(handles, labels, loc="lower center", ncol=min(5, max(1, len(labels))), fontsize=7, frameon=False)
 
 
+def _defensive_line(d) -> str:
+    """The defensive mixture (:mod:`pdmp.mixture`) in words; results written before it existed had none."""
+    if not d:
+        return "no defensive mixture (the paper's sampler)"
+    if not d.get("max_share"):
+        return "defensive mixture off (the paper's sampler)"
+    return (f"defensive mixture: the prior's share grows from {d['start_s']:g} s over {d['ramp_s']:g} s "
+            f"to {d['max_share']:g}")
+
+
 def _machine_line(m: dict[str, Any]) -> str:
     return (f"{m.get('cores')} CPU cores ({m.get('cpu_model')}), {m.get('memory_gb', '?')} GB RAM, "
             f"torch {m.get('torch')} on {m.get('torch_device')}, GPU: {m.get('gpu')}; "
@@ -213,8 +223,8 @@ def planners_markdown(result: dict[str, Any], success_png: str = "success_rate.p
         f"{result['runs']} runs per variant, budget {result['budget_s']:g} s, seeds {result['seed']}.."
         f"{result['seed'] + result['runs'] - 1}, transport {result['transport']} ({result['producer']} producer, "
         f"bucket {result['bucket_capacity']}, batch {result['batch_size']}, warm-up {result['warmup_s']:g} s); "
-        f"morph steps {mc.get('steps')}, eta {mc.get('eta')}, epsilon {mc.get('epsilon')}, cost {mc.get('cost')}. "
-        f"Wall time {result['wall_seconds'] / 60:.1f} min.",
+        f"morph steps {mc.get('steps')}, eta {mc.get('eta')}, epsilon {mc.get('epsilon')}, cost {mc.get('cost')}; "
+        f"{_defensive_line(result.get('defensive'))}. Wall time {result['wall_seconds'] / 60:.1f} min.",
         "",
         "Maps: " + "; ".join(f"{k} accuracy {_f(v.get('accuracy'), '.3f')}, occupied recall "
                              f"{_f(v.get('occupied_recall'), '.3f')}, train {_f(v.get('train_seconds'), '.0f')} s"
