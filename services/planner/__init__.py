@@ -108,12 +108,12 @@ class PlannerService(Service):
     service = "planner"
 
     def setup(self) -> None:
-        from pdmp.mixture import DEFAULT, DefensiveMixture
+        from pdmp.mixture import from_option
         from pdmp.robots import load_robot
         from pdmp.scenes.builtin import get_scene
 
         a = self.args
-        self.defensive = DEFAULT if a.defensive is None else DefensiveMixture.parse(a.defensive)
+        self.defensive = from_option(a.defensive)
         self.robots = {}
         for name in a.robots:
             robot = load_robot(name)

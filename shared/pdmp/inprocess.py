@@ -403,9 +403,9 @@ def load_map_for(scene, progress: bool = False):
 
 def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: str = "uniform",
               budget_s: float = 5.0, seed: int = 0, simplify: bool = False, net=None,
-              warmup_s: float = 0.0, defensive: DefensiveMixture | None = None, **overrides: Any) -> PlanResult:
+              warmup_s: float = 0.0, defensive: DefensiveMixture = DEFAULT, **overrides: Any) -> PlanResult:
     """Plan one query on a built-in robot and scene (or a scene YAML path): the ``pdmp plan`` core.
-    ``defensive``: the PDMP query's :class:`pdmp.mixture.DefensiveMixture` (None: InProcessConfig's).
+    ``defensive``: the PDMP query's :class:`pdmp.mixture.DefensiveMixture`.
 
     ``planner='stomp'`` runs the STOMP baseline on the map's cost; the other planners go through
     :class:`InProcessPDMP` (``sampler='pdmp'`` learns or loads the scene's map when ``net`` is None).
@@ -434,8 +434,7 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
         r.sampler = "none"
         return r
     cfg = InProcessConfig(planner=planner, sampler=sampler, seed=seed, warmup_s=warmup_s,
-                          planner_overrides=dict(simplify=simplify, **overrides),
-                          **({} if defensive is None else {"defensive": defensive}))
+                          planner_overrides=dict(simplify=simplify, **overrides), defensive=defensive)
     with InProcessPDMP(robot, scene, net if sampler == "pdmp" else None, cfg) as pd:
         warm = pd.warm_up()  # a spawned producer's start-up (seconds) is charged to no query
         r = pd.plan(budget_s=budget_s)

@@ -94,6 +94,12 @@ OFF = DefensiveMixture(max_share=0.0)
 DEFAULT = DefensiveMixture()  # what InProcessConfig, the benchmarks and the planner service use unless told
 
 
+def from_option(text: str | None) -> DefensiveMixture:
+    """The mixture a ``--defensive`` option names: :data:`DEFAULT` when it was not given (None), else
+    :meth:`DefensiveMixture.parse` of it."""
+    return DEFAULT if text is None else DefensiveMixture.parse(text)
+
+
 def coin_rng(seed: int) -> np.random.Generator:
     """The mixture's coin for a query of ``seed``: its own stream (``[seed, 0xDEF]``), so the prior
     fallback's samples stay those a ``seed`` without the mixture would draw."""

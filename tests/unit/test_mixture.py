@@ -7,7 +7,7 @@ import pytest
 from pdmp.bucket import Bucket, BucketSampler
 from pdmp.errors import ConfigurationError, PlanningError
 from pdmp.inprocess import InProcessConfig
-from pdmp.mixture import OFF, DefensiveMixture
+from pdmp.mixture import DEFAULT, OFF, DefensiveMixture, from_option
 from pdmp.space import JointSpace
 from pdmp.types import SampleSource
 
@@ -60,6 +60,8 @@ def test_parse_and_validation():
     with pytest.raises(ConfigurationError, match="max_share"):
         DefensiveMixture(max_share=True)
     assert DefensiveMixture(1, 2, 0.5).to_dict() == {"start_s": 1.0, "ramp_s": 2.0, "max_share": 0.5}
+    assert from_option(None) is DEFAULT and from_option("off") == OFF  # an absent option is the default
+    assert from_option("0.5,2,0.25") == DefensiveMixture(0.5, 2.0, 0.25)
 
 
 def test_without_a_mixture_the_sampler_only_pops():

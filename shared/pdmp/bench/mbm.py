@@ -41,10 +41,12 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import PlanningError
+from ..mixture import DEFAULT, DefensiveMixture
 from .planners import (
     PLANNER_OVERRIDES,
     _fmt,
     add_defensive_argument,
+    add_delivery_argument,
     add_morph_arguments,
     command_line,
     defensive_from_args,
@@ -76,7 +78,7 @@ def run_mbm(
     cache: Any = True,
     progress: bool = False,
     delivery: str = "pull",
-    defensive: Any = None,
+    defensive: DefensiveMixture = DEFAULT,
 ) -> dict[str, Any]:
     """Run the benchmark of the module docstring on the set folder(s) in ``problems``.
 
@@ -84,7 +86,7 @@ def run_mbm(
     with seed ``seed + k``. ``occupancy_config``: the map's :class:`pdmp.occupancy.OccupancyConfig`
     (None: its defaults); ``cache``: the map cache of :func:`pdmp.maps.learn_or_load_map`;
     ``delivery``: the shared process producer's (``pull`` | ``thread``); ``defensive``: the PDMP
-    queries' :class:`pdmp.mixture.DefensiveMixture` (None: InProcessConfig's default).
+    queries' :class:`pdmp.mixture.DefensiveMixture`.
     """
     import numpy as np
     import torch
@@ -109,7 +111,6 @@ def run_mbm(
     torch.set_num_threads(1)
     robot = load_robot("panda")
     mcfg = morph_config or MorphConfig()
-    defensive_kw = {} if defensive is None else {"defensive": defensive}
     ocfg = occupancy_config or OccupancyConfig()
     sets = [(name, probs[:limit] if limit else probs) for name, probs in iter_problem_sets(problems, robot)]
     bar = tqdm(total=sum(len(p) for _, p in sets), unit="problem", disable=not progress, file=sys.stderr,
@@ -120,7 +121,7 @@ def run_mbm(
     if sampler == "pdmp":  # each query's _HotSwap points it at that query's bucket and map
         from ..bucket import Bucket
 
-        base = InProcessConfig(planner=planner, sampler=sampler, seed=seed, delivery=delivery, **defensive_kw)
+        base = InProcessConfig(planner=planner, sampler=sampler, seed=seed, delivery=delivery, defensive=defensive)
         shared = process_producer(Bucket(base.bucket_capacity, robot.space, np.random.default_rng(seed)),
                                   robot.name, None, base, mcfg)
     try:
@@ -144,7 +145,7 @@ def run_mbm(
                     rec.update(map_seconds=time.perf_counter() - t0, map_cached=bool(meta.get("cached")),
                                map_train_seconds=meta.get("seconds"), map_accuracy=meta.get("accuracy"))
                 cfg = InProcessConfig(planner=planner, sampler=sampler, seed=seed + k, warmup_s=warmup_s,
-                                      planner_overrides=PLANNER_OVERRIDES.get(planner, {}), **defensive_kw)
+                                      planner_overrides=PLANNER_OVERRIDES.get(planner, {}), defensive=defensive)
                 factory = None if shared is None else (lambda b, net=net: _HotSwap(shared, b, net))
                 with InProcessPDMP(robot, prob.scene, net, cfg, checker=checker, morph_config=mcfg,
                                    producer_factory=factory) as pd:
@@ -184,8 +185,7 @@ def run_mbm(
         "seed": seed,
         "warmup_s": warmup_s,
         "delivery": delivery if sampler == "pdmp" else None,
-        "defensive": (defensive if defensive is not None else InProcessConfig().defensive).to_dict()
-        if sampler == "pdmp" else None,
+        "defensive": defensive.to_dict() if sampler == "pdmp" else None,
         "morph_config": asdict(mcfg) if sampler == "pdmp" else None,
         "occupancy_config": asdict(ocfg) if sampler == "pdmp" else None,
         "machine": machine_info(),
@@ -299,11 +299,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--limit", type=int, default=None, help="first N problems of each set")
     p.add_argument("--seed", type=int, default=0, help="problem k of a set uses seed + k")
     p.add_argument("--warmup", type=float, default=0.0, help="seconds the bucket fills before each PDMP query")
-    from ..bucket import DELIVERIES
-
-    p.add_argument("--delivery", choices=DELIVERIES, default="pull",
-                   help="how the producer's batches reach the bucket: pull (the planner's thread reads them, default) "
-                        "or thread (a drain thread)")
+    add_delivery_argument(p)
     add_morph_arguments(p)
     add_defensive_argument(p)
     p.add_argument("--map-epochs", type=int, default=None,

@@ -57,6 +57,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import PlanningError
+from ..mixture import DEFAULT, DefensiveMixture, from_option
 
 log = logging.getLogger(__name__)
 
@@ -272,7 +273,7 @@ def run_planners(
     bucket_feed: Any = None,
     warmup_timeout_s: float = 120.0,
     planner_overrides: dict[str, dict[str, Any]] | None = None,
-    defensive: Any = None,
+    defensive: DefensiveMixture = DEFAULT,
 ) -> dict[str, Any]:
     """Run the benchmark of the module docstring; returns the JSON-able result dict.
 
@@ -281,8 +282,7 @@ def run_planners(
     maps' :class:`pdmp.occupancy.OccupancyConfig` (None: its defaults); ``warmup_s``: the bucket
     fills this long before each PDMP run (not counted in its time); ``delivery``: a process producer's
     (``pull`` | ``thread``, :class:`pdmp.bucket.ProcessBucketProducer`); ``defensive``: the PDMP
-    queries' :class:`pdmp.mixture.DefensiveMixture` (None: :class:`~pdmp.inprocess.InProcessConfig`'s
-    default); ``cache``: the map cache of
+    queries' :class:`pdmp.mixture.DefensiveMixture`; ``cache``: the map cache of
     :func:`pdmp.maps.learn_or_load_map`.
 
     ``bucket_feed`` (required for ``transport='zenoh'``, else optional): a factory
@@ -327,7 +327,6 @@ def run_planners(
             default_config(p, **overrides[p])  # a bad field or value fails here, before any map is learned
     torch.set_num_threads(1)
     mcfg = morph_config or MorphConfig()
-    defensive_kw = {} if defensive is None else {"defensive": defensive}
     rob = load_robot(robot)
     n_variants = sum(1 if p == "stomp" else 2 for p in planners)
     total_runs = len(scenes) * n_variants * runs
@@ -365,7 +364,7 @@ def run_planners(
                     else:
                         # one planner wiring (and, for PDMP, one producer) for all runs of this variant
                         cfg = InProcessConfig(planner=planner, sampler=sampler, seed=seed, warmup_s=warmup_s,
-                                              producer=producer, delivery=delivery, **defensive_kw,
+                                              producer=producer, delivery=delivery, defensive=defensive,
                                               bucket_capacity=bucket_capacity,
                                               batch_size=batch_size,
                                               planner_overrides=overrides[planner])
@@ -403,7 +402,7 @@ def run_planners(
         "producer": producer if bucket_feed is None else getattr(bucket_feed, "kind", "bucket_feed"),
         "warmup_s": warmup_s,
         "delivery": delivery if producer == "process" and bucket_feed is None else None,
-        "defensive": (defensive if defensive is not None else InProcessConfig().defensive).to_dict(),
+        "defensive": defensive.to_dict(),
         "bucket_capacity": bucket_capacity,
         "batch_size": batch_size,
         "morph_config": asdict(mcfg),
@@ -484,7 +483,6 @@ def format_summary(r: dict[str, Any]) -> str:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``pdmp bench planners``."""
-    from ..bucket import DELIVERIES
     from ..planners.common import METRICS
 
     p.add_argument("--robot", default="jaco", help="panda, ur5 or jaco (default jaco)")
@@ -500,9 +498,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--producer", choices=("thread", "process"), default="process",
                    help="in-process producer kind for --transport inproc (default process: a thread producer costs the "
                         "planner 10-35 %% of its iteration rate on 2 cores)")
-    p.add_argument("--delivery", choices=DELIVERIES, default="pull",
-                   help="--producer process: how its batches reach the bucket, pull (the planner's thread reads them, "
-                        "default) or thread (a drain thread)")
+    add_delivery_argument(p)
     p.add_argument("--warmup", type=float, default=0.0, help="seconds the bucket fills before each PDMP run")
     p.add_argument("--metric", choices=METRICS, default=None,
                    help="RRT-Connect's nearest-neighbour metric (default its config's, l2; l1 is OMPL's compound-space "
@@ -528,6 +524,15 @@ def add_morph_arguments(p: argparse.ArgumentParser) -> None:
                    help="override MorphConfig.softplus_shift (where the point cost fades out, in log-odds)")
 
 
+def add_delivery_argument(p: argparse.ArgumentParser) -> None:
+    """``--delivery {pull,thread}``: how a process producer's batches reach the bucket."""
+    from ..bucket import DELIVERIES
+
+    p.add_argument("--delivery", choices=DELIVERIES, default="pull",
+                   help="process producer: how its batches reach the bucket, pull (the planner's thread reads them, "
+                        "default) or thread (a drain thread)")
+
+
 def add_defensive_argument(p: argparse.ArgumentParser) -> None:
     """``--defensive START_S,RAMP_S,MAX_SHARE | off`` (read back by :func:`defensive_from_args`)."""
     p.add_argument("--defensive", default=None, metavar="START_S,RAMP_S,SHARE",
@@ -535,13 +540,9 @@ def add_defensive_argument(p: argparse.ArgumentParser) -> None:
                         "to grow, reaching SHARE RAMP_S seconds later; 'off' is the paper's sampler (default 1,2,1)")
 
 
-def defensive_from_args(args: argparse.Namespace):
-    """The :class:`pdmp.mixture.DefensiveMixture` of ``--defensive`` (None when not given)."""
-    if getattr(args, "defensive", None) is None:
-        return None
-    from ..mixture import DefensiveMixture
-
-    return DefensiveMixture.parse(args.defensive)
+def defensive_from_args(args: argparse.Namespace) -> DefensiveMixture:
+    """The :class:`pdmp.mixture.DefensiveMixture` of ``--defensive`` (:data:`pdmp.mixture.DEFAULT` when not given)."""
+    return from_option(getattr(args, "defensive", None))
 
 
 def morph_config_from_args(args: argparse.Namespace):
