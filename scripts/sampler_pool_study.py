@@ -20,17 +20,25 @@ solution, and writes JSON. Used to find why PDMP-RRT-Connect was slower than uni
 
     .venv/bin/python scripts/sampler_pool_study.py --robot jaco --scenes divider,lab \\
         --variants uniform,free,mapfree,morph,morph+softplus_shift=-3 --runs 6 --budget 8 --json out.json
+
+With ``--problems DIR`` the queries are MotionBenchMaker problems (Panda, every set folder under DIR, the
+first ``--limit`` of each) instead of built-in scenes, each with its own cached map (``--map-epochs``, 10 as
+in the recorded ``bench mbm`` runs, so the cache is hit); a summary per set gives, per variant, the median
+over problems of the per-problem median time and the median per-problem ratio to ``uniform``:
+
+    .venv/bin/python scripts/sampler_pool_study.py --problems ../shared/benchmarks/mbm-panda --limit 30 \\
+        --variants uniform,free,mapfree,morph --runs 5 --budget 10 --pool 3000 --json out.json
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import time
 
 import numpy as np
 import torch
+from pdmp.bench.planners import command_line, machine_info, write_json
 from pdmp.collision import CollisionChecker
 from pdmp.inprocess import resolve_query
 from pdmp.maps import learn_or_load_map
@@ -90,6 +98,66 @@ def pool(variant: str, robot, checker, net, n: int, rng: np.random.Generator) ->
     return m.sample(n, rng)
 
 
+def study(label: str, variants: list[str], robot, checker, net, start, goal, args) -> list[dict]:
+    """Every variant's pool for one query, and ``args.runs`` timed plans from it; one row per variant."""
+    rows = []
+    for variant in variants:
+        t0 = time.perf_counter()
+        Q, src = pool(variant, robot, checker, net, args.pool, np.random.default_rng(args.pool_seed))
+        feasible = float(np.mean(checker.is_valid_batch(Q[:3000])))
+        pool_s = time.perf_counter() - t0
+        times, iters, checks = [], [], []
+        over = {"stop_on_first": True} if args.planner == "rrtstar" else {}  # Table 2: first solution
+        for k in range(args.runs):
+            if args.fresh_pools and k > 0:
+                Q, src = pool(variant, robot, checker, net, args.pool, np.random.default_rng(args.pool_seed + k))
+            pl = make_planner(args.planner, checker, PoolSampler(Q, src, k),
+                              default_config(args.planner, seed=k, simplify=False, **over))
+            r = pl.plan(start, goal, args.budget)
+            times.append(r.time_to_solution if r.solved else float("inf"))
+            iters.append(r.iterations)
+            checks.append(r.checks)
+        tt = np.array(times)
+        row = {"scene": label, "variant": variant, "pool_feasible": feasible, "pool_seconds": pool_s,
+               "pool_size": len(Q), "solved": int(np.isfinite(tt).sum()), "runs": args.runs,
+               "median_time": float(np.median(tt)), "times": [None if not np.isfinite(t) else float(t) for t in tt],
+               "mean_iterations": float(np.mean(iters)), "median_checks": float(np.median(checks))}
+        rows.append(row)
+        print(f"{label:22s} {variant:34s} feasible {feasible:.2f}  solved {row['solved']}/{args.runs}  "
+              f"median {row['median_time']:.3f} s  iterations {row['mean_iterations']:.0f}  "
+              f"median checks {row['median_checks']:.0f}", flush=True)
+    return rows
+
+
+def summarize_sets(rows: list[dict], variants: list[str]) -> list[dict]:
+    """Per MBM set and variant: the median over problems of the per-problem median time, and the median
+    per-problem ratio of that time to ``uniform``'s (when ``uniform`` is a variant)."""
+    out = []
+    for set_name in sorted({r["scene"].split("/")[0] for r in rows}):
+        mine = [r for r in rows if r["scene"].split("/")[0] == set_name]
+        by = {(r["scene"], r["variant"]): r for r in mine}
+        probs = sorted({r["scene"] for r in mine})
+        for v in variants:
+            med = np.array([by[(p, v)]["median_time"] for p in probs])
+            entry = {"set": set_name, "variant": v, "problems": len(probs),
+                     "median_time": float(np.median(med)),
+                     "solved_runs": int(sum(by[(p, v)]["solved"] for p in probs)),
+                     "runs": int(sum(by[(p, v)]["runs"] for p in probs)),
+                     "median_checks": float(np.median([by[(p, v)]["median_checks"] for p in probs]))}
+            if "uniform" in variants:
+                uni = np.array([by[(p, "uniform")]["median_time"] for p in probs])
+                ratio = med / uni
+                entry["median_ratio_to_uniform"] = float(np.median(ratio))
+                entry["faster_than_uniform"] = int(np.sum(ratio < 1))
+            out.append(entry)
+            print(f"{set_name:16s} {v:34s} median {entry['median_time']:.4f} s  "
+                  f"ratio {entry.get('median_ratio_to_uniform', float('nan')):.3f}  "
+                  f"faster on {entry.get('faster_than_uniform', '-')}/{len(probs)}  "
+                  f"median checks {entry['median_checks']:.0f}  solved runs {entry['solved_runs']}/{entry['runs']}",
+                  flush=True)
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--robot", default="jaco")
@@ -103,45 +171,41 @@ def main() -> int:
     ap.add_argument("--fresh-pools", action="store_true",
                     help="draw a new pool for every run (seed pool-seed + run), so runs are independent draws of the "
                          "sampler; default: one pool per variant, shared by its runs")
+    ap.add_argument("--problems", default=None,
+                    help="MotionBenchMaker folder of set folders: plan its problems (Panda) instead of --scenes")
+    ap.add_argument("--limit", type=int, default=None, help="with --problems: the first N problems of each set")
+    ap.add_argument("--map-epochs", type=int, default=10, help="with --problems: the maps' epochs (cache key)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     torch.set_num_threads(1)
-    robot = load_robot(args.robot)
-    out = {"command": "scripts/sampler_pool_study.py " + " ".join(
-        f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if v is not None), "rows": []}
-    for sn in args.scenes.split(","):
-        scene = get_scene(sn, robot.name)
-        checker = CollisionChecker(robot, scene)
-        net, _ = learn_or_load_map(scene, progress=False)
-        start, goal = resolve_query(scene, robot, checker)
-        for variant in args.variants.split(","):
-            t0 = time.perf_counter()
-            Q, src = pool(variant, robot, checker, net, args.pool, np.random.default_rng(args.pool_seed))
-            feasible = float(np.mean(checker.is_valid_batch(Q[:3000])))
-            pool_s = time.perf_counter() - t0
-            times, iters, checks = [], [], []
-            over = {"stop_on_first": True} if args.planner == "rrtstar" else {}  # Table 2: first solution
-            for k in range(args.runs):
-                if args.fresh_pools and k > 0:
-                    Q, src = pool(variant, robot, checker, net, args.pool, np.random.default_rng(args.pool_seed + k))
-                pl = make_planner(args.planner, checker, PoolSampler(Q, src, k),
-                                  default_config(args.planner, seed=k, simplify=False, **over))
-                r = pl.plan(start, goal, args.budget)
-                times.append(r.time_to_solution if r.solved else float("inf"))
-                iters.append(r.iterations)
-                checks.append(r.checks)
-            tt = np.array(times)
-            row = {"scene": sn, "variant": variant, "pool_feasible": feasible, "pool_seconds": pool_s,
-                   "solved": int(np.isfinite(tt).sum()), "runs": args.runs,
-                   "median_time": float(np.median(tt)), "times": [None if not np.isfinite(t) else float(t) for t in tt],
-                   "mean_iterations": float(np.mean(iters)), "median_checks": float(np.median(checks))}
-            out["rows"].append(row)
-            print(f"{sn:9s} {variant:34s} feasible {feasible:.2f}  solved {row['solved']}/{args.runs}  "
-                  f"median {row['median_time']:.2f} s  iterations {row['mean_iterations']:.0f}  "
-                  f"median checks {row['median_checks']:.0f}", flush=True)
+    robot = None if args.problems else load_robot(args.robot)
+    out = {"command": command_line(), "machine": machine_info(), "rows": []}
+    variants = args.variants.split(",")
+    if args.problems:
+        from pdmp.occupancy import OccupancyConfig
+        from pdmp.scenes.moveit import iter_problem_sets
+
+        robot = load_robot("panda")
+        ocfg = OccupancyConfig(epochs=args.map_epochs)
+        for _set, probs in iter_problem_sets(args.problems, robot):
+            for prob in probs[: args.limit] if args.limit else probs:
+                checker = CollisionChecker(robot, prob.scene)
+                if not (checker.is_valid(prob.start) and checker.is_valid(prob.goal)):
+                    continue
+                net, meta = learn_or_load_map(prob.scene, config=ocfg, progress=False)
+                if not meta.get("cached"):
+                    print(f"{prob.name}: map learned afresh ({meta.get('seconds', 0):.1f} s)", flush=True)
+                out["rows"] += study(prob.name, variants, robot, checker, net, prob.start, prob.goal, args)
+        out["sets"] = summarize_sets(out["rows"], variants)
+    else:
+        for sn in args.scenes.split(","):
+            scene = get_scene(sn, robot.name)
+            checker = CollisionChecker(robot, scene)
+            net, _ = learn_or_load_map(scene, progress=False)
+            start, goal = resolve_query(scene, robot, checker)
+            out["rows"] += study(sn, variants, robot, checker, net, start, goal, args)
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=1, default=lambda x: None)
+        write_json(args.json, out)
     return 0
 
 
