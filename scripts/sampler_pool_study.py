@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import time
 
 import numpy as np
@@ -129,6 +130,11 @@ def study(label: str, variants: list[str], robot, checker, net, start, goal, arg
     return rows
 
 
+def _time(t: float | None) -> float:
+    """A median time as saved: None (JSON null) is an unsolved median run, infinity."""
+    return float("inf") if t is None else float(t)
+
+
 def summarize_sets(rows: list[dict], variants: list[str]) -> list[dict]:
     """Per MBM set and variant: the median over problems of the per-problem median time, and the median
     per-problem ratio of that time to ``uniform``'s (when ``uniform`` is a variant)."""
@@ -138,21 +144,24 @@ def summarize_sets(rows: list[dict], variants: list[str]) -> list[dict]:
         by = {(r["scene"], r["variant"]): r for r in mine}
         probs = sorted({r["scene"] for r in mine})
         for v in variants:
-            med = np.array([by[(p, v)]["median_time"] for p in probs])
+            med = np.array([_time(by[(p, v)]["median_time"]) for p in probs])
             entry = {"set": set_name, "variant": v, "problems": len(probs),
                      "median_time": float(np.median(med)),
                      "solved_runs": int(sum(by[(p, v)]["solved"] for p in probs)),
                      "runs": int(sum(by[(p, v)]["runs"] for p in probs)),
                      "median_checks": float(np.median([by[(p, v)]["median_checks"] for p in probs]))}
             if "uniform" in variants:
-                uni = np.array([by[(p, "uniform")]["median_time"] for p in probs])
-                ratio = med / uni
+                uni = np.array([_time(by[(p, "uniform")]["median_time"]) for p in probs])
+                both = np.isfinite(med) | np.isfinite(uni)  # a median run unsolved by both says nothing
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    ratio = med[both] / uni[both]  # unsolved (inf) against solved: inf or 0
                 entry["median_ratio_to_uniform"] = float(np.median(ratio))
                 entry["faster_than_uniform"] = int(np.sum(ratio < 1))
+                entry["compared"] = int(both.sum())
             out.append(entry)
             print(f"{set_name:16s} {v:34s} median {entry['median_time']:.4f} s  "
                   f"ratio {entry.get('median_ratio_to_uniform', float('nan')):.3f}  "
-                  f"faster on {entry.get('faster_than_uniform', '-')}/{len(probs)}  "
+                  f"faster on {entry.get('faster_than_uniform', '-')}/{entry.get('compared', len(probs))}  "
                   f"median checks {entry['median_checks']:.0f}  solved runs {entry['solved_runs']}/{entry['runs']}",
                   flush=True)
     return out
@@ -176,7 +185,16 @@ def main() -> int:
     ap.add_argument("--limit", type=int, default=None, help="with --problems: the first N problems of each set")
     ap.add_argument("--map-epochs", type=int, default=10, help="with --problems: the maps' epochs (cache key)")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--summarize", default=None, metavar="JSON",
+                    help="print (and with --json write) the per-set summary of a saved --problems study; runs nothing")
     args = ap.parse_args()
+    if args.summarize:
+        with open(args.summarize) as f:
+            saved = json.load(f)
+        saved["sets"] = summarize_sets(saved["rows"], list(dict.fromkeys(r["variant"] for r in saved["rows"])))
+        if args.json:
+            write_json(args.json, saved)
+        return 0
     torch.set_num_threads(1)
     robot = None if args.problems else load_robot(args.robot)
     out = {"command": command_line(), "machine": machine_info(), "rows": []}
