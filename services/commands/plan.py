@@ -22,7 +22,7 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--warmup", type=float, default=0.0, help="seconds the bucket fills before planning")
     p.add_argument("--simplify", action="store_true", help="OMPL shortcutting + smoothing of the path")
-    from pdmp.bench.planners import add_defensive_argument
+    from pdmp.mixture import add_defensive_argument
 
     add_defensive_argument(p)
     p.add_argument("--json", type=Path, default=None, help="write the PlanResult fields to FILE")

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 from pdmp.errors import ConfigurationError, PdmpError, PlanningError, SceneError
+from pdmp.mixture import add_defensive_argument
 from pdmp.protocol import (
     ErrorKind,
     PlanReply,
@@ -399,10 +400,7 @@ def register_args(p: argparse.ArgumentParser) -> None:
                    default=os.environ.get("PDMP_SAMPLE_STATISTICS", "") not in ("", "0"),
                    help="also check every drawn sample for the feasible-share counts (one state check per "
                         "iteration; off by default, the reply does not carry them; env PDMP_SAMPLE_STATISTICS)")
-    p.add_argument("--defensive", default=os.environ.get("PDMP_DEFENSIVE") or None, metavar="START_S,RAMP_S,SHARE",
-                   help="defensive mixture of PDMP requests (pdmp.mixture): START_S seconds into a request the prior's "
-                        "share begins to grow, reaching SHARE RAMP_S seconds later; 'off': the paper's sampler "
-                        "(default: pdmp.mixture.DEFAULT, 1,2,1; env PDMP_DEFENSIVE)")
+    add_defensive_argument(p, env="PDMP_DEFENSIVE")
     add_service_args(p, "planner")
 
 

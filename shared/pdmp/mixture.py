@@ -27,8 +27,10 @@ Jaco's built-in scenes takes 0.3-0.9 s here.
 
 from __future__ import annotations
 
+import argparse
 import math
 import numbers
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -98,6 +100,18 @@ def from_option(text: str | None) -> DefensiveMixture:
     """The mixture a ``--defensive`` option names: :data:`DEFAULT` when it was not given (None), else
     :meth:`DefensiveMixture.parse` of it."""
     return DEFAULT if text is None else DefensiveMixture.parse(text)
+
+
+def add_defensive_argument(p: argparse.ArgumentParser, env: str | None = None) -> None:
+    """``--defensive START_S,RAMP_S,MAX_SHARE | off`` on ``p``, its value read back by :func:`from_option`
+    (absent: None, i.e. :data:`DEFAULT`). ``env``: an environment variable whose value, when set, is the
+    option's default (the services are configured by environment)."""
+    d = DEFAULT
+    p.add_argument("--defensive", default=(os.environ.get(env) or None) if env else None,
+                   metavar="START_S,RAMP_S,SHARE",
+                   help="PDMP's defensive mixture (pdmp.mixture): START_S seconds into a query the prior's share "
+                        "begins to grow, reaching SHARE RAMP_S seconds later; 'off' is the paper's sampler (default "
+                        f"{d.start_s:g},{d.ramp_s:g},{d.max_share:g}" + (f"; env {env})" if env else ")"))
 
 
 def coin_rng(seed: int) -> np.random.Generator:

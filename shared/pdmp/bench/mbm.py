@@ -41,11 +41,10 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import PlanningError
-from ..mixture import DEFAULT, DefensiveMixture
+from ..mixture import DEFAULT, DefensiveMixture, add_defensive_argument
 from .planners import (
     PLANNER_OVERRIDES,
     _fmt,
-    add_defensive_argument,
     add_delivery_argument,
     add_morph_arguments,
     command_line,

@@ -57,7 +57,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import PlanningError
-from ..mixture import DEFAULT, DefensiveMixture, from_option
+from ..mixture import DEFAULT, DefensiveMixture, add_defensive_argument, from_option
 
 log = logging.getLogger(__name__)
 
@@ -533,15 +533,9 @@ def add_delivery_argument(p: argparse.ArgumentParser) -> None:
                         "default) or thread (a drain thread)")
 
 
-def add_defensive_argument(p: argparse.ArgumentParser) -> None:
-    """``--defensive START_S,RAMP_S,MAX_SHARE | off`` (read back by :func:`defensive_from_args`)."""
-    p.add_argument("--defensive", default=None, metavar="START_S,RAMP_S,SHARE",
-                   help="PDMP's defensive mixture (pdmp.mixture): START_S seconds into a query the prior's share begins "
-                        "to grow, reaching SHARE RAMP_S seconds later; 'off' is the paper's sampler (default 1,2,1)")
-
-
 def defensive_from_args(args: argparse.Namespace) -> DefensiveMixture:
-    """The :class:`pdmp.mixture.DefensiveMixture` of ``--defensive`` (:data:`pdmp.mixture.DEFAULT` when not given)."""
+    """The :class:`pdmp.mixture.DefensiveMixture` of :func:`pdmp.mixture.add_defensive_argument`'s option
+    (:data:`pdmp.mixture.DEFAULT` when not given)."""
     return from_option(getattr(args, "defensive", None))
 
 
