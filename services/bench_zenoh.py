@@ -23,7 +23,10 @@ detaches the bucket (batches still in flight are dropped) and sends SIGUSR1, so 
 CPU during the uniform runs. With ``low_water`` (default, as the in-process producers) the sampler is
 also paused while the bucket has no room for a whole batch and resumed when it has: it morphs about
 what the planner draws instead of a core's worth, which on a machine without a spare core would
-otherwise slow the planner it feeds (measured here: 0.67x the planner's iteration rate flat out). The first ``resume`` of a scene blocks until the sampler's first
+otherwise slow the planner it feeds (measured here: 0.67x the planner's iteration rate flat out).
+:class:`FlowControl` sends those signals, repeats the current one every 0.25 s (pending signals run in
+number order, not in the order sent) and counts stalls: the sampler asked to run for 5 s with no batch
+arriving (``stalls`` in the JSON's ``feed``). The first ``resume`` of a scene blocks until the sampler's first
 batch has arrived (process start, imports, map), which :meth:`pdmp.inprocess.InProcessPDMP.warm_up`
 keeps out of the planning time. :meth:`ZenohSamplerFeeds.close` (also the context manager's exit)
 ends the sampler processes, undeclares every subscriber / queryable / publisher and closes the session:
@@ -96,18 +99,75 @@ class _BucketSink(PlannerService):
         self._rate_n = 0
         self.arrived = 0  # batches received, attached or not
         self.first_batch = threading.Event()
+        self._delivering: _StreamState | None = None  # the target one batch goes to (drain thread only)
 
     def _stream(self, robot: str, map_id: str, create: bool = True) -> _StreamState | None:
-        with self.streams_lock:
-            return self.target if (robot, map_id) == (next(iter(self.robots)), self.map_id) else None
+        return self._delivering if (robot, map_id) == (next(iter(self.robots)), self.map_id) else None
 
     def deliver(self, key: str, data: bytes) -> None:
+        """One batch from the drain thread: into the bucket attached now, or dropped (counted) while
+        paused. The target is read once, so a detach during the batch's checks cannot turn it into
+        a rejection."""
         self.arrived += 1
         self.first_batch.set()
-        if self.target is None:
+        with self.streams_lock:
+            target = self.target
+        if target is None:
             self.counters.inc("dropped_paused")
             return
-        self.on_sample(key, data)
+        self._delivering = target
+        try:
+            self.on_sample(key, data)
+        finally:
+            self._delivering = None
+
+
+class FlowControl:
+    """When to send one sampler process SIGUSR1 (pause) or SIGUSR2 (resume), and whether it stalled.
+
+    :meth:`decide` is called every few milliseconds with whether the sampler should run now (``want``:
+    a bucket attached and, with ``low_water``, room for a batch) and the number of batches arrived so far.
+    It returns the signal to send, or None:
+
+    - on a change of ``want``, the signal for the new state (counted in ``toggles``);
+    - otherwise, every ``reassert_s`` seconds, the signal for the current state again: two signals
+      pending at once run in signal-number order (SIGUSR1 before SIGUSR2) whatever order they were
+      sent in, so a quick resume-then-pause can leave the sampler running; the repeat corrects that.
+
+    A stall (counted in ``stalls``, once each) is ``want`` held for ``stall_s`` seconds with no batch
+    arriving: the sampler is alive but not publishing, and the runs in progress draw only prior samples.
+    The sampler starts running (``paused`` False), as the process does.
+    """
+
+    def __init__(self, reassert_s: float = 0.25, stall_s: float = 5.0) -> None:
+        self.reassert_s, self.stall_s = float(reassert_s), float(stall_s)
+        self.paused = False
+        self.toggles = 0
+        self.stalls = 0
+        self._sent_t = -float("inf")
+        self._arrived = -1
+        self._quiet_since = 0.0  # since when `want` held with no new batch
+        self._stalled = False
+
+    def decide(self, now: float, want: bool, arrived: int) -> int | None:
+        """The signal to send at time ``now`` (seconds, monotonic), or None (see the class docstring)."""
+        sig = None
+        if want == self.paused:
+            self.paused = not want
+            self.toggles += 1
+            sig = signal.SIGUSR2 if want else signal.SIGUSR1
+            self._quiet_since = now
+        elif now - self._sent_t >= self.reassert_s:
+            sig = signal.SIGUSR1 if self.paused else signal.SIGUSR2
+        if sig is not None:
+            self._sent_t = now
+        if arrived != self._arrived or not want:
+            self._arrived, self._quiet_since, self._stalled = arrived, now, False
+        elif not self._stalled and now - self._quiet_since >= self.stall_s:
+            self._stalled = True
+            self.stalls += 1
+            log.warning("bench zenoh: the sampler was asked to run %.0f s ago and sent no batch since", self.stall_s)
+        return sig
 
 
 class _SceneSampler:
@@ -131,8 +191,7 @@ class _SceneSampler:
         self._flow_lock = threading.Lock()
         self.started = False
         self.failed: PlanningError | None = None
-        self.paused = False
-        self.toggles = 0
+        self.flow = FlowControl()
         self.startup_s = float("nan")
 
     @property
@@ -216,17 +275,23 @@ class _SceneSampler:
         while not self._stop.wait(0.01):
             self._apply()
 
+    @property
+    def paused(self) -> bool:
+        """What the sampler was last told: paused (True) or running."""
+        return self.flow.paused
+
     def _apply(self) -> None:
-        """Run the sampler iff a bucket is attached (and, with ``low_water``, a whole batch fits in it)."""
+        """Run the sampler iff a bucket is attached (and, with ``low_water``, a whole batch fits in it);
+        :class:`FlowControl` decides the signals."""
         with self._flow_lock:
+            if not self.started:
+                return
             st = self.sink.target
             want = st is not None and (not self.feeds.low_water
                                        or st.bucket.has_room(min(self.batch_size, st.bucket.capacity)))
-            if not self.started or want != self.paused:
-                return
-            self._signal(signal.SIGUSR2 if want else signal.SIGUSR1)
-            self.paused = not want
-            self.toggles += 1
+            sig = self.flow.decide(time.monotonic(), want, self.sink.arrived)
+            if sig is not None:
+                self._signal(sig)
 
     def _signal(self, sig: int) -> None:
         p = self.proc
@@ -250,7 +315,7 @@ class _SceneSampler:
         return {"scene": self.map_id, "instance": self.instance, "startup_s": self.startup_s,
                 "batches_arrived": self.sink.arrived, "batches_pushed": counts.get("sample_batches", 0),
                 "configs_pushed": counts.get("sample_configs", 0), "dropped_paused": counts.get("dropped_paused", 0),
-                "pause_resume_signals": self.toggles, "rejected": rejected}
+                "pause_resume_signals": self.flow.toggles, "stalls": self.flow.stalls, "rejected": rejected}
 
     def close(self) -> None:
         """End the sampler process (SIGTERM, then SIGKILL), the drain thread and the zenoh entities."""

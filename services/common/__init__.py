@@ -220,6 +220,42 @@ class BoundedInbox:
             return len(self._q)
 
 
+class SignalSwitch:
+    """A boolean that signal handlers set (``on`` signals) and clear (``off`` signals) without a lock.
+
+    CPython runs a Python signal handler in the main thread between two bytecodes -- also inside
+    another handler, or inside threading code that holds a lock -- so a handler that takes a lock
+    (``threading.Event.set`` / ``clear``, logging) can deadlock the main thread for good. Two handlers
+    flipping one ``Event`` froze the sampler service that way in a storm of alternating SIGUSR1 /
+    SIGUSR2 (9-16 k signals; a benchmark's sampler stopped publishing mid-run). These handlers only
+    assign an attribute, which is atomic under the GIL; the main loop reads :attr:`value`.
+
+    Signals that are pending together run in signal-number order, not in the order they were sent, so
+    a sender that flips the switch quickly should re-send the state it wants now and then
+    (:class:`pdmp_services.bench_zenoh.FlowControl` does).
+    """
+
+    def __init__(self, on: tuple[int, ...], off: tuple[int, ...] = (), value: bool = False) -> None:
+        self.on, self.off = tuple(on), tuple(off)
+        self.value = bool(value)
+
+    def _set(self, *_: Any) -> None:
+        self.value = True
+
+    def _clear(self, *_: Any) -> None:
+        self.value = False
+
+    def install(self) -> bool:
+        """Install the handlers (only the main thread can); returns whether they were installed."""
+        if threading.current_thread() is not threading.main_thread():
+            return False
+        for sig in self.on:
+            signal.signal(sig, self._set)
+        for sig in self.off:
+            signal.signal(sig, self._clear)
+        return True
+
+
 class Service:
     """Base of a service process: session, liveliness token, stats publisher, shutdown event.
 
@@ -243,6 +279,7 @@ class Service:
         self._entities: list[Any] = []
         self._threads: list[threading.Thread] = []
         self._t0 = time.monotonic()
+        self.stop_signal = SignalSwitch(on=(signal.SIGINT, signal.SIGTERM))
 
     # -- wiring helpers
     def declare(self, entity: Any) -> Any:
@@ -303,14 +340,23 @@ class Service:
     def teardown(self) -> None:
         pass
 
+    @property
+    def stopping(self) -> bool:
+        """Whether the service is to stop: :attr:`stop` is set, or SIGINT / SIGTERM arrived (a long step
+        checks this between its parts)."""
+        return self.stop.is_set() or self.stop_signal.value
+
     def request_stop(self, *_: Any) -> None:
+        """Stop serving (from code; SIGINT / SIGTERM only flip :attr:`stop_signal`, see :class:`SignalSwitch`)."""
         self.stop.set()
 
     def run(self, install_signals: bool = True) -> int:
-        """Serve until SIGINT/SIGTERM (or :meth:`request_stop`); returns the exit code."""
-        if install_signals and threading.current_thread() is threading.main_thread():
-            signal.signal(signal.SIGINT, self.request_stop)
-            signal.signal(signal.SIGTERM, self.request_stop)
+        """Serve until SIGINT/SIGTERM (or :meth:`request_stop`); returns the exit code.
+
+        The signal handlers only flip ``stop_signal``; the loop turns it into ``stop`` between two
+        steps (each step waits at most a fraction of a second)."""
+        if install_signals:
+            self.stop_signal.install()
         try:
             if self.session is None:
                 self.session = open_session(self.args)
@@ -318,7 +364,7 @@ class Service:
             self.declare(self.session.liveliness().declare_token(self.keys.alive(self.service, self.instance)))
             self.start_thread(self._stats_loop, "stats")
             log.warning("%s %s serving in namespace %r", self.service, self.instance, self.keys.namespace)
-            while not self.stop.is_set():
+            while not self.stopping:
                 self.step()
             return 0
         finally:

@@ -187,7 +187,7 @@ class MapTrainerService(Service):
             self.on_points(item[1])
         now = time.monotonic()
         for map_id, md in list(self.maps.items()):
-            if self._due(md, now) and not self.stop.is_set():
+            if self._due(md, now) and not self.stopping:
                 self.train(map_id, md)
         if not got:
             self.stop.wait(0.05)

@@ -7,9 +7,9 @@ from __future__ import annotations
 import argparse
 import logging
 import signal
-import threading
+import time
 
-from ..common import add_zenoh_args, open_session
+from ..common import SignalSwitch, add_zenoh_args, open_session
 
 log = logging.getLogger("pdmp_services.router")
 DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
@@ -23,15 +23,13 @@ def main(args: argparse.Namespace) -> int:
     args.mode = "router"
     if not args.listen:
         args.listen = [DEFAULT_LISTEN]
-    stop = threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGINT, lambda *_: stop.set())
-        signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    stop = SignalSwitch(on=(signal.SIGINT, signal.SIGTERM))
+    stop.install()
     session = open_session(args)
     try:
         log.warning("router listening on %s", ", ".join(args.listen))
-        while not stop.wait(0.5):
-            pass
+        while not stop.value:
+            time.sleep(0.2)
         return 0
     finally:
         session.close()

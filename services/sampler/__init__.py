@@ -20,7 +20,6 @@ import argparse
 import logging
 import os
 import signal
-import threading
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -30,7 +29,7 @@ import zenoh
 from pdmp.errors import MapError, PdmpError
 from pdmp.protocol import DEFAULT_LIMITS, MapWeights, SampleBatch, SampleTag, encode, validate_id
 
-from ..common import BoundedInbox, Service, add_service_args, env_list, payload_bytes
+from ..common import BoundedInbox, Service, SignalSwitch, add_service_args, env_list, payload_bytes
 
 log = logging.getLogger("pdmp_services.sampler")
 
@@ -81,6 +80,11 @@ def morph_batch(morpher: Any, n: int, rng: np.random.Generator) -> tuple[np.ndar
 class SamplerService(Service):
     service = "sampler"
 
+    def __init__(self, args: argparse.Namespace, session: Any = None) -> None:
+        super().__init__(args, session)
+        # SIGUSR1 pauses, SIGUSR2 resumes; lock-free handlers (see SignalSwitch), installed in setup
+        self.pause_signal = SignalSwitch(on=(getattr(signal, "SIGUSR1", 0),), off=(getattr(signal, "SIGUSR2", 0),))
+
     def setup(self) -> None:
         from pdmp.device import resolve_device
         from pdmp.kinematics import TorchKinematics
@@ -114,11 +118,9 @@ class SamplerService(Service):
         self._rate_t0 = time.monotonic()
         self._rate_n = 0
         self._next_t = time.monotonic()
-        self.paused = threading.Event()
         self._parent_check_t = 0.0
-        if hasattr(signal, "SIGUSR1") and threading.current_thread() is threading.main_thread():
-            signal.signal(signal.SIGUSR1, lambda *_: self.paused.set())
-            signal.signal(signal.SIGUSR2, lambda *_: self.paused.clear())
+        if hasattr(signal, "SIGUSR1"):
+            self.pause_signal.install()
 
     def _fetch_latest_maps(self) -> None:
         """Late joiner: ask the map-trainer(s) for the latest weights of every map we serve."""
@@ -197,12 +199,12 @@ class SamplerService(Service):
             self.stop.set()
             return
         self._drain_maps()
-        if self.paused.is_set():  # SIGUSR1: idle (maps still swap) until SIGUSR2
+        if self.pause_signal.value:  # SIGUSR1: idle (maps still swap) until SIGUSR2
             self.stop.wait(0.02)
             return
         published_any = False
         for s in self.streams:
-            if self.stop.is_set():
+            if self.stopping:
                 return
             if s.morpher is not None:
                 try:
@@ -243,7 +245,7 @@ class SamplerService(Service):
         if dt > 0:
             self.counters.set("configs_per_s", self._rate_n / dt)
         self._rate_t0, self._rate_n = now, 0
-        self.counters.set("paused", float(self.paused.is_set()))
+        self.counters.set("paused", float(self.pause_signal.value))
         for s in self.streams:
             self.counters.set(f"version_{s.robot}_{s.map_id}", s.version)
 
