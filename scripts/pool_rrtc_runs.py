@@ -6,7 +6,8 @@ seen in an earlier file is the same run and counted once. Unsolved runs count as
 
 For each scene it prints and saves: runs and successes, the ratio PDMP / uniform of the mean time to
 solution (over solved runs, as ``bench planners`` reports it, and with unsolved runs at the budget,
-with a bootstrap 95 % interval), the ratio of medians with its interval, and the runs over 3 s.
+with a bootstrap 95 % interval), the ratio of medians with its interval, the runs over 3 s, and the
+two-sided Fisher exact p of the success counts.
 
     .venv/bin/python scripts/pool_rrtc_runs.py A.json B.json C.json --json pooled.json
 """
@@ -18,7 +19,7 @@ import json
 
 import numpy as np
 from pdmp.bench.planners import write_json
-from scipy.stats import bootstrap
+from scipy.stats import bootstrap, fisher_exact
 
 
 def load_runs(files: list[str], planner: str = "rrtc") -> tuple[dict[tuple[str, str], list[float]], float]:
@@ -52,6 +53,12 @@ def _ratio_of(stat):
     return f
 
 
+def _fisher(p: np.ndarray, u: np.ndarray) -> float:
+    """Two-sided Fisher exact p of the successes (finite times) of ``p`` against ``u``."""
+    sp, su = int(np.isfinite(p).sum()), int(np.isfinite(u).sum())
+    return float(fisher_exact([[sp, len(p) - sp], [su, len(u) - su]]).pvalue)
+
+
 def pool(files: list[str], seed: int = 0, planner: str = "rrtc") -> dict:
     runs, budget = load_runs(files, planner)
     if not runs:
@@ -75,6 +82,7 @@ def pool(files: list[str], seed: int = 0, planner: str = "rrtc") -> dict:
             "ratio_median": float(np.median(pc) / np.median(uc)),
             "ratio_median_ci95": [float(cim.low), float(cim.high)],
             "pdmp_runs_over_3s": int((pc > 3).sum()), "uniform_runs_over_3s": int((uc > 3).sum()),
+            "success_fisher_p": _fisher(p, u),
         })
     return {"analysis": f"pooled PDMP vs uniform {planner}", "planner": planner, "files": files, "budget_s": budget,
             "note": "uniform runs deduplicated by seed (deterministic); every PDMP run kept",
@@ -95,7 +103,7 @@ def main() -> int:
               f"[{r['ratio_mean_ci95'][0]:.2f}, {r['ratio_mean_ci95'][1]:.2f}]  median {r['median_pdmp']:.2f} / "
               f"{r['median_uniform']:.2f} s = {r['ratio_median']:.2f} "
               f"[{r['ratio_median_ci95'][0]:.2f}, {r['ratio_median_ci95'][1]:.2f}]  runs > 3 s "
-              f"{r['pdmp_runs_over_3s']} / {r['uniform_runs_over_3s']}")
+              f"{r['pdmp_runs_over_3s']} / {r['uniform_runs_over_3s']}  success Fisher p {r['success_fisher_p']:.2f}")
     print(f"wrote {write_json(args.json, out)}")
     return 0
 
