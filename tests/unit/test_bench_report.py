@@ -7,7 +7,14 @@ import math
 import numpy as np
 import pytest
 from pdmp.bench import mbm, report
-from pdmp.bench.planners import aggregate, downsample_trace, evaluate_targets, run_record, stats
+from pdmp.bench.planners import (
+    aggregate,
+    downsample_trace,
+    evaluate_targets,
+    format_summary,
+    run_record,
+    stats,
+)
 from pdmp.types import PlanResult, PlanStatus
 
 
@@ -64,6 +71,24 @@ def test_aggregate_counts_and_fractions():
 def test_aggregate_reads_the_mixture_draws_from_the_bucket_stats():
     runs = [dict(_rec(i, True, 1.0, morphed=30, prior=10), bucket={"prior_defensive": d}) for i, d in enumerate((0, 6))]
     assert aggregate("a", "rrtc", "pdmp", runs, 10.0)["samples_defensive"] == pytest.approx(3.0)
+
+
+def test_starved_pdmp_runs_are_counted_and_flagged_in_the_summary():
+    """A run that planned >= 1 s with nothing pushed into its bucket (a dead or hung producer) is counted;
+    a quick run solved before the first batch is not; the summary warns, as it does for a stalled feed."""
+    runs = [dict(_rec(0, False, 0), bucket={"pushed": 0}),  # 1 s of planning, nothing pushed: starved
+            dict(_rec(1, True, 0.05), bucket={"pushed": 0}),  # solved before any batch: fine
+            dict(_rec(2, True, 3.0), bucket={"pushed": 800})]
+    e = aggregate("a", "rrtc", "pdmp", runs, 10.0)
+    assert e["starved_runs"] == 1
+    assert aggregate("a", "rrtc", "uniform", [_rec(0, False, 0)], 10.0)["starved_runs"] == 0  # no bucket
+    r = _result()
+    assert "WARNING" not in format_summary(r)
+    r["results"].append(e)
+    r["feed"] = {"samplers": [{"scene": "a", "stalls": 2}, {"scene": "b", "stalls": 0}]}
+    text = format_summary(r)
+    assert "WARNING a/PDMP-RRT-Connect: 1 run(s)" in text
+    assert "the sampler for a stalled 2 time(s)" in text and "sampler for b" not in text
 
 
 def test_write_json_makes_folders_and_writes_nan_as_null(tmp_path):

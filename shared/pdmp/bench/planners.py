@@ -133,6 +133,14 @@ def _frac(num: int, den: int) -> float:
     return num / den if den else float("nan")
 
 
+STARVED_AFTER_S = 1.0  # a PDMP run that planned this long with nothing pushed into its bucket was starved
+
+
+def _starved(r: dict[str, Any]) -> bool:
+    b = r.get("bucket")
+    return bool(b) and int(b.get("pushed", 1)) == 0 and float(r["planning_time"]) >= STARVED_AFTER_S
+
+
 def aggregate(scene: str, planner: str, sampler: str, runs: list[dict[str, Any]], budget: float) -> dict[str, Any]:
     """One ``results`` entry of the JSON from the per-run records of one (scene, planner, sampler).
 
@@ -140,7 +148,9 @@ def aggregate(scene: str, planner: str, sampler: str, runs: list[dict[str, Any]]
     standard deviations); ``feasible_fraction``: mean per run of valid / drawn for each source (runs
     that drew none of a source are left out of that mean); ``morphed_share``: mean / std / median over
     runs of each run's morphed / drawn; ``samples_defensive``: mean per run of the prior samples the
-    defensive mixture drew (:mod:`pdmp.mixture`; 0 without a bucket).
+    defensive mixture drew (:mod:`pdmp.mixture`; 0 without a bucket); ``starved_runs``: runs that planned
+    for at least :data:`STARVED_AFTER_S` with nothing pushed into their bucket (a producer that died or
+    hung: such a run is a uniform run under PDMP's name, and the summary says so).
     """
     tot = [r["morphed"] + r["prior"] for r in runs]
     tot_v = [r["morphed_valid"] + r["prior_valid"] for r in runs]
@@ -165,6 +175,7 @@ def aggregate(scene: str, planner: str, sampler: str, runs: list[dict[str, Any]]
                         "prior": ms([r["prior"] for r in runs])["std"]},
         "morphed_share": ms([_frac(r["morphed"], n) for r, n in zip(runs, tot, strict=True)]),
         "samples_defensive": ms([(r.get("bucket") or {}).get("prior_defensive", 0) for r in runs])["mean"],
+        "starved_runs": sum(_starved(r) for r in runs),
         "feasible_fraction": {"total": ms(f_tot)["mean"], "morphed": ms(f_m)["mean"], "prior": ms(f_p)["mean"]},
         "feasible_fraction_std": {"total": ms(f_tot)["std"], "morphed": ms(f_m)["std"], "prior": ms(f_p)["std"]},
         "path_cost": ms([r["cost"] for r in runs]),
@@ -473,6 +484,14 @@ def format_summary(r: dict[str, Any]) -> str:
                      f"samples {_fmt(e['samples']['total'], '.0f')} feasible {_fmt(e['feasible_fraction']['total'])}"
                      f"  morphed {_fmt(_frac(e['samples']['morphed'], e['samples']['total']), '.2f')}"
                      f"  it/s {_fmt(e.get('iterations_per_s', {}).get('median', float('nan')), '.0f')}")
+    for e in r["results"]:
+        if e.get("starved_runs"):
+            lines.append(f"  WARNING {e['scene']}/{e['label']}: {e['starved_runs']} run(s) planned "
+                         f">= {STARVED_AFTER_S:g} s with no batch from the producer (prior samples only)")
+    for sm in (r.get("feed") or {}).get("samplers", []):
+        if sm.get("stalls"):
+            lines.append(f"  WARNING the sampler for {sm['scene']} stalled {sm['stalls']} time(s): asked to run, "
+                         "it sent nothing for 5 s")
     tg = r.get("targets", {})
     for c in tg.get("checks", []):
         nums = ", ".join(f"{k} {_fmt(v)}" for k, v in c.items() if k in ("pdmp", "uniform", "ratio", "median"))
