@@ -39,13 +39,16 @@ def _lines(fd: int, timeout: float) -> list[bytes]:
     return os.read(fd, 1 << 16).split() if r else []
 
 
-def _latest_after(fd: int, seconds: float) -> bytes:
-    t_end, last = time.monotonic() + seconds, b""
+def _reaches(fd: int, pid: int, sig: int, want: bytes, timeout: float = 10.0) -> bool:
+    """Send ``sig`` every 0.1 s (as FlowControl re-sends: a storm's signals still pending run in number
+    order, so one signal alone may be undone by an older pending one) until the child reports ``want``."""
+    t_end = time.monotonic() + timeout
     while time.monotonic() < t_end:
-        got = _lines(fd, 0.05)
-        if got:
-            last = got[-1]
-    return last
+        os.kill(pid, sig)
+        got = _lines(fd, 0.1)
+        if got and got[-1] == want:
+            return True
+    return False
 
 
 def test_signal_switch_survives_a_storm_of_alternating_signals(tmp_path):
@@ -64,11 +67,10 @@ def test_signal_switch_survives_a_storm_of_alternating_signals(tmp_path):
                 last_beat = time.monotonic()
             assert time.monotonic() - last_beat < 1.5, f"the child stopped after {sent} signals"
         assert p.poll() is None
-        # after the storm each signal still sets / clears the switch
-        os.kill(p.pid, signal.SIGUSR1)
-        assert _latest_after(fd, 0.5) == b"1"
-        os.kill(p.pid, signal.SIGUSR2)
-        assert _latest_after(fd, 0.5) == b"0"
+        # after the storm the signals still set and clear the switch
+        assert _reaches(fd, p.pid, signal.SIGUSR1, b"1")
+        assert _reaches(fd, p.pid, signal.SIGUSR2, b"0")
+        assert _reaches(fd, p.pid, signal.SIGUSR1, b"1")
     finally:
         p.kill()
         p.wait()
