@@ -19,8 +19,7 @@ import json
 
 import numpy as np
 from pdmp.bench.planners import write_json
-from pool_rrtc_runs import _ratio_of
-from scipy.stats import bootstrap
+from pool_rrtc_runs import ratio_ci
 
 
 def load(files: list[str], sampler: str) -> tuple[dict[tuple[str, str], list[dict]], float]:
@@ -55,7 +54,6 @@ def compare(a_files: list[str], b_files: list[str], planners: list[str] | None =
     if budget_a != budget_b:
         raise SystemExit(f"budgets differ: A {budget_a:g} s, B {budget_b:g} s")
     rng = np.random.default_rng(seed)
-    kw = {"n_resamples": 5000, "method": "percentile", "random_state": rng, "vectorized": True}
     rows = []
     for key in a:
         scene, planner = key
@@ -64,19 +62,17 @@ def compare(a_files: list[str], b_files: list[str], planners: list[str] | None =
         ta, tb = _tts(a[key], budget_a), _tts(b[key], budget_a)
         ia = np.array([x["iterations_per_s"] for x in a[key]], dtype=float)
         ib = np.array([x["iterations_per_s"] for x in b[key]], dtype=float)
-        ci = bootstrap((ta, tb), _ratio_of(np.mean), **kw).confidence_interval
-        cim = bootstrap((ta, tb), _ratio_of(np.median), **kw).confidence_interval
-        cii = bootstrap((ia, ib), _ratio_of(np.median), **kw).confidence_interval
+        ci, cim, cii = ratio_ci(ta, tb, np.mean, rng), ratio_ci(ta, tb, np.median, rng), ratio_ci(ia, ib, np.median, rng)
         rows.append({
             "scene": scene, "planner": planner, "runs_a": len(ta), "runs_b": len(tb),
             "solved_a": int(sum(x["status"] == "solved" for x in a[key])),
             "solved_b": int(sum(x["status"] == "solved" for x in b[key])),
             "mean_a": float(ta.mean()), "mean_b": float(tb.mean()),
-            "ratio_mean": float(tb.mean() / ta.mean()), "ratio_mean_ci95": [float(ci.low), float(ci.high)],
+            "ratio_mean": float(tb.mean() / ta.mean()), "ratio_mean_ci95": ci,
             "median_a": float(np.median(ta)), "median_b": float(np.median(tb)),
-            "ratio_median": float(np.median(tb) / np.median(ta)), "ratio_median_ci95": [float(cim.low), float(cim.high)],
+            "ratio_median": float(np.median(tb) / np.median(ta)), "ratio_median_ci95": cim,
             "ratio_median_it_per_s": float(np.median(ib) / np.median(ia)),
-            "ratio_median_it_per_s_ci95": [float(cii.low), float(cii.high)],
+            "ratio_median_it_per_s_ci95": cii,
             "morphed_share_a": _morphed_share(a[key]), "morphed_share_b": _morphed_share(b[key]),
         })
     if not rows:

@@ -53,6 +53,13 @@ def _ratio_of(stat):
     return f
 
 
+def ratio_ci(a: np.ndarray, b: np.ndarray, stat, rng: np.random.Generator) -> list[float]:
+    """Bootstrap 95 % interval (percentile, 5000 resamples) of ``stat(b) / stat(a)``: ``[low, high]``."""
+    ci = bootstrap((a, b), _ratio_of(stat), n_resamples=5000, method="percentile", random_state=rng,
+                   vectorized=True).confidence_interval
+    return [float(ci.low), float(ci.high)]
+
+
 def _fisher(p: np.ndarray, u: np.ndarray) -> float:
     """Two-sided Fisher exact p of the successes (finite times) of ``p`` against ``u``."""
     sp, su = int(np.isfinite(p).sum()), int(np.isfinite(u).sum())
@@ -68,19 +75,18 @@ def pool(files: list[str], seed: int = 0, planner: str = "rrtc") -> dict:
     for scene in dict.fromkeys(s for s, _ in runs):
         u, p = np.array(runs[(scene, "uniform")]), np.array(runs[(scene, "pdmp")])
         uc, pc = np.where(np.isnan(u), budget, u), np.where(np.isnan(p), budget, p)
-        kw = {"n_resamples": 5000, "method": "percentile", "random_state": rng, "vectorized": True}
-        ci = bootstrap((uc, pc), _ratio_of(np.mean), **kw).confidence_interval
-        cim = bootstrap((uc, pc), _ratio_of(np.median), **kw).confidence_interval
+        ci = ratio_ci(uc, pc, np.mean, rng)
+        cim = ratio_ci(uc, pc, np.median, rng)
         rows.append({
             "scene": scene, "runs_uniform": len(u), "runs_pdmp": len(p),
             "solved_uniform": int(np.isfinite(u).sum()), "solved_pdmp": int(np.isfinite(p).sum()),
             "mean_solved_uniform": float(np.nanmean(u)), "mean_solved_pdmp": float(np.nanmean(p)),
             "ratio_mean_solved": float(np.nanmean(p) / np.nanmean(u)),
             "ratio_mean_budget_for_unsolved": float(pc.mean() / uc.mean()),
-            "ratio_mean_ci95": [float(ci.low), float(ci.high)],
+            "ratio_mean_ci95": ci,
             "median_uniform": float(np.median(uc)), "median_pdmp": float(np.median(pc)),
             "ratio_median": float(np.median(pc) / np.median(uc)),
-            "ratio_median_ci95": [float(cim.low), float(cim.high)],
+            "ratio_median_ci95": cim,
             "pdmp_runs_over_3s": int((pc > 3).sum()), "uniform_runs_over_3s": int((uc > 3).sum()),
             "success_fisher_p": _fisher(p, u),
         })
