@@ -315,7 +315,8 @@ class _SceneSampler:
         return {"scene": self.map_id, "instance": self.instance, "startup_s": self.startup_s,
                 "batches_arrived": self.sink.arrived, "batches_pushed": counts.get("sample_batches", 0),
                 "configs_pushed": counts.get("sample_configs", 0), "dropped_paused": counts.get("dropped_paused", 0),
-                "pause_resume_signals": self.flow.toggles, "stalls": self.flow.stalls, "rejected": rejected}
+                "pause_resume_signals": self.flow.toggles, "stalls": self.flow.stalls,
+                "stall_after_s": self.flow.stall_s, "rejected": rejected}
 
     def close(self) -> None:
         """End the sampler process (SIGTERM, then SIGKILL), the drain thread and the zenoh entities."""

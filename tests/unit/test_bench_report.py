@@ -85,10 +85,11 @@ def test_starved_pdmp_runs_are_counted_and_flagged_in_the_summary():
     r = _result()
     assert "WARNING" not in format_summary(r)
     r["results"].append(e)
-    r["feed"] = {"samplers": [{"scene": "a", "stalls": 2}, {"scene": "b", "stalls": 0}]}
+    r["feed"] = {"samplers": [{"scene": "a", "stalls": 2, "stall_after_s": 5.0}, {"scene": "b", "stalls": 0}]}
     text = format_summary(r)
     assert "WARNING a/PDMP-RRT-Connect: 1 run(s)" in text
-    assert "the sampler for a stalled 2 time(s)" in text and "sampler for b" not in text
+    assert "the sampler for a stalled 2 time(s): asked to run, it sent nothing for 5 s" in text
+    assert "sampler for b" not in text
 
 
 def test_write_json_makes_folders_and_writes_nan_as_null(tmp_path):

@@ -491,7 +491,7 @@ def format_summary(r: dict[str, Any]) -> str:
     for sm in (r.get("feed") or {}).get("samplers", []):
         if sm.get("stalls"):
             lines.append(f"  WARNING the sampler for {sm['scene']} stalled {sm['stalls']} time(s): asked to run, "
-                         "it sent nothing for 5 s")
+                         f"it sent nothing for {_fmt(sm.get('stall_after_s'), 'g')} s")
     tg = r.get("targets", {})
     for c in tg.get("checks", []):
         nums = ", ".join(f"{k} {_fmt(v)}" for k, v in c.items() if k in ("pdmp", "uniform", "ratio", "median"))
