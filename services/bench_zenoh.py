@@ -53,7 +53,7 @@ from pdmp.protocol import Keys, MapWeights, encode, sanitize_id
 
 from .common import BoundedInbox, undeclare_all
 from .demo import ProcessGroup, free_port, loopback_session
-from .planner import PlannerService, _StreamState
+from .planner import PlannerService, StreamState
 
 log = logging.getLogger("pdmp_services.bench_zenoh")
 
@@ -95,13 +95,13 @@ class _BucketSink(PlannerService):
         self.robots = {robot.name: robot}
         self.map_id = map_id
         self.streams_lock = threading.Lock()
-        self.target: _StreamState | None = None
+        self.target: StreamState | None = None
         self._rate_n = 0
         self.arrived = 0  # batches received, attached or not
         self.first_batch = threading.Event()
-        self._delivering: _StreamState | None = None  # the target one batch goes to (drain thread only)
+        self._delivering: StreamState | None = None  # the target one batch goes to (drain thread only)
 
-    def _stream(self, robot: str, map_id: str, create: bool = True) -> _StreamState | None:
+    def _stream(self, robot: str, map_id: str, create: bool = True) -> StreamState | None:
         return self._delivering if (robot, map_id) == (next(iter(self.robots)), self.map_id) else None
 
     def deliver(self, key: str, data: bytes) -> None:
@@ -298,13 +298,13 @@ class _SceneSampler:
         if p is not None and p.poll() is None:
             os.kill(p.pid, sig)
 
-    def attach(self, st: _StreamState) -> None:
+    def attach(self, st: StreamState) -> None:
         self.start()
         with self.sink.streams_lock:
             self.sink.target = st
         self._apply()
 
-    def detach(self, st: _StreamState | None = None) -> None:
+    def detach(self, st: StreamState | None = None) -> None:
         with self.sink.streams_lock:
             if st is None or self.sink.target is st:
                 self.sink.target = None
@@ -339,7 +339,7 @@ class ZenohBucketFeed:
     def __init__(self, sampler: _SceneSampler, bucket: Any) -> None:
         self.sampler = sampler
         self.bucket = bucket
-        self._state = _StreamState(bucket)
+        self._state = StreamState(bucket)
         self.attached = False
 
     @property

@@ -133,6 +133,12 @@ def payload_bytes(x: Any) -> bytes:
     return p.to_bytes() if p is not None else b""
 
 
+def log_sparingly(n: int) -> bool:
+    """Whether the ``n``-th occurrence of a logged event is logged: the first 20, then every 1000th,
+    so a flood cannot fill the disk."""
+    return n <= 20 or n % 1000 == 0
+
+
 class Counters:
     """Thread-safe counters, rejection counts by reason, and gauges (for :class:`Stats`)."""
 
@@ -143,9 +149,11 @@ class Counters:
         self.gauges: dict[str, float] = {}
         self.info: dict[str, str] = {}
 
-    def inc(self, name: str, n: int = 1) -> None:
+    def inc(self, name: str, n: int = 1) -> int:
+        """Add ``n`` to counter ``name``; returns its new value."""
         with self._lock:
             self.counts[name] += n
+            return self.counts[name]
 
     def reject(self, reason: str, where: str, detail: str = "") -> None:
         """Count a dropped message under ``reason`` (also per key kind ``where``) and log one line."""
@@ -153,8 +161,7 @@ class Counters:
             self.rejected[reason] += 1
             self.rejected[f"on_{where}"] += 1
             total = sum(v for k, v in self.rejected.items() if not k.startswith("on_"))
-        # log the first few then every 1000th, so a flood cannot fill the disk
-        if total <= 20 or total % 1000 == 0:
+        if log_sparingly(total):
             log.warning("rejected message on %s (%s): %s [total rejected %d]", where, reason, detail[:200], total)
 
     def set(self, name: str, value: float) -> None:

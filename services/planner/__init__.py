@@ -5,7 +5,10 @@ Data path: a callback subscriber on ``samples/*/*`` into a :class:`BoundedInbox`
 drop oldest, oversize refused before queueing); a drain thread decodes each
 batch, checks it (key agrees with the fields, robot served, dof and joint limits) and pushes it into
 the bounded bucket of its (robot, map) stream (``pdmp.bucket.Bucket``: drop oldest, prior fallback
-when empty, so a planner with no sampler still plans from the prior).
+when empty, so a planner with no sampler still plans from the prior). A bucket holds one map
+version (:class:`StreamState`): another version's first batch flushes it; an older version's batch
+is dropped while the newer one still arrives.
+A feed silent for ``--feed-silent-s`` is logged and counted (``feeds_silent``).
 
 Requests: the queryable callback only decodes and enqueues (a bounded queue); ``--concurrency``
 worker threads, each with its own collision-checker clones, run the planners. A full queue is
@@ -17,6 +20,7 @@ peer sends is counted (``rejected`` by reason in the stats) and never kills the 
 from __future__ import annotations
 
 import argparse
+import enum
 import logging
 import os
 import queue
@@ -41,7 +45,7 @@ from pdmp.protocol import (
 )
 from pdmp.types import SampleSource
 
-from ..common import BoundedInbox, Service, add_service_args, env_list, payload_bytes
+from ..common import BoundedInbox, Service, add_service_args, env_list, log_sparingly, payload_bytes
 
 log = logging.getLogger("pdmp_services.planner")
 
@@ -52,13 +56,67 @@ SERVED_PLANNERS = ("rrtc", "rrtstar", "lazyprmstar", "prmstar", "ompl-rrtc", "om
 MAX_STREAMS = 64  # bound on (robot, map) buckets a peer can make us create
 
 
+class FeedOutcome(enum.Enum):
+    """What :meth:`StreamState.accept` did with one checked batch."""
+
+    PUSHED = "pushed"  # into the bucket, same map version as the samples held
+    NEW_VERSION = "new_version"  # another map version: the held samples were dropped first, then pushed
+    STALE = "stale"  # morphed under an older map than the one still arriving: dropped
+
+
+# how long a map version's batches keep older ones out after its last batch (seconds)
+VERSION_HOLD_S = 5.0
+
+
 @dataclass
-class _StreamState:
+class StreamState:
+    """One (robot, map) feed: its bucket, the map version it holds, and when its last batch came.
+
+    The bucket holds the samples of one map version only: the planner pops the oldest first, so
+    without a flush the first ``capacity`` draws after a map update would still be the old map's
+    (morphed away from where the obstacles were). A morphed batch of another version empties the
+    bucket first, except one of an older version while the held version's batches still arrive
+    (within ``hold_s`` of the last): a sampler not yet swapped, or a late delivery, is dropped.
+    The hold ends on its own, so a version that stops arriving (a peer that sent a version far
+    ahead once, a sampler gone) blocks the others for ``hold_s`` at most. Prior batches fit every
+    map and are always kept.
+    """
+
     bucket: Any
-    version: int = 0  # map version of the last morphed batch
+    version: int = 0  # map version of the morphed samples held (0: none yet)
     batches: int = 0
     configs: int = 0
-    last_t: float = 0.0
+    last_t: float = 0.0  # monotonic time of the last accepted batch (0: none yet)
+    version_t: float = 0.0  # monotonic time of the last morphed batch of ``version``
+    silent: bool = False  # the feed went quiet (see PlannerService.update_gauges)
+
+    def accept(self, Q: np.ndarray, source: SampleSource, map_version: int, now: float,
+               hold_s: float = VERSION_HOLD_S) -> tuple[FeedOutcome, int]:
+        """Push ``Q (n, dof)`` of ``source`` morphed under ``map_version`` at time ``now``; returns the
+        outcome and how many held samples were flushed for the change of version."""
+        flushed = 0
+        outcome = FeedOutcome.PUSHED
+        if source is SampleSource.MORPHED:
+            if map_version < self.version and now - self.version_t <= hold_s:
+                return FeedOutcome.STALE, 0
+            if map_version != self.version:
+                flushed = self.bucket.clear()
+                self.version = map_version
+                outcome = FeedOutcome.NEW_VERSION
+            self.version_t = now
+        push_batch(self.bucket, Q, source)
+        self.batches += 1
+        self.configs += len(Q)
+        self.last_t = now
+        return outcome, flushed
+
+    def went_silent(self, now: float, after_s: float) -> bool | None:
+        """True when this feed has just gone quiet (no batch for over ``after_s`` seconds after at
+        least one), False when it has just come back, None when nothing changed (or ``after_s`` <= 0)."""
+        if after_s <= 0 or not self.last_t or (now - self.last_t > after_s) == self.silent:
+            return None
+        self.silent = not self.silent
+        return self.silent
 
 
 @dataclass
@@ -125,7 +183,7 @@ class PlannerService(Service):
             sid = get_scene(s, next(iter(self.robots))).name
             self.scene_sources[sid] = s
         self._get_scene = get_scene
-        self.streams: dict[tuple[str, str], _StreamState] = {}
+        self.streams: dict[tuple[str, str], StreamState] = {}
         self.streams_lock = threading.Lock()
         self.checkers: dict[tuple[str, str], Any] = {}
         self.checkers_lock = threading.Lock()
@@ -188,25 +246,31 @@ class PlannerService(Service):
             self.counters.reject("too_many_streams", "samples", key)
             return False
         src = SampleSource.MORPHED if msg.source is SampleTag.MORPHED else SampleSource.PRIOR
-        push_batch(st.bucket, Q, src)
-        if src is SampleSource.MORPHED:
-            st.version = msg.map_version
-        st.batches += 1
-        st.configs += len(Q)
-        st.last_t = time.monotonic()
+        old_version = st.version
+        outcome, flushed = st.accept(Q, src, msg.map_version, time.monotonic())
+        if outcome is FeedOutcome.STALE:
+            self.counters.inc("sample_batches_stale")
+            self.counters.inc("sample_configs_stale", len(Q))
+            return False
+        if outcome is FeedOutcome.NEW_VERSION:
+            changes = self.counters.inc("map_version_changes")
+            self.counters.inc("sample_configs_flushed", flushed)
+            if old_version and log_sparingly(changes):
+                log.warning("planner %s: samples of %s/%s now of map version %d; dropped %d held of version %d",
+                            self.instance, msg.robot, msg.map_id, msg.map_version, flushed, old_version)
         self._rate_n += len(Q)
         self.counters.inc("sample_batches")
         self.counters.inc("sample_configs", len(Q))
         return True
 
-    def _stream(self, robot: str, map_id: str, create: bool = True) -> _StreamState | None:
+    def _stream(self, robot: str, map_id: str, create: bool = True) -> StreamState | None:
         with self.streams_lock:
             st = self.streams.get((robot, map_id))
             if st is None and create:
                 if len(self.streams) >= MAX_STREAMS:
                     return None
                 rng = np.random.default_rng(abs(hash((robot, map_id, self.instance))) % (2**32))
-                st = self.streams[(robot, map_id)] = _StreamState(make_bucket(self.args.bucket, self.robots[robot].space, rng))
+                st = self.streams[(robot, map_id)] = StreamState(make_bucket(self.args.bucket, self.robots[robot].space, rng))
             return st
 
     # ------------------------------------------------------------------ requests
@@ -363,11 +427,24 @@ class PlannerService(Service):
             self.counters.set("morphed_share", float(np.mean(self.recent_share)))
         with self.streams_lock:
             items = list(self.streams.items())
+        silent_after = float(self.args.feed_silent_s)
+        silent = 0
         for (r, m), st in items:
             self.counters.set(f"version_{r}_{m}", st.version)
-            fill = getattr(st.bucket, "__len__", None)
-            if fill is not None:
-                self.counters.set(f"bucket_{r}_{m}", len(st.bucket))
+            self.counters.set(f"bucket_{r}_{m}", len(st.bucket))
+            if not st.last_t:  # created, its first batch not pushed yet
+                continue
+            age = now - st.last_t
+            self.counters.set(f"feed_age_s_{r}_{m}", round(age, 3))
+            # a feed that delivered and then went quiet: the sampler died, stalled or is cut off
+            change = st.went_silent(now, silent_after)
+            if change:
+                log.warning("planner %s: no sample batch for %s/%s in %.1f s; PDMP requests draw the %d "
+                            "samples held, then the uniform prior", self.instance, r, m, age, len(st.bucket))
+            elif change is False:
+                log.warning("planner %s: sample batches for %s/%s arrive again", self.instance, r, m)
+            silent += st.silent
+        self.counters.set("feeds_silent", silent)
 
 
 def _raw_request_id(data: bytes) -> str:
@@ -400,6 +477,9 @@ def register_args(p: argparse.ArgumentParser) -> None:
                    default=os.environ.get("PDMP_SAMPLE_STATISTICS", "") not in ("", "0"),
                    help="also check every drawn sample for the feasible-share counts (one state check per "
                         "iteration; off by default, the reply does not carry them; env PDMP_SAMPLE_STATISTICS)")
+    p.add_argument("--feed-silent-s", type=float, default=float(os.environ.get("PDMP_FEED_SILENT_S", "5")),
+                   help="warn (log and the feeds_silent gauge) when a sample feed that delivered sends nothing "
+                        "for this long; 0 turns the warning off (default 5; env PDMP_FEED_SILENT_S)")
     add_defensive_argument(p, env="PDMP_DEFENSIVE")
     add_service_args(p, "planner")
 

@@ -83,7 +83,7 @@ def system(tmp_path_factory):
         procs.start("sampler", ["serve", "sampler", *_zflags(ep), "--robots", ROBOT, "--scenes", SCENE,
                                 "--threads", "1", "--batch", "256", "--max-rate", "20000", "--instance", "s1"])
         procs.start("pA", ["serve", "planner", *_zflags(ep), "--robots", ROBOT, "--scenes", SCENE, "--warm",
-                           "--concurrency", "1", "--queue", "1", "--instance", "pA"])
+                           "--concurrency", "1", "--queue", "1", "--instance", "pA", "--feed-silent-s", "1"])
         watcher = StatsWatcher(router, KEYS)
         maps_pub = router.declare_publisher(KEYS.maps(SCENE), congestion_control=zenoh.CongestionControl.BLOCK)
         pubs.append(maps_pub)
@@ -131,6 +131,47 @@ def test_request_answered_with_morphed_samples_then_new_version(system, query):
         # uniform sampler mode uses no morphed samples
         rep = client.plan(ROBOT, SCENE, *query, planner="rrtc", budget=10.0, seed=4, sampler="uniform")
         assert rep.ok and rep.samples_morphed == 0 and rep.map_version == -1
+
+
+def _mid_batch(map_id: str, version: int, n: int = 8) -> bytes:
+    """A valid morphed batch of ``n`` configurations at the middle of the joint box."""
+    from pdmp.robots import load_robot
+
+    sp = load_robot(ROBOT).space
+    Q = np.tile((sp.lower + sp.upper) / 2, (n, 1)).astype(np.float32)
+    return encode(SampleBatch(robot=ROBOT, map_id=map_id, map_version=version, source=SampleTag.MORPHED, configs=Q,
+                              seq=1, sampler="test", stamp=time.time()))
+
+
+def test_bucket_keeps_one_map_version_and_a_quiet_feed_is_reported(system):
+    """After v2 (the test above) pA had flushed v1's held samples; a v1 batch now is dropped as stale,
+    and a version far ahead sent once rules for the hold only. A feed that delivers once and then
+    nothing is reported silent (``--feed-silent-s 1``), then back."""
+    router, w, procs = system["router"], system["watcher"], system["procs"]
+    _wait(lambda: _version_seen(w, "pA", 2), 30, "map v2 at pA", procs)
+    c = _stats(w, "planner", "pA").counters
+    assert c.get("map_version_changes", 0) >= 2 and c.get("sample_configs_flushed", 0) > 0, c
+    stale0 = c.get("sample_batches_stale", 0)
+    router.put(KEYS.samples(ROBOT, SCENE), _mid_batch(SCENE, 1))
+    _wait(lambda: _stats(w, "planner", "pA").counters.get("sample_batches_stale", 0) > stale0, 10,
+          "the v1 batch counted stale", procs)
+    assert _stats(w, "planner", "pA").gauges.get(f"version_{ROBOT}_{SCENE}") == 2
+    # a batch far ahead, once: it holds the sampler's v2 off for VERSION_HOLD_S (5 s), not for ever
+    router.put(KEYS.samples(ROBOT, SCENE), _mid_batch(SCENE, 10**9))
+    _wait(lambda: _stats(w, "planner", "pA").gauges.get(f"version_{ROBOT}_{SCENE}") == 10**9, 10,
+          "the stray version taken", procs)
+    _wait(lambda: _version_seen(w, "pA", 2) and _stats(w, "planner", "pA").gauges[f"version_{ROBOT}_{SCENE}"] == 2,
+          20, "v2 back after the hold", procs)
+
+    router.put(KEYS.samples(ROBOT, "quiet"), _mid_batch("quiet", 1))
+    _wait(lambda: _stats(w, "planner", "pA").gauges.get("feeds_silent", 0) >= 1, 15, "the quiet feed reported", procs)
+    g = _stats(w, "planner", "pA").gauges
+    assert g[f"feed_age_s_{ROBOT}_quiet"] > 1.0 and g[f"feed_age_s_{ROBOT}_{SCENE}"] < 1.0, g
+    assert f"no sample batch for {ROBOT}/quiet" in procs.log_text("pA")
+    router.put(KEYS.samples(ROBOT, "quiet"), _mid_batch("quiet", 1))
+    # (the gauge drops to 0 for only a second before the feed is quiet again: the log line is the record)
+    _wait(lambda: f"sample batches for {ROBOT}/quiet arrive again" in procs.log_text("pA"), 15,
+          "the quiet feed reported back", procs)
 
 
 def _garbage_samples(dof: int) -> list[bytes]:
