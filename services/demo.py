@@ -143,12 +143,32 @@ class StatsWatcher:
         with self._lock:
             self.latest[(st.service, st.instance)] = st
 
-    def of(self, service: str) -> list[Stats]:
+    def of(self, service: str | None = None) -> list[Stats]:
+        """The latest stats of every instance of ``service`` (None: of every service)."""
         with self._lock:
-            return [s for (svc, _), s in self.latest.items() if svc == service]
+            return [s for (svc, _), s in self.latest.items() if service in (None, svc)]
 
     def close(self) -> None:
         self._sub.undeclare()
+
+
+def health_problems(stats: Stats) -> list[str]:
+    """What one service's :class:`~pdmp.protocol.Stats` shows to be wrong, in words (empty: nothing).
+
+    A crashed worker thread (``thread_crashes``) for every service; for a planner, sample feeds
+    silent for longer than its ``feed_silent_s`` (from the ``feed_age_s_<robot>_<map>`` gauges)."""
+    out = []
+    crashes = stats.counters.get("thread_crashes", 0)
+    if crashes:
+        out.append(f"{crashes} worker thread(s) crashed (see its log)")
+    after = stats.gauges.get("feed_silent_s", 0.0)
+    if stats.service == "planner" and after > 0:
+        quiet = sorted((k.removeprefix("feed_age_s_"), v) for k, v in stats.gauges.items()
+                       if k.startswith("feed_age_s_") and v > after)
+        if quiet:
+            out.append(f"sample feed(s) silent for more than {after:g} s: "
+                       + ", ".join(f"{name} ({age:.1f} s)" for name, age in quiet))
+    return out
 
 
 def demo_query(scene_name: str, robot_name: str, seed: int = 0) -> tuple[Any, Any]:
@@ -257,6 +277,12 @@ def run_demo(args: argparse.Namespace) -> int:
             print("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)))
         for n in notes:
             print(f"note: {n}")
+        heard = watcher.of()
+        problems = [f"{s.service}/{s.instance}: {p}" for s in heard for p in health_problems(s)]
+        print(f"health: {len(heard)} services heard, " + (f"{len(problems)} problem(s)" if problems else "no problems"))
+        for p in problems:
+            print(f"problem: {p}")
+        ok &= not problems
         print()
     except (RuntimeError, ClientError, zenoh.ZError) as exc:
         print(f"pdmp demo: failed: {exc}", file=sys.stderr)

@@ -1,7 +1,10 @@
-"""``pdmp request plan|planners``: talk to running planner services.
+"""``pdmp request plan|planners|stats``: talk to running pdmp services.
 
 ``pdmp request plan --robot panda --scene divider`` plans the scene's default query (or ``--start`` /
 ``--goal``) on one discovered planner and prints the reply (``--json`` for the full reply).
+``pdmp request stats`` listens to every service's periodic stats for ``--wait`` seconds and prints
+them with the problems they show (:func:`pdmp_services.demo.health_problems`); exit code 0 when all are well, 3 when
+one shows a problem, 1 when no service was heard.
 """
 
 from __future__ import annotations
@@ -9,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 
 import numpy as np
 from pdmp_services.common import add_zenoh_args
@@ -65,6 +69,45 @@ def _planners(args: argparse.Namespace) -> int:
     return 0
 
 
+def _fmt(d: dict) -> str:
+    return " ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in sorted(d.items()))
+
+
+def _stats(args: argparse.Namespace) -> int:
+    from pdmp.protocol import Keys
+    from pdmp_services.common import open_session
+    from pdmp_services.demo import StatsWatcher, health_problems
+
+    session = open_session(args)
+    watcher = None
+    try:
+        watcher = StatsWatcher(session, Keys(args.namespace))
+        time.sleep(max(0.0, args.wait))
+        seen = sorted(watcher.of(args.service), key=lambda s: (s.service, s.instance))
+    finally:
+        if watcher is not None:
+            watcher.close()
+        session.close()
+    if not seen:
+        which = f"{args.service} service" if args.service else "service"
+        print(f"pdmp: error: no {which} published stats in namespace {args.namespace!r} within {args.wait:g} s",
+              file=sys.stderr)
+        return 1
+    problems = {(s.service, s.instance): health_problems(s) for s in seen}
+    if args.json:
+        print(json.dumps([dict(s.to_wire(), problems=problems[(s.service, s.instance)]) for s in seen], indent=2))
+    else:
+        for s in seen:
+            print(f"{s.service}/{s.instance}  up {s.uptime_s:.0f} s")
+            for label, d in (("counters", s.counters), ("gauges", s.gauges), ("info", s.info),
+                             ("rejected", s.rejected)):
+                if d:
+                    print(f"  {label:<9} {_fmt(d)}")
+            for p in problems[(s.service, s.instance)]:
+                print(f"  PROBLEM   {p}")
+    return 3 if any(problems.values()) else 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("request", help="send requests to running pdmp services", description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -89,3 +132,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     pl.add_argument("--discover-timeout", type=float, default=2.0)
     add_zenoh_args(pl, connect_timeout=10.0)
     pl.set_defaults(func=_planners)
+    ps = sub.add_parser("stats", help="print every service's latest stats and the problems they show")
+    ps.add_argument("--service", default=None, help="only this service (planner, sampler, map-trainer, sensor, ...)")
+    ps.add_argument("--wait", type=float, default=2.5, help="seconds to listen (services publish every --stats-period)")
+    ps.add_argument("--json", action="store_true", help="print a JSON list of the stats, each with its problems")
+    add_zenoh_args(ps, connect_timeout=10.0)
+    ps.set_defaults(func=_stats)

@@ -445,6 +445,7 @@ class PlannerService(Service):
                 log.warning("planner %s: sample batches for %s/%s arrive again", self.instance, r, m)
             silent += st.silent
         self.counters.set("feeds_silent", silent)
+        self.counters.set("feed_silent_s", silent_after)
 
 
 def _raw_request_id(data: bytes) -> str:

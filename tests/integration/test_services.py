@@ -174,6 +174,27 @@ def test_bucket_keeps_one_map_version_and_a_quiet_feed_is_reported(system):
           "the quiet feed reported back", procs)
 
 
+def test_request_stats_reports_every_service_and_the_quiet_feed(system, capsys):
+    """``pdmp request stats`` hears pA and s1; the quiet feed of the test above is pA's problem (exit 3)."""
+    import json
+
+    from pdmp_services.cli import main
+
+    rc = main(["request", "stats", "--json", "--wait", "1.5", "--mode", "client", "--connect", system["ep"],
+               "--no-multicast-scouting", "--namespace", NS])
+    got = {(d["service"], d["instance"]): d for d in json.loads(capsys.readouterr().out)}
+    assert {("planner", "pA"), ("sampler", "s1")} <= set(got), list(got)
+    assert rc == 3 and any(f"{ROBOT}_quiet" in p for p in got[("planner", "pA")]["problems"])
+    assert got[("sampler", "s1")]["problems"] == [] and got[("planner", "pA")]["gauges"]["feed_silent_s"] == 1.0
+    rc = main(["request", "stats", "--service", "sampler", "--wait", "1.5", "--mode", "client",
+               "--connect", system["ep"], "--no-multicast-scouting", "--namespace", NS])
+    out = capsys.readouterr().out
+    assert rc == 0 and out.startswith("sampler/s1") and "planner/" not in out and "PROBLEM" not in out
+    rc = main(["request", "stats", "--wait", "0.5", "--mode", "client", "--connect", system["ep"],
+               "--no-multicast-scouting", "--namespace", "nobody-here"])
+    assert rc == 1 and "no service published stats" in capsys.readouterr().err
+
+
 def _garbage_samples(dof: int) -> list[bytes]:
     good = SampleBatch(robot=ROBOT, map_id=SCENE, map_version=9, source=SampleTag.MORPHED,
                        configs=np.zeros((8, dof), np.float32))
@@ -432,6 +453,7 @@ def test_client_timeout_and_no_planner_are_typed_errors():
 @pytest.mark.slow
 def test_demo_exits_cleanly_without_orphans(tmp_path):
     """``pdmp demo``: a table row per built-in scene, exit 0, and no service process left behind."""
+    import re
     import subprocess
     import sys
 
@@ -449,7 +471,9 @@ def test_demo_exits_cleanly_without_orphans(tmp_path):
         if r[3] == "solved":  # answered from morphed samples of a trained map
             assert float(r[5]) > 0.5 and int(r[6]) >= 1, out.stdout
     assert "cleanly" in out.stdout
-    import re
+    # the map-trainer, the sampler and both planners heard (the sensor too if it lived a stats period), none with a problem
+    health = re.search(r"health: (\d+) services heard, no problems", out.stdout)
+    assert health and int(health.group(1)) >= 4, out.stdout
 
     ep = re.search(r"router on (tcp/127\.0\.0\.1:\d+)", out.stdout).group(1)  # every service's --connect/--listen
     leftovers = [p for p in psutil.process_iter(["cmdline"]) if ep in " ".join(p.info["cmdline"] or [])]

@@ -88,3 +88,20 @@ def test_the_flag_and_its_environment_default(monkeypatch):
     p = argparse.ArgumentParser()
     register_args(p)
     assert p.parse_args([]).feed_silent_s == 2.5
+
+
+def test_stats_problems_name_the_silent_feeds_and_crashed_threads():
+    from pdmp.protocol import Stats
+    from pdmp_services.demo import health_problems
+
+    ok = Stats(service="planner", instance="p1", counters={"requests": 3},
+               gauges={"feed_silent_s": 5.0, "feed_age_s_panda_divider": 0.2, "feeds_silent": 0.0})
+    assert health_problems(ok) == []
+    quiet = Stats(service="planner", instance="p1", counters={"thread_crashes": 1},
+                  gauges={"feed_silent_s": 5.0, "feed_age_s_panda_divider": 0.2, "feed_age_s_jaco_lab": 12.5})
+    probs = health_problems(quiet)
+    assert len(probs) == 2 and "1 worker thread(s) crashed" in probs[0]
+    assert "jaco_lab (12.5 s)" in probs[1] and "panda_divider" not in probs[1]
+    # the watch turned off (--feed-silent-s 0): old feeds are no problem
+    off = Stats(service="planner", instance="p1", gauges={"feed_silent_s": 0.0, "feed_age_s_jaco_lab": 99.0})
+    assert health_problems(off) == []
