@@ -29,7 +29,15 @@ import zenoh
 from pdmp.errors import MapError, PdmpError
 from pdmp.protocol import DEFAULT_LIMITS, MapWeights, SampleBatch, SampleTag, encode, validate_id
 
-from ..common import BoundedInbox, Service, SignalSwitch, add_service_args, env_list, payload_bytes
+from ..common import (
+    BoundedInbox,
+    Service,
+    SignalSwitch,
+    add_service_args,
+    env_list,
+    log_sparingly,
+    payload_bytes,
+)
 
 log = logging.getLogger("pdmp_services.sampler")
 
@@ -145,7 +153,13 @@ class SamplerService(Service):
             return False
         cur = self.maps.get(msg.map_id)
         if cur is not None and msg.version <= cur.version:
-            self.counters.inc("weights_stale")
+            self.counters.inc("weights_stale")  # mostly the same version again (a late joiner's query)
+            if msg.version < cur.version:
+                n = self.counters.inc("weights_older")
+                if log_sparingly(n):
+                    log.warning("sampler %s: ignored map %s version %d from trainer %r: older than the installed "
+                                "version %d (a map-trainer restarted without --state-dir counts from 1 again)",
+                                self.instance, msg.map_id, msg.version, msg.trainer, cur.version)
             return False
         try:
             net, _meta = map_from_bytes(msg.weights, what=f"map {msg.map_id} v{msg.version}")

@@ -175,7 +175,8 @@ def test_bucket_keeps_one_map_version_and_a_quiet_feed_is_reported(system):
 
 
 def test_request_stats_reports_every_service_and_the_quiet_feed(system, capsys):
-    """``pdmp request stats`` hears pA and s1; the quiet feed of the test above is pA's problem (exit 3)."""
+    """``pdmp request stats`` hears pA and s1; the quiet feed of the test above is pA's problem (exit 3),
+    and an older map sent to the sampler becomes its problem."""
     import json
 
     from pdmp_services.cli import main
@@ -193,6 +194,15 @@ def test_request_stats_reports_every_service_and_the_quiet_feed(system, capsys):
     rc = main(["request", "stats", "--wait", "0.5", "--mode", "client", "--connect", system["ep"],
                "--no-multicast-scouting", "--namespace", "nobody-here"])
     assert rc == 1 and "no service published stats" in capsys.readouterr().err
+    # a map older than the installed v2 (a trainer restarted without its state): ignored, and said so
+    system["maps_pub"].put(_weights(1, seed=3))
+    w, procs = system["watcher"], system["procs"]
+    _wait(lambda: _stats(w, "sampler", "s1").counters.get("weights_older", 0) >= 1, 10, "the older map counted", procs)
+    assert "ignored map divider version 1" in procs.log_text("sampler")
+    assert _stats(w, "sampler", "s1").info.get(f"map_{SCENE}") == "2"
+    rc = main(["request", "stats", "--service", "sampler", "--wait", "1.5", "--mode", "client",
+               "--connect", system["ep"], "--no-multicast-scouting", "--namespace", NS])
+    assert rc == 3 and "PROBLEM   ignored 1 map(s) older" in capsys.readouterr().out
 
 
 def _garbage_samples(dof: int) -> list[bytes]:

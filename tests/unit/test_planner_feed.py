@@ -90,7 +90,7 @@ def test_the_flag_and_its_environment_default(monkeypatch):
     assert p.parse_args([]).feed_silent_s == 2.5
 
 
-def test_stats_problems_name_the_silent_feeds_and_crashed_threads():
+def test_stats_problems_name_silent_feeds_crashed_threads_and_ignored_older_maps():
     from pdmp.protocol import Stats
     from pdmp_services.demo import health_problems
 
@@ -102,6 +102,9 @@ def test_stats_problems_name_the_silent_feeds_and_crashed_threads():
     probs = health_problems(quiet)
     assert len(probs) == 2 and "1 worker thread(s) crashed" in probs[0]
     assert "jaco_lab (12.5 s)" in probs[1] and "panda_divider" not in probs[1]
+    older = Stats(service="sampler", instance="s1", counters={"weights_stale": 4, "weights_older": 2})
+    assert len(health_problems(older)) == 1 and "ignored 2 map(s) older" in health_problems(older)[0]
+    assert health_problems(Stats(service="sampler", instance="s1", counters={"weights_stale": 4})) == []
     # the watch turned off (--feed-silent-s 0): old feeds are no problem
     off = Stats(service="planner", instance="p1", gauges={"feed_silent_s": 0.0, "feed_age_s_jaco_lab": 99.0})
     assert health_problems(off) == []
