@@ -438,11 +438,13 @@ class PlannerService(Service):
             self.counters.set(f"feed_age_s_{r}_{m}", round(age, 3))
             # a feed that delivered and then went quiet: the sampler died, stalled or is cut off
             change = st.went_silent(now, silent_after)
-            if change:
-                log.warning("planner %s: no sample batch for %s/%s in %.1f s; PDMP requests draw the %d "
-                            "samples held, then the uniform prior", self.instance, r, m, age, len(st.bucket))
-            elif change is False:
-                log.warning("planner %s: sample batches for %s/%s arrive again", self.instance, r, m)
+            # counted and logged sparingly: a peer may make up to MAX_STREAMS feeds and toggle them
+            if change is not None and log_sparingly(self.counters.inc("feed_silence_changes")):
+                if change:
+                    log.warning("planner %s: no sample batch for %s/%s in %.1f s; PDMP requests draw the %d "
+                                "samples held, then the uniform prior", self.instance, r, m, age, len(st.bucket))
+                else:
+                    log.warning("planner %s: sample batches for %s/%s arrive again", self.instance, r, m)
             silent += st.silent
         self.counters.set("feeds_silent", silent)
         self.counters.set("feed_silent_s", silent_after)
