@@ -13,6 +13,14 @@ x-pdmp-env: &pdmp-env
   PDMP_SCENES: ${PDMP_SCENES:-divider,cupboard,lab}
   PDMP_STATS_PERIOD: "1.0"
 
+# healthcheck timing: `pdmp request stats` listens 3 s for the service's stats (published every
+# second) and exits 0 when it heard them without a problem (docs/deploy.md)
+x-health: &health
+  interval: 30s
+  timeout: 25s
+  retries: 3
+  start_period: 180s
+
 x-pdmp: &pdmp
   image: pdmp:cpu
   build:
@@ -35,6 +43,9 @@ services:
     environment:
       <<: *pdmp-env
     command: ["serve", "sensor", "--period", "30"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "pdmp", "request", "stats", "--service", "sensor", "--wait", "3"]
 
   map-trainer:
     <<: *pdmp
@@ -44,12 +55,18 @@ services:
     volumes:
       - map-state:/state
     command: ["serve", "map-trainer"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "pdmp", "request", "stats", "--service", "map-trainer", "--wait", "3"]
 
   sampler:
     <<: *pdmp
     environment:
       <<: *pdmp-env
     command: ["serve", "sampler", "--device", "auto"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "pdmp", "request", "stats", "--service", "sampler", "--wait", "3"]
 
   planner-1:
     <<: *pdmp
@@ -58,6 +75,9 @@ services:
       PDMP_INSTANCE: planner-1
       PDMP_CONCURRENCY: "2"
     command: ["serve", "planner"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "pdmp", "request", "stats", "--service", "planner", "--instance", "planner-1", "--wait", "3"]
 
   planner-2:
     <<: *pdmp
@@ -66,6 +86,9 @@ services:
       PDMP_INSTANCE: planner-2
       PDMP_CONCURRENCY: "2"
     command: ["serve", "planner"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "pdmp", "request", "stats", "--service", "planner", "--instance", "planner-2", "--wait", "3"]
 
 volumes:
   map-state: {}

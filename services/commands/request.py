@@ -4,7 +4,8 @@
 ``--goal``) on one discovered planner and prints the reply (``--json`` for the full reply).
 ``pdmp request stats`` listens to every service's periodic stats for ``--wait`` seconds and prints
 them with the problems they show (:func:`pdmp_services.demo.health_problems`); exit code 0 when all are well, 3 when
-one shows a problem, 1 when no service was heard.
+one shows a problem, 1 when no service was heard. With ``--service`` / ``--instance`` it is a
+container's healthcheck (``docker/compose.yaml``).
 """
 
 from __future__ import annotations
@@ -83,13 +84,14 @@ def _stats(args: argparse.Namespace) -> int:
     try:
         watcher = StatsWatcher(session, Keys(args.namespace))
         time.sleep(max(0.0, args.wait))
-        seen = sorted(watcher.of(args.service), key=lambda s: (s.service, s.instance))
+        seen = sorted((s for s in watcher.of(args.service) if args.instance in (None, s.instance)),
+                      key=lambda s: (s.service, s.instance))
     finally:
         if watcher is not None:
             watcher.close()
         session.close()
     if not seen:
-        which = f"{args.service} service" if args.service else "service"
+        which = f"{args.service or 'service'}{f' {args.instance}' if args.instance else ''}"
         print(f"pdmp: error: no {which} published stats in namespace {args.namespace!r} within {args.wait:g} s",
               file=sys.stderr)
         return 1
@@ -134,6 +136,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     pl.set_defaults(func=_planners)
     ps = sub.add_parser("stats", help="print every service's latest stats and the problems they show")
     ps.add_argument("--service", default=None, help="only this service (planner, sampler, map-trainer, sensor, ...)")
+    ps.add_argument("--instance", default=None,
+                    help="only this instance (a container's healthcheck: docker/compose.yaml)")
     ps.add_argument("--wait", type=float, default=2.5, help="seconds to listen (services publish every --stats-period)")
     ps.add_argument("--json", action="store_true", help="print a JSON list of the stats, each with its problems")
     add_zenoh_args(ps, connect_timeout=10.0)

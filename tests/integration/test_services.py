@@ -194,6 +194,13 @@ def test_request_stats_reports_every_service_and_the_quiet_feed(system, capsys):
     rc = main(["request", "stats", "--wait", "0.5", "--mode", "client", "--connect", system["ep"],
                "--no-multicast-scouting", "--namespace", "nobody-here"])
     assert rc == 1 and "no service published stats" in capsys.readouterr().err
+    # a container's healthcheck (docker/compose.yaml): one instance only
+    zf = ["--mode", "client", "--connect", system["ep"], "--no-multicast-scouting", "--namespace", NS]
+    rc = main(["request", "stats", "--service", "planner", "--instance", "pA", "--wait", "1.5", *zf])
+    out = capsys.readouterr().out
+    assert rc == 3 and out.startswith("planner/pA") and f"{ROBOT}_quiet" in out
+    rc = main(["request", "stats", "--service", "planner", "--instance", "pZ", "--wait", "0.8", *zf])
+    assert rc == 1 and "no planner pZ published stats" in capsys.readouterr().err
     # a map older than the installed v2 (a trainer restarted without its state): ignored, and said so
     system["maps_pub"].put(_weights(1, seed=3))
     w, procs = system["watcher"], system["procs"]

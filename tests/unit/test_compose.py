@@ -78,6 +78,27 @@ def test_every_command_parses_and_endpoints_agree(files, monkeypatch):
     assert namespaces == {"default"}
 
 
+def test_every_service_has_a_healthcheck_asking_for_its_own_stats(monkeypatch):
+    """``pdmp request stats --service S [--instance I]``, parsed by the real CLI with the service's
+    environment: its own service (and, for a planner, its own instance), over the router."""
+    services = _load("compose.yaml")["services"]
+    for name in PDMP_SERVICES:
+        svc = services[name]
+        hc = svc["healthcheck"]
+        assert hc["test"][0] == "CMD" and hc["test"][1] == "pdmp", name
+        args = _parse(dict(svc, command=hc["test"][2:]), monkeypatch)
+        assert (args.command, args.request) == ("request", "stats"), name
+        expected = "planner" if name.startswith("planner") else name
+        assert args.service == expected and args.mode == "client", name
+        if expected == "planner":
+            assert args.instance == svc["environment"]["PDMP_INSTANCE"] == name
+        # the check listens for a few stats periods and ends well within its timeout
+        period = float(svc["environment"]["PDMP_STATS_PERIOD"])
+        timeout = float(str(hc["timeout"]).rstrip("s"))
+        assert 2 * period <= args.wait and args.wait + args.connect_timeout < timeout, name
+        zenoh_config(args)
+
+
 def test_cuda_variant_reserves_a_gpu_for_the_sampler(monkeypatch):
     cuda = _load("compose.cuda.yaml")["services"]
     devices = cuda["sampler"]["deploy"]["resources"]["reservations"]["devices"]
