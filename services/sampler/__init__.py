@@ -173,7 +173,7 @@ class SamplerService(Service):
                         morphers[s.robot] = build_morpher(self.robots[s.robot], None, self.kin[s.robot], self.args)
             for m in morphers.values():
                 m.set_net(net)  # thread-safe swap; the previous net stays until this succeeds
-        except (MapError, PdmpError, ValueError, RuntimeError) as exc:
+        except (MapError, PdmpError, ValueError, TypeError, RuntimeError) as exc:
             self.counters.reject("bad_weights", where, str(exc))
             return False
         self.maps[msg.map_id] = _MapState(msg.version, net, msg.metrics)

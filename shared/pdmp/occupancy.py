@@ -445,10 +445,11 @@ def map_from_bytes(blob: bytes, what: str = "map") -> tuple[OccupancyNet, dict[s
     state = {}
     for name, shape in expected.items():
         t = tensors[name]
-        if not isinstance(t, dict) or t.get("dtype") not in _DTYPES or not isinstance(t.get("data"), bytes):
+        if not isinstance(t, dict) or not isinstance(t.get("dtype"), str) or t["dtype"] not in _DTYPES \
+                or not isinstance(t.get("data"), bytes) or not isinstance(t.get("shape"), list | tuple):
             raise MapError(f"{what}: tensor {name!r} is not a (dtype, shape, bytes) record of float32/float64")
-        if tuple(t.get("shape", ())) != shape:
-            raise MapError(f"{what}: tensor {name!r} has shape {tuple(t.get('shape', ()))}, architecture "
+        if tuple(t["shape"]) != shape:
+            raise MapError(f"{what}: tensor {name!r} has shape {t['shape']!r}, architecture "
                            f"hidden={hidden}, fourier_features={n_ff} needs {shape}")
         dt = np.dtype(_DTYPES[t["dtype"]]).newbyteorder("<")
         if len(t["data"]) != dt.itemsize * int(np.prod(shape)):

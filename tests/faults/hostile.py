@@ -213,7 +213,7 @@ class Hostile:
         blob = {k: (dict(v) if isinstance(v, dict) else v) for k, v in self.blob.items()}
         blob["tensors"] = {k: dict(t) for k, t in self.blob["tensors"].items()}
         names = list(blob["tensors"])
-        f = int(rng.integers(11))
+        f = int(rng.integers(12))
         if f == 0:
             blob["version"] = int(rng.choice([0, 3, 99]))  # unsupported map schema versions
         elif f == 1:
@@ -244,6 +244,17 @@ class Hostile:
         elif f == 9:  # a pickled torch state dict instead of the msgpack map format
             w["weights"] = pickle_payload(self.marker)
             return _pack(w)
+        elif f == 10:  # wrong types inside a tensor record (once a TypeError that killed the sampler)
+            t = blob["tensors"][names[int(rng.integers(len(names)))]]
+            k = int(rng.integers(4))
+            if k == 0:
+                t["shape"] = int(rng.integers(1, 64))
+            elif k == 1:
+                t["dtype"] = [t["dtype"]]
+            elif k == 2:
+                t.pop(str(rng.choice(["shape", "dtype", "data"])))
+            else:
+                t["data"] = "not bytes"
         else:
             w["weights"] = rng.bytes(int(rng.integers(1, 4096)))
             return _pack(w)

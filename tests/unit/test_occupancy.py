@@ -150,6 +150,11 @@ BAD = [
     ("fourier_scale", lambda d: d["arch"].update(fourier_scale=float("nan"))),
     ("needs arch.fourier_features", lambda d: d["arch"].pop("fourier_features")),
     ("version 1 has no Fourier", lambda d: d.update(version=1)),
+    # wrong types inside a tensor record (these raised TypeError, which killed the sampler)
+    ("not a \\(dtype, shape, bytes\\) record", lambda d: d["tensors"]["B"].update(shape=5)),
+    ("not a \\(dtype, shape, bytes\\) record", lambda d: d["tensors"]["B"].update(dtype=["float32"])),
+    ("not a \\(dtype, shape, bytes\\) record", lambda d: d["tensors"]["B"].pop("shape")),
+    ("'B' has shape", lambda d: d["tensors"]["B"].update(shape=["16", 3])),
 ]
 
 
