@@ -30,6 +30,7 @@ log = logging.getLogger("pdmp_services")
 MODES = ("peer", "client", "router")
 # zenoh's connect retry schedule for --connect endpoints (unless a --config file sets its own)
 RECONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 1.5}
+JOIN_TIMEOUT_S = 8.0  # how long close() waits for all service threads together
 
 
 def add_zenoh_args(parser: argparse.ArgumentParser, connect_timeout: float = -1.0) -> argparse.ArgumentParser:
@@ -167,6 +168,12 @@ class Counters:
     def set(self, name: str, value: float) -> None:
         with self._lock:
             self.gauges[name] = float(value)
+
+    def unset(self, *names: str) -> None:
+        """Remove gauges ``names`` (the thing they measured is gone)."""
+        with self._lock:
+            for n in names:
+                self.gauges.pop(n, None)
 
     def set_info(self, name: str, value: str) -> None:
         with self._lock:
@@ -384,8 +391,13 @@ class Service:
             self.teardown()
         except Exception:
             log.exception("teardown of %s failed", self.instance)
+        # one deadline for all threads (not 5 s each): a stop must fit the container's grace period
+        deadline = time.monotonic() + JOIN_TIMEOUT_S
         for t in self._threads:
-            t.join(timeout=5.0)
+            t.join(timeout=max(0.0, deadline - time.monotonic()))
+        if any(t.is_alive() for t in self._threads):
+            log.warning("%s %s: %d threads still busy after %.0f s; stopping without them", self.service,
+                        self.instance, sum(t.is_alive() for t in self._threads), JOIN_TIMEOUT_S)
         undeclare_all(self._entities)
         if self._own_session and self.session is not None:
             try:

@@ -2,6 +2,10 @@
 point batches on ``points/<map_id>`` and publishes versioned :class:`~pdmp.protocol.MapWeights` on
 ``maps/<map_id>`` (BLOCK congestion control: weights are few and large and must not be dropped).
 
+At most ``MAX_MAPS`` map ids are learned (a peer may name any id); points outside ``--workspace``
+(default a 20 m cube about the origin: a depth sensor's invalid far readings) are dropped and counted,
+since the first training sets a map's input box and warm-started retraining keeps it.
+
 Per map it keeps a bounded training set (the newest ``--max-points`` points, FIFO), retrains with a
 warm start from the current net once new data has been quiet for ``--debounce`` seconds (or
 ``--max-wait`` has passed), and answers the queryable ``maps/*`` with the latest weights for late
@@ -15,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import threading
 import time
@@ -27,9 +32,12 @@ import zenoh
 from pdmp.errors import MapError
 from pdmp.protocol import MapWeights, PointBatch, encode, validate_id
 
-from ..common import BoundedInbox, Service, add_service_args
+from ..common import BoundedInbox, Service, add_service_args, log_sparingly
 
 log = logging.getLogger("pdmp_services.map_trainer")
+
+MAX_MAPS = 64  # bound on the map ids a peer can make us learn (memory, training time, stats size)
+DEFAULT_WORKSPACE = (-10.0, -10.0, -10.0, 10.0, 10.0, 10.0)  # metres, in the points' frame
 
 
 @dataclass
@@ -49,17 +57,7 @@ class MapTrainerService(Service):
     service = "map-trainer"
 
     def setup(self) -> None:
-        from pdmp.occupancy import OccupancyConfig
-
-        a = self.args
-        self.cfg = OccupancyConfig(epochs=a.epochs, hidden=tuple(a.hidden), device=a.device, seed=a.seed or 0)
-        self.maps: dict[str, _MapData] = {}
-        self.lock = threading.Lock()
-        self.state_dir = Path(a.state_dir) if a.state_dir else None
-        if self.state_dir:
-            self.state_dir.mkdir(parents=True, exist_ok=True)
-            self._load_state()
-        self.pubs: dict[str, Any] = {}
+        self.prepare()
         self.inbox = BoundedInbox(self.counters, "points", max_items=256, max_bytes=256 << 20)
         self.sub = self.declare(self.session.declare_subscriber(self.keys.points_all, self.inbox.on_sample))
         self.queryable = self.declare(self.session.declare_queryable(self.keys.maps_all, self._on_query))
@@ -67,6 +65,21 @@ class MapTrainerService(Service):
         for map_id, md in self.maps.items():
             if md.blob:
                 self._publish(map_id, md.blob)
+
+    def prepare(self) -> None:
+        """Everything of :meth:`setup` but the zenoh wiring: config, restored state, publishers' table."""
+        from pdmp.occupancy import OccupancyConfig
+
+        a = self.args
+        self.cfg = OccupancyConfig(epochs=a.epochs, hidden=tuple(a.hidden), device=a.device, seed=a.seed or 0)
+        self.ws_lo, self.ws_hi = workspace_bounds(a.workspace)
+        self.maps: dict[str, _MapData] = {}
+        self.lock = threading.Lock()
+        self.state_dir = Path(a.state_dir) if a.state_dir else None
+        if self.state_dir:
+            self.state_dir.mkdir(parents=True, exist_ok=True)
+            self._load_state()
+        self.pubs: dict[str, Any] = {}
 
     # -- persistence
     def _load_state(self) -> None:
@@ -131,19 +144,36 @@ class MapTrainerService(Service):
             self.counters.inc("points_other_maps")
             return
         now = time.monotonic()
-        md = self.maps.setdefault(msg.map_id, _MapData())
-        md.xyz.append(np.array(msg.xyz, dtype=np.float32))
-        md.lab.append(np.array(msg.labels, dtype=np.uint8))
-        md.n += len(msg.xyz)
+        xyz = np.array(msg.xyz, dtype=np.float32)
+        inside = np.all((xyz >= self.ws_lo) & (xyz <= self.ws_hi), axis=1)
+        if not inside.all():
+            # one far reading would stretch the map's input box for good (see the module docstring)
+            out = int((~inside).sum())
+            self.counters.inc("points_outside_workspace", out)
+            if log_sparingly(self.counters.inc("point_batches_clipped")):
+                log.warning("map-trainer: dropped %d points of map %s outside the workspace %s..%s", out,
+                            msg.map_id, self.ws_lo.tolist(), self.ws_hi.tolist())
+            if not inside.any():
+                return
+        md = self.maps.get(msg.map_id)
+        if md is None:
+            if len(self.maps) >= MAX_MAPS:
+                self.counters.reject("too_many_maps", "points", f"map {msg.map_id}: already learning {MAX_MAPS} maps")
+                return
+            md = self.maps[msg.map_id] = _MapData()
+        md.xyz.append(xyz[inside])
+        md.lab.append(np.array(msg.labels, dtype=np.uint8)[inside])
+        n = int(inside.sum())
+        md.n += n
         if md.new == 0:
             md.first_new_t = now
-        md.new += len(msg.xyz)
+        md.new += n
         md.last_new_t = now
         # bounded training set: drop the oldest chunks beyond --max-points
         while md.n - len(md.xyz[0]) >= self.args.max_points and len(md.xyz) > 1:
             md.n -= len(md.xyz.pop(0))
             md.lab.pop(0)
-        self.counters.inc("points", len(msg.xyz))
+        self.counters.inc("points", n)
         self.counters.inc("point_batches")
 
     def _due(self, md: _MapData, now: float) -> bool:
@@ -152,6 +182,7 @@ class MapTrainerService(Service):
         return now - md.last_new_t >= self.args.debounce or now - md.first_new_t >= self.args.max_wait
 
     def train(self, map_id: str, md: _MapData) -> None:
+        import torch
         from pdmp.occupancy import map_to_bytes, train_occupancy
         from pdmp.sensing import PointData
 
@@ -164,9 +195,16 @@ class MapTrainerService(Service):
             self.counters.inc("train_failures")
             log.warning("training map %s failed: %s", map_id, exc)
             return
+        if not all(torch.isfinite(p).all() for p in net.state_dict().values()):
+            self.counters.inc("train_failures")
+            log.warning("training map %s failed: the net has NaN/inf values (kept version %d)", map_id, md.version)
+            return
         metrics = {"accuracy": report.accuracy, "occupied_recall": report.occupied_recall,
                    "free_accuracy": report.free_accuracy, "holdout_loss": report.holdout_loss,
                    "seconds": report.seconds, "epochs": float(report.epochs)}
+        # a class absent from the held-out split leaves its score undefined (NaN): omitted, as the
+        # schema takes finite numbers only
+        metrics = {k: float(v) for k, v in metrics.items() if math.isfinite(v)}
         msg = MapWeights(map_id=map_id, version=md.version + 1, weights=map_to_bytes(net.cpu(), report),
                          metrics=metrics, trainer=self.instance, n_points=len(data), stamp=time.time())
         blob = encode(msg)
@@ -198,10 +236,26 @@ class MapTrainerService(Service):
             self.counters.set(f"version_{map_id}", md.version)
 
 
+def workspace_bounds(v: list[float] | None) -> tuple[np.ndarray, np.ndarray]:
+    """``(lo (3,), hi (3,))`` of a ``--workspace`` value ``[x0, y0, z0, x1, y1, z1]``."""
+    a = np.asarray(DEFAULT_WORKSPACE if v is None else v, dtype=np.float64)
+    if a.shape != (6,) or not np.isfinite(a).all() or not (a[3:] > a[:3]).all():
+        raise ValueError(f"--workspace needs six finite numbers x0 y0 z0 x1 y1 z1 with x1 > x0 etc., got {v!r}")
+    return a[:3].astype(np.float32), a[3:].astype(np.float32)
+
+
+def _workspace_env() -> list[float] | None:
+    v = os.environ.get("PDMP_WORKSPACE")
+    return [float(x) for x in v.replace(",", " ").split()] if v else None
+
+
 def register_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--maps", nargs="*", default=None, help="map ids to learn (default: any that arrives)")
     p.add_argument("--state-dir", default=os.environ.get("PDMP_STATE_DIR") or None,
                    help="directory for the latest weights + version per map (env PDMP_STATE_DIR)")
+    p.add_argument("--workspace", type=float, nargs=6, default=_workspace_env(), metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
+                   help="box (metres, the points' frame) outside which points are dropped and counted "
+                        "(default -10 -10 -10 10 10 10; env PDMP_WORKSPACE)")
     p.add_argument("--max-points", type=int, default=200_000, help="training-set bound per map (newest kept)")
     p.add_argument("--min-new-points", type=int, default=1000, help="new points needed before retraining")
     p.add_argument("--debounce", type=float, default=1.0, help="seconds of quiet before retraining")
@@ -218,6 +272,12 @@ def register_args(p: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     import torch
+
+    try:
+        workspace_bounds(args.workspace)
+    except ValueError as exc:
+        log.error("map-trainer: %s", exc)
+        return 2
 
     if args.threads:
         torch.set_num_threads(args.threads)
