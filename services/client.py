@@ -139,7 +139,10 @@ class PlannerClient:
     def _on_stats(self, sample: zenoh.Sample) -> None:
         try:
             st = decode(payload_bytes(sample), Stats)
+            origin = self.keys.parse_stats(str(sample.key_expr))
         except ProtocolError:
+            return
+        if origin != ("planner", st.instance) or st.service != "planner":  # trust the key (the ACL checks it)
             return
         with self._lock:
             self._load[st.instance] = (st.gauges.get("queue_depth", 0.0) + st.gauges.get("in_flight", 0.0), st.stamp)

@@ -43,7 +43,7 @@ from pdmp.protocol import (
     SampleTag,
     encode,
 )
-from pdmp.types import SampleSource
+from pdmp.types import PlanStatus, SampleSource
 
 from ..common import BoundedInbox, Service, add_service_args, env_list, log_sparingly, payload_bytes
 
@@ -89,6 +89,7 @@ class StreamState:
     last_t: float = 0.0  # monotonic time of the last accepted batch (0: none yet)
     version_t: float = 0.0  # monotonic time of the last morphed batch of ``version``
     silent: bool = False  # the feed went quiet (see PlannerService.update_gauges)
+    changes: int = 0  # map version changes so far (a request compares it before and after planning)
 
     def accept(self, Q: np.ndarray, source: SampleSource, map_version: int, now: float,
                hold_s: float = VERSION_HOLD_S) -> tuple[FeedOutcome, int]:
@@ -102,6 +103,7 @@ class StreamState:
             if map_version != self.version:
                 flushed = self.bucket.clear()
                 self.version = map_version
+                self.changes += 1
                 outcome = FeedOutcome.NEW_VERSION
             self.version_t = now
         push_batch(self.bucket, Q, source)
@@ -267,18 +269,36 @@ class PlannerService(Service):
         with self.streams_lock:
             st = self.streams.get((robot, map_id))
             if st is None and create:
-                if len(self.streams) >= MAX_STREAMS:
+                if len(self.streams) >= MAX_STREAMS and not self._evict_stalest(time.monotonic()):
                     return None
                 rng = np.random.default_rng(abs(hash((robot, map_id, self.instance))) % (2**32))
                 st = self.streams[(robot, map_id)] = StreamState(make_bucket(self.args.bucket, self.robots[robot].space, rng))
             return st
+
+    def _evict_stalest(self, now: float) -> bool:
+        """At the cap (``streams_lock`` held): forget the feed silent longest, if it is silent at all
+        (no batch for ``--feed-silent-s``, at least 1 s), so stray feeds never lock a live one out."""
+        (r, m), st = min(self.streams.items(), key=lambda kv: kv[1].last_t)
+        if now - st.last_t < max(1.0, float(self.args.feed_silent_s)):
+            return False
+        self._forget(r, m, now - st.last_t)
+        return True
+
+    def _forget(self, robot: str, map_id: str, age: float) -> None:
+        """Drop the feed ``(robot, map_id)`` (``streams_lock`` held): its bucket and its gauges. A
+        request planning from it keeps its reference; the next one draws the uniform prior."""
+        del self.streams[(robot, map_id)]
+        self.counters.unset(f"version_{robot}_{map_id}", f"bucket_{robot}_{map_id}", f"feed_age_s_{robot}_{map_id}")
+        if log_sparingly(self.counters.inc("feeds_forgotten")):
+            log.warning("planner %s: forgot the sample feed %s/%s, silent for %.0f s", self.instance, robot, map_id, age)
 
     # ------------------------------------------------------------------ requests
     def _reply(self, query: Any, reply: PlanReply) -> None:
         try:
             query.reply(query.key_expr, encode(reply))
         except Exception as exc:  # the querier may be gone
-            log.warning("reply to %s failed: %s", reply.request_id, exc)
+            if log_sparingly(self.counters.inc("reply_failures")):
+                log.warning("reply to %s failed: %s", reply.request_id, exc)
         finally:
             try:
                 query.drop()
@@ -315,6 +335,20 @@ class PlannerService(Service):
                 f"planner {self.instance} is busy: {self.args.concurrency} running, queue of {self.args.queue} full",
                 instance=self.instance))
 
+    def teardown(self) -> None:
+        """Answer the queued requests at once (typed ``shutting_down``, safe to resend elsewhere): the
+        workers only get to them after their current plans, which may outlast the stop grace period."""
+        self._refuse_queued()
+
+    def _refuse_queued(self) -> None:
+        while True:
+            try:
+                job = self.jobs.get_nowait()
+            except queue.Empty:
+                return
+            self._reply(job.query, PlanReply.error(job.request.request_id, ErrorKind.SHUTTING_DOWN,
+                                                   "planner stopped before running the request", instance=self.instance))
+
     def _worker(self) -> None:
         local_checkers: dict[tuple[str, str], Any] = {}
         while not self.stop.is_set():
@@ -327,21 +361,15 @@ class PlannerService(Service):
             try:
                 reply = self.handle(job.request, local_checkers, queue_s=time.monotonic() - job.t_in)
             except Exception as exc:
-                log.exception("request %s failed", job.request.request_id)
+                if log_sparingly(self.counters.inc("request_failures")):  # a peer may repeat the request
+                    log.exception("request %s failed", job.request.request_id)
                 reply = PlanReply.error(job.request.request_id, ErrorKind.INTERNAL, f"{type(exc).__name__}: {exc}",
                                         instance=self.instance)
             finally:
                 with self.in_flight_lock:
                     self.in_flight -= 1
             self._reply(job.query, reply)
-        # answer what is still queued so no querier waits for its timeout
-        while True:
-            try:
-                job = self.jobs.get_nowait()
-            except queue.Empty:
-                break
-            self._reply(job.query, PlanReply.error(job.request.request_id, ErrorKind.SHUTTING_DOWN,
-                                                   "planner stopped before running the request", instance=self.instance))
+        self._refuse_queued()  # what arrived since teardown, so no querier waits for its timeout
 
     def _shared_checker(self, robot: str, scene_id: str) -> Any:
         from pdmp.collision import CheckerConfig, CollisionChecker
@@ -406,14 +434,23 @@ class PlannerService(Service):
             planner = make_planner(req.planner, checker, sampler, cfg)
         except (PlanningError, TypeError) as exc:
             return err(ErrorKind.UNKNOWN_PLANNER, str(exc))
-        version = st.version if use_bucket else -1
+        version, changes = (st.version, st.changes) if use_bucket else (-1, 0)
         result = planner.plan(req.start, req.goal, req.budget_s)
         if not result.sampler:
             result.sampler = "pdmp" if use_bucket else "uniform"
+        if use_bucket and st.changes != changes:
+            # the map changed while planning: the bucket was flushed and refilled, so the samples drawn
+            # came from both versions; the reply names the newer and says so
+            self.counters.inc("requests_across_map_change")
+            note = f"map {map_id} changed from version {version} to {st.version} while planning; samples of both"
+            result.message = f"{result.message}; {note}" if result.message else note
+            version = st.version
         self.recent_share.append(result.morphed_share)
         self.counters.inc(f"status_{result.status.value}")
+        kind = ErrorKind.INTERNAL if result.status is PlanStatus.ERROR else ErrorKind.NONE  # e.g. failed re-check
         return PlanReply.from_result(req.request_id, result, instance=self.instance, map_id=map_id,
-                                     map_version=version if result.samples_morphed else -1, queue_s=queue_s)
+                                     map_version=version if result.samples_morphed else -1, queue_s=queue_s,
+                                     error_kind=kind)
 
     def update_gauges(self) -> None:
         now = time.monotonic()
@@ -428,8 +465,14 @@ class PlannerService(Service):
         with self.streams_lock:
             items = list(self.streams.items())
         silent_after = float(self.args.feed_silent_s)
+        forget_after = float(self.args.feed_forget_s)
         silent = 0
         for (r, m), st in items:
+            if forget_after > 0 and st.last_t and now - st.last_t > forget_after:
+                with self.streams_lock:
+                    if self.streams.get((r, m)) is st:
+                        self._forget(r, m, now - st.last_t)
+                continue
             self.counters.set(f"version_{r}_{m}", st.version)
             self.counters.set(f"bucket_{r}_{m}", len(st.bucket))
             if not st.last_t:  # created, its first batch not pushed yet
@@ -483,6 +526,10 @@ def register_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--feed-silent-s", type=float, default=float(os.environ.get("PDMP_FEED_SILENT_S", "5")),
                    help="warn (log and the feeds_silent gauge) when a sample feed that delivered sends nothing "
                         "for this long; 0 turns the warning off (default 5; env PDMP_FEED_SILENT_S)")
+    p.add_argument("--feed-forget-s", type=float, default=float(os.environ.get("PDMP_FEED_FORGET_S", "600")),
+                   help="forget a sample feed (its bucket and gauges) silent for this long; 0 never. At the "
+                        f"cap of {MAX_STREAMS} feeds the one silent longest is forgotten for a new one "
+                        "(default 600; env PDMP_FEED_FORGET_S)")
     add_defensive_argument(p, env="PDMP_DEFENSIVE")
     add_service_args(p, "planner")
 

@@ -108,3 +108,151 @@ def test_stats_problems_name_silent_feeds_crashed_threads_and_ignored_older_maps
     # the watch turned off (--feed-silent-s 0): old feeds are no problem
     off = Stats(service="planner", instance="p1", gauges={"feed_silent_s": 0.0, "feed_age_s_jaco_lab": 99.0})
     assert health_problems(off) == []
+
+
+# -- the planner service's table of feeds, and what a request's reply says of them (no zenoh: the
+# service is built on a stand-in session and given what its setup would have given it)
+
+def _service(*extra: str):
+    import argparse
+    import threading
+    from collections import deque
+
+    from pdmp.robots import load_robot
+    from pdmp_services.planner import PlannerService, register_args
+
+    p = argparse.ArgumentParser()
+    register_args(p)
+    svc = PlannerService(p.parse_args(["--instance", "p1", "--defensive", "off", *extra]), session=object())
+    svc.robots = {"panda": load_robot("panda")}
+    svc.streams, svc.streams_lock = {}, threading.Lock()
+    svc.scene_sources = {"divider": "divider"}
+    svc.recent_share, svc.defensive = deque(maxlen=100), None
+    svc._rate_t0, svc._rate_n, svc.in_flight = 0.0, 0, 0
+    svc.jobs = __import__("queue").Queue()
+    return svc
+
+
+def test_silent_feeds_make_room_at_the_cap_but_live_ones_are_kept():
+    import time
+
+    from pdmp_services.planner import MAX_STREAMS
+
+    svc = _service("--feed-silent-s", "2", "--feed-forget-s", "0")
+    now = time.monotonic()
+    for i in range(MAX_STREAMS):
+        svc._stream("panda", f"m{i}").last_t = now - 10.0 - i  # stray one-batch feeds, long quiet
+    assert svc._stream("panda", "cupboard") is not None  # the stalest stray one gave way
+    assert ("panda", f"m{MAX_STREAMS - 1}") not in svc.streams and svc.counters.counts["feeds_forgotten"] == 1
+    for st in svc.streams.values():
+        st.last_t = now  # every feed live: a new one is refused, none is dropped
+    assert svc._stream("panda", "lab") is None and len(svc.streams) == MAX_STREAMS
+
+
+def test_a_feed_silent_past_the_forget_time_is_forgotten_with_its_gauges():
+    import time
+
+    svc = _service("--feed-silent-s", "1", "--feed-forget-s", "30")
+    now = time.monotonic()
+    svc._stream("panda", "divider").last_t = now
+    svc._stream("panda", "stray").last_t = now - 20.0
+    svc.update_gauges()
+    assert {"feed_age_s_panda_stray", "feed_age_s_panda_divider"} <= set(svc.counters.gauges)
+    assert svc.counters.gauges["feeds_silent"] == 1
+    svc.streams[("panda", "stray")].last_t = now - 31.0
+    svc.update_gauges()
+    assert list(svc.streams) == [("panda", "divider")] and svc.counters.counts["feeds_forgotten"] == 1
+    assert "feed_age_s_panda_stray" not in svc.counters.gauges and svc.counters.gauges["feeds_silent"] == 0
+
+
+class _FakePlanner:
+    """Stands in for a planner: draws from the bucket, while ``during`` runs (a map update arriving)."""
+
+    def __init__(self, sampler, during, status):
+        self.sampler, self.during, self.status = sampler, during, status
+
+    def plan(self, start, goal, budget_s):
+        from pdmp.types import PlanResult
+
+        drawn = [self.sampler.sample() for _ in range(3)]
+        self.during()
+        drawn += [self.sampler.sample() for _ in range(3)]
+        return PlanResult(status=self.status, path=np.zeros((0, len(start))), planner="fake",
+                          samples_morphed=len(drawn), message="")
+
+
+@pytest.mark.parametrize("change", [False, True])
+def test_a_reply_names_the_map_version_its_samples_came_from(monkeypatch, change):
+    import pdmp.planners
+    from pdmp.protocol import PlanRequest
+    from pdmp.types import PlanStatus
+
+    svc = _service()
+    dof = svc.robots["panda"].dof
+    st = svc._stream("panda", "divider")
+    st.accept(np.zeros((10, dof)), M, 3, now=1.0)
+    during = (lambda: st.accept(np.zeros((10, dof)), M, 4, now=2.0)) if change else (lambda: None)
+    monkeypatch.setattr(pdmp.planners, "make_planner", lambda name, checker, sampler, cfg:
+                        _FakePlanner(sampler, during, PlanStatus.TIMEOUT))
+    q = np.array([0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8])
+    req = PlanRequest(request_id="r", robot="panda", start=q, goal=q + 0.1, scene="divider", budget_s=1.0, seed=1)
+    rep = svc.handle(req, {("panda", "divider"): object()})
+    assert rep.ok and rep.map_version == (4 if change else 3)
+    assert ("changed from version 3 to 4" in rep.error_message) is change
+    assert svc.counters.counts["requests_across_map_change"] == int(change)
+
+
+def test_a_planner_error_is_a_typed_error_reply(monkeypatch):
+    import pdmp.planners
+    from pdmp.protocol import ErrorKind, PlanRequest
+    from pdmp.types import PlanStatus
+
+    svc = _service()
+    monkeypatch.setattr(pdmp.planners, "make_planner", lambda name, checker, sampler, cfg:
+                        _FakePlanner(sampler, lambda: None, PlanStatus.ERROR))
+    q = np.array([0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8])
+    req = PlanRequest(request_id="r", robot="panda", start=q, goal=q + 0.1, scene="divider", budget_s=1.0, seed=1)
+    rep = svc.handle(req, {("panda", "divider"): object()})
+    assert not rep.ok and rep.error_kind is ErrorKind.INTERNAL  # e.g. a path that failed the dense re-check
+
+
+class _Query:
+    key_expr = "pdmp/default/plan/p1"
+
+    def __init__(self, replies):
+        self.replies = replies
+
+    def reply(self, key, payload):
+        from pdmp.protocol import PlanReply, decode
+
+        self.replies.append(decode(payload, PlanReply))
+
+    def drop(self):
+        pass
+
+
+def test_stopping_answers_the_queued_requests_at_once_and_waits_for_threads_together(monkeypatch):
+    import threading
+    import time
+
+    import pdmp_services.common as common
+    from pdmp.protocol import ErrorKind, PlanRequest
+    from pdmp_services.planner import _Job
+
+    svc = _service()
+    replies: list = []
+    q = np.zeros(7)
+    for i in range(3):
+        svc.jobs.put(_Job(_Query(replies), PlanRequest(request_id=f"r{i}", robot="panda", start=q, goal=q), 0.0))
+    # three workers busy with long plans: close() must neither wait 5 s for each nor leave the queue unanswered
+    busy = threading.Event()
+    for i in range(3):
+        svc.start_thread(lambda: busy.wait(30), f"worker{i}")
+    monkeypatch.setattr(common, "JOIN_TIMEOUT_S", 0.5)
+    t0 = time.monotonic()
+    svc.close()
+    took = time.monotonic() - t0
+    busy.set()
+    assert sorted(r.request_id for r in replies) == ["r0", "r1", "r2"]
+    assert all(r.error_kind is ErrorKind.SHUTTING_DOWN for r in replies)
+    assert took < 5.0  # one shared deadline (0.5 s here); the old 5 s per thread took 15 s

@@ -258,6 +258,13 @@ def test_inline_scene_must_be_plain_and_bounded():
         decode(encode(_request(scene="", scene_inline=deep)))
     with pytest.raises(ProtocolError, match="items"):
         decode(encode(_request(scene="", scene_inline={"o": list(range(30000))})))
+    # each string is bounded too: a queued request holds its decoded scene (a 60 MiB string once fit)
+    with pytest.raises(ProtocolError, match="string of 5000 characters"):
+        decode(encode(_request(scene="", scene_inline={"name": "x", "junk": "a" * 5000})))
+    with pytest.raises(ProtocolError, match="key of 5000 characters"):
+        decode(encode(_request(scene="", scene_inline={"k" * 5000: 1})))
+    ok = decode(encode(_request(scene="", scene_inline={"name": "x", "description": "d" * 4096})))
+    assert len(ok.scene_inline["description"]) == 4096
 
 
 def test_points_and_weights_field_checks():

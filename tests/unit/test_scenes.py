@@ -103,6 +103,10 @@ BAD = [
     ("name: x\nobstacles:\n  - {name: a, shape: box, size: [1, 1, .nan]}\n", "obstacle 'a'.*'size'.*not finite"),
     ("name: x\nobstacles:\n  - {name: a, shape: sphere, size: [0.1], position: [0, 0, .inf]}\n",
      "obstacle 'a'.*'position'.*not finite"),
+    # far beyond any cell: coal's bounding volumes break down (an inline scene once gave an internal error)
+    ("name: x\nobstacles:\n  - {name: a, shape: sphere, size: [0.1], position: [1.0e+20, 0, 0]}\n",
+     "obstacle 'a'.*over 1000 m from the origin"),
+    ("name: x\nobstacles:\n  - {name: a, shape: box, size: [1, 5000, 1]}\n", "obstacle 'a'.*over 2000 m"),
     ("name: x\nobstacles:\n  - {name: a, shape: sphere, size: [0.1], position: [0, 0]}\n",
      "obstacle 'a'.*'position'.*3 numbers"),
     ("name: x\nobstacles:\n  - {name: a, shape: sphere, size: [0.1], position: [0, zero, 0]}\n",

@@ -227,6 +227,8 @@ def _plain(v: Any, lim: Limits, depth: int, budget: list[int]) -> None:
         for k, x in v.items():
             if not isinstance(k, str):
                 raise _fail("inline scene map keys must be strings")
+            if len(k) > lim.max_text:
+                raise _fail(f"inline scene has a key of {len(k)} characters (cap {lim.max_text})", "too_large")
             _plain(x, lim, depth + 1, budget)
     elif isinstance(v, list):
         for x in v:
@@ -234,7 +236,11 @@ def _plain(v: Any, lim: Limits, depth: int, budget: list[int]) -> None:
     elif isinstance(v, float):
         if not math.isfinite(v):
             raise _fail("inline scene contains NaN or infinity", "not_finite")
-    elif v is not None and not isinstance(v, (str, int, bool)):
+    elif isinstance(v, str):
+        # a queued request holds its decoded scene: bound each string, not only the node count
+        if len(v) > lim.max_text:
+            raise _fail(f"inline scene has a string of {len(v)} characters (cap {lim.max_text})", "too_large")
+    elif v is not None and not isinstance(v, (int, bool)):
         raise _fail(f"inline scene contains a {type(v).__name__}")
 
 

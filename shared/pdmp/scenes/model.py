@@ -30,6 +30,11 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     )
 
 
+# scene extent bound (metres): far beyond any robot cell, well inside what coal's bounding volumes
+# resolve (a sphere at 1e20 m makes coal raise "negative volume" mid-plan)
+MAX_EXTENT_M = 1000.0
+
+
 @dataclass(frozen=True)
 class Pose:
     position: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -39,6 +44,8 @@ class Pose:
         p, q = np.asarray(self.position, float), np.asarray(self.quaternion, float)
         if p.shape != (3,) or not np.isfinite(p).all():
             raise SceneError(f"pose position must be 3 finite numbers, got {self.position!r}")
+        if np.abs(p).max() > MAX_EXTENT_M:
+            raise SceneError(f"pose position {self.position!r} is over {MAX_EXTENT_M:g} m from the origin")
         if q.shape != (4,) or not np.isfinite(q).all() or np.linalg.norm(q) < 1e-9:
             raise SceneError(f"pose orientation must be a non-zero quaternion (x, y, z, w), got {self.quaternion!r}")
 
@@ -74,6 +81,8 @@ class Obstacle:
                 raise SceneError(
                     f"obstacle {self.name!r}: {self.shape} needs {n} positive size value(s), got {self.size!r}"
                 )
+            if s.max() > 2 * MAX_EXTENT_M:
+                raise SceneError(f"obstacle {self.name!r}: size {self.size!r} is over {2 * MAX_EXTENT_M:g} m")
 
     def coal_geometry(self):
         """The coal collision geometry in the object's local frame."""
