@@ -33,21 +33,32 @@ import numpy as np
 
 
 def short_query(robot_name: str = "panda", scene_name: str = "divider", seed: int = 7) -> tuple[np.ndarray, np.ndarray]:
-    """Two valid configurations of ``scene_name`` joined by a collision-free straight edge of joint
-    length > 0.3 (RRT-Connect connects them at once): a request whose planning costs milliseconds."""
+    """Two valid configurations of ``scene_name`` whose straight edge (joint length 0.3 to 0.8)
+    collides while a two-segment detour through a nearby free midpoint does not: the planners
+    answer it from a few samples (milliseconds), and since the planners try the straight edge
+    first, a query on a free edge would draw no sample at all."""
     from pdmp.collision import CollisionChecker
     from pdmp.robots import load_robot
     from pdmp.scenes.builtin import get_scene
 
     robot = load_robot(robot_name)
+    sp = robot.space
     checker = CollisionChecker(robot, get_scene(scene_name, robot_name))
-    Q = robot.space.sample_uniform(np.random.default_rng(seed), 512)
+    rng = np.random.default_rng(seed)
+    Q = sp.sample_uniform(rng, 512)
     Q = Q[checker.is_valid_batch(Q)]
-    for a, b in zip(Q[:-1], Q[1:], strict=True):
-        c = robot.space.interpolate(a, b, 0.3)
-        if checker.is_valid(c) and checker.motion_valid(a, c) and robot.space.distance(a, c) > 0.3:
-            return a, c
-    raise RuntimeError(f"no short collision-free query found in scene {scene_name!r}")
+    for a in Q:
+        for _ in range(20):
+            d = rng.normal(size=sp.dof)
+            c = sp.clip(a + d / np.linalg.norm(d) * rng.uniform(0.3, 0.8))
+            if not checker.is_valid(c) or checker.motion_valid(a, c):
+                continue
+            mid = sp.interpolate(a, c, 0.5)
+            for _ in range(20):
+                m = sp.clip(mid + rng.normal(scale=0.15, size=sp.dof))
+                if checker.is_valid(m) and checker.motion_valid(a, m) and checker.motion_valid(m, c):
+                    return a, c
+    raise RuntimeError(f"no short query with a blocked straight edge and a free detour in scene {scene_name!r}")
 
 
 def run_load(client: Any, robot: str, scene: str, query: tuple[np.ndarray, np.ndarray], n: int, concurrency: int,

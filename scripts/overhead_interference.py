@@ -154,8 +154,8 @@ def compare_deliveries(robot, scene, net, repeats: int, iterations: int, seed: i
                 r = planner.plan(start, goal, 600.0)
             finally:
                 prod.stop()
-            rates[d].append(r.iterations / r.planning_time)
-            pushed[d].append((prod.produced - p0) / r.planning_time)
+            rates[d].append(r.iterations / r.search_time)
+            pushed[d].append((prod.produced - p0) / r.search_time)
     pr = paired_ratio_verdict(rates["thread"], rates["pull"], bound=1.0, seed=seed)
     print(f"pull / thread paired ratio {pr['median']:.3f} [{pr['ci_low']:.3f}, {pr['ci_high']:.3f}] over "
           f"{pr['repeats']} repeats; it/s thread {np.median(rates['thread']):.0f}, pull {np.median(rates['pull']):.0f}; "

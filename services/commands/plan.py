@@ -22,6 +22,8 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--warmup", type=float, default=0.0, help="seconds the bucket fills before planning")
     p.add_argument("--simplify", action="store_true", help="OMPL shortcutting + smoothing of the path")
+    p.add_argument("--margin", type=float, default=0.0,
+                   help="clearance in metres kept from the scene's obstacles (primitives only; 0: contact)")
     from pdmp.mixture import add_defensive_argument
 
     add_defensive_argument(p)
@@ -32,11 +34,18 @@ def register(subparsers) -> None:
 def run(args) -> int:
     import torch
     from pdmp.bench.planners import defensive_from_args
+    from pdmp.collision import CheckerConfig
     from pdmp.inprocess import plan_once
 
+    try:
+        CheckerConfig(margin=args.margin)
+    except ValueError as exc:
+        print(f"pdmp: error: --margin: {exc}", file=sys.stderr)
+        return 2
     torch.set_num_threads(1)
     r = plan_once(args.robot, args.scene, planner=args.planner, sampler=args.sampler, budget_s=args.budget,
-                  seed=args.seed, simplify=args.simplify, warmup_s=args.warmup, defensive=defensive_from_args(args))
+                  seed=args.seed, simplify=args.simplify, warmup_s=args.warmup, defensive=defensive_from_args(args),
+                  margin=args.margin)
     d = r.to_dict()
     d["extra"] = {k: v for k, v in d["extra"].items() if k != "unverified_path"}
     tts = "-" if d["time_to_solution"] is None else f"{d['time_to_solution']:.3f} s"

@@ -378,7 +378,7 @@ class PlannerService(Service):
             c = self.checkers.get((robot, scene_id))
             if c is None:
                 scene = self._get_scene(self.scene_sources[scene_id], robot)
-                c = self.checkers[(robot, scene_id)] = CollisionChecker(self.robots[robot], scene, CheckerConfig())
+                c = self.checkers[(robot, scene_id)] = CollisionChecker(self.robots[robot], scene, CheckerConfig(margin=self.args.margin))
             return c
 
     def handle(self, req: PlanRequest, local_checkers: dict, queue_s: float = 0.0) -> PlanReply:
@@ -411,7 +411,7 @@ class PlannerService(Service):
                 return err(ErrorKind.UNKNOWN_SCENE, "inline scenes may not reference mesh files on the planner host")
             try:
                 scene = scene_from_dict(req.scene_inline, where="inline scene", robot=robot.name)
-                checker = CollisionChecker(robot, scene, CheckerConfig())
+                checker = CollisionChecker(robot, scene, CheckerConfig(margin=self.args.margin))
             except (SceneError, PdmpError, ValueError, TypeError) as exc:
                 return err(ErrorKind.UNKNOWN_SCENE, f"inline scene rejected: {exc}")
         else:
@@ -421,7 +421,10 @@ class PlannerService(Service):
             key = (robot.name, req.scene)
             checker = local_checkers.get(key)
             if checker is None:
-                checker = local_checkers[key] = self._shared_checker(*key).clone()
+                try:
+                    checker = local_checkers[key] = self._shared_checker(*key).clone()
+                except SceneError as exc:  # e.g. --margin with a mesh obstacle in the scene
+                    return err(ErrorKind.UNKNOWN_SCENE, f"scene {req.scene!r} cannot be checked here: {exc}")
         seed = req.seed if req.seed is not None else int.from_bytes(os.urandom(4), "little")
         st = self._stream(robot.name, map_id, create=False) if map_id else None
         use_bucket = req.sampler is SamplerMode.PDMP and st is not None
@@ -526,6 +529,9 @@ def register_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--feed-silent-s", type=float, default=float(os.environ.get("PDMP_FEED_SILENT_S", "5")),
                    help="warn (log and the feeds_silent gauge) when a sample feed that delivered sends nothing "
                         "for this long; 0 turns the warning off (default 5; env PDMP_FEED_SILENT_S)")
+    p.add_argument("--margin", type=float, default=float(os.environ.get("PDMP_MARGIN", "0")),
+                   help="clearance in metres every path keeps from the scene's obstacles (primitives only; "
+                        "default 0: contact; env PDMP_MARGIN)")
     p.add_argument("--feed-forget-s", type=float, default=float(os.environ.get("PDMP_FEED_FORGET_S", "600")),
                    help="forget a sample feed (its bucket and gauges) silent for this long; 0 never. At the "
                         f"cap of {MAX_STREAMS} feeds the one silent longest is forgotten for a new one "
@@ -536,6 +542,12 @@ def register_args(p: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     import torch
+    from pdmp.collision import CheckerConfig
 
+    try:
+        CheckerConfig(margin=args.margin)
+    except ValueError as exc:
+        log.error("planner: --margin: %s", exc)
+        return 2
     torch.set_num_threads(1)  # the planner is CPU collision checking; torch threads only contend
     return PlannerService(args).run()

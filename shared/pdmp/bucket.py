@@ -408,6 +408,28 @@ def _seed_sequence(seed: int | np.random.SeedSequence | None) -> np.random.SeedS
     return seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
 
 
+_NONFINITE_LOG_FIRST = 3  # batches with non-finite rows logged one by one, then every _EVERY-th
+_NONFINITE_LOG_EVERY = 1000
+
+
+def finite_rows(Q: np.ndarray, src: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """``(Q (m, dof), src (m,), dropped)``: the rows of a batch ``Q (n, dof)`` / ``src (n,)`` whose
+    values are all finite, and how many were not (:meth:`Bucket.push_batch` refuses a batch with
+    any). A morph can turn rows NaN (a degenerate joint range, a map that overflows): a producer
+    drops those rows and keeps the rest rather than losing the batch or its thread."""
+    ok = np.isfinite(Q).all(axis=1)
+    if ok.all():
+        return Q, src, 0
+    return Q[ok], src[ok], int((~ok).sum())
+
+
+def log_nonfinite(who: str, rows: int, total_rows: int, batches: int) -> None:
+    """Warn about the ``batches``-th batch with non-finite rows: the first few, then rarely."""
+    if batches <= _NONFINITE_LOG_FIRST or batches % _NONFINITE_LOG_EVERY == 0:
+        log.warning("%s: dropped %d non-finite morphed row(s) (%d in %d batches so far); the rest of "
+                    "each batch is kept", who, rows, total_rows, batches)
+
+
 class BucketProducer:
     """Background threads filling a :class:`Bucket` with ``morpher.sample(batch_size, rng)`` batches.
 
@@ -415,7 +437,10 @@ class BucketProducer:
     ``torch_threads`` (process-wide ``torch.set_num_threads``, applied at ``start``; ``None`` leaves
     it); ``idle_s``: wait while the bucket is full or the morpher has no map (no busy loop, and no
     prior samples pushed: the bucket falls back to the prior by itself). A worker that raises stops,
-    logs, and leaves the error in ``errors``; the bucket keeps answering with prior samples.
+    logs, and leaves the error in ``errors``; the bucket keeps answering with prior samples. Rows of
+    a batch that are not finite (NaN/inf) are dropped and the rest pushed (``nonfinite_dropped``
+    rows in ``nonfinite_batches`` batches; logged for the first few, then rarely): one bad row must
+    not cost the batch, nor the worker its thread.
 
     ``low_water`` (default): a worker morphs its next batch only when a whole batch fits
     (:meth:`Bucket.has_room`). Without it a worker refills whenever the bucket is not quite full,
@@ -455,6 +480,8 @@ class BucketProducer:
         self._count_lock = threading.Lock()
         self.batches = 0
         self.produced = 0
+        self.nonfinite_dropped = 0
+        self.nonfinite_batches = 0
         self.errors: list[BaseException] = []
 
     @property
@@ -508,7 +535,15 @@ class BucketProducer:
                 Q, src = self.morpher.sample(self.batch_size, rng)
                 if stop.is_set():
                     break
-                self.bucket.push_batch(Q, src)
+                Q, src, bad = finite_rows(Q, src)
+                if bad:
+                    with self._count_lock:
+                        self.nonfinite_dropped += bad
+                        self.nonfinite_batches += 1
+                        total, nb = self.nonfinite_dropped, self.nonfinite_batches
+                    log_nonfinite("BucketProducer", bad, total, nb)
+                if len(Q):
+                    self.bucket.push_batch(Q, src)
                 with self._count_lock:
                     self.batches += 1
                     self.produced += len(Q)
@@ -523,6 +558,17 @@ class BucketProducer:
         # a batch larger than the bucket may refill an empty one (it keeps its newest samples)
         return not self.low_water or len(self.bucket) + min(self.batch_size, self.bucket.capacity) \
             <= self.bucket.capacity
+
+
+def _count_nonfinite(counter, rows: int) -> tuple[int, int]:
+    """Add ``rows`` dropped rows (one batch) to a shared ``[rows, batches]`` array (None: a local
+    count of this call only); returns the totals."""
+    if counter is None:
+        return rows, 1
+    with counter.get_lock():
+        counter[0] += rows
+        counter[1] += 1
+        return int(counter[0]), int(counter[1])
 
 
 _INPROC_MAP_ID = "inprocess"  # map_id of the batches a ProcessBucketProducer's workers send back
@@ -543,13 +589,16 @@ def _process_worker(
     ctrl_conn,
     slots,
     stop_ev,
+    nonfinite=None,
 ) -> None:
     """Entry point of a :class:`ProcessBucketProducer` worker (spawned: rebuilds everything from plain data).
 
     Sends each morphed batch as :class:`pdmp.protocol.SampleBatch` bytes (msgpack; morphed and prior
     rows as two messages, as the sampler service publishes them) after taking one of the shared
     ``slots`` (the bound on batches in flight); maps arrive on ``ctrl_conn`` as
-    :class:`pdmp.protocol.MapWeights` bytes (an empty message: no map)."""
+    :class:`pdmp.protocol.MapWeights` bytes (an empty message: no map). Rows that are not finite
+    are dropped before sending (the decoder would refuse the whole batch) and counted in the shared
+    ``nonfinite`` array ``[rows, batches]``."""
     import torch
 
     from .kinematics import KinematicsConfig, TorchKinematics
@@ -585,7 +634,11 @@ def _process_worker(
                 stop_ev.wait(0.01)
                 continue
             Q, src = morpher.sample(batch_size, rng)
-            Q = Q.astype(np.float32)
+            # after the cast: a huge finite float64 becomes inf in float32
+            Q, src, bad = finite_rows(Q.astype(np.float32), src)
+            if bad:
+                rows_total, batches_total = _count_nonfinite(nonfinite, bad)
+                log_nonfinite(f"ProcessBucketProducer worker {spawn_key[-1]}", bad, rows_total, batches_total)
             morphed = src == SampleSource.MORPHED
             for tag, rows in ((SampleTag.MORPHED, morphed), (SampleTag.PRIOR, ~morphed)):
                 if not rows.any():
@@ -614,7 +667,8 @@ class ProcessBucketProducer:
     decodes the batches and pushes them into the bucket (float32 rounding is re-clipped to the limits).
     ``set_net`` forwards a new map to every worker and bumps the map version; batches still in flight
     from an older map are dropped (``stale_dropped``), so the planner never pops samples morphed by a
-    map it no longer has. Batches that fail to decode are counted in ``rejected`` and dropped.
+    map it no longer has. Batches that fail to decode are counted in ``rejected`` and dropped; rows
+    a worker morphed to NaN/inf are dropped there and the rest sent (``nonfinite_dropped``).
     ``start``/``stop`` are repeatable; a stop joins (then terminates stragglers after ``timeout``).
 
     ``delivery``: who reads the pipes. ``"pull"`` (default): the thread that pops does, through the
@@ -683,6 +737,17 @@ class ProcessBucketProducer:
         self.produced = 0
         self.stale_dropped = 0
         self.rejected = 0
+        self._nonfinite = self._ctx.Array("q", 2)  # [rows, batches] dropped by the workers, all starts
+
+    @property
+    def nonfinite_dropped(self) -> int:
+        """Rows the workers dropped for not being finite (they push the rest of each batch)."""
+        return int(self._nonfinite[0])
+
+    @property
+    def nonfinite_batches(self) -> int:
+        """Batches in which the workers dropped non-finite rows."""
+        return int(self._nonfinite[1])
 
     @staticmethod
     def _to_bytes(net) -> bytes:
@@ -767,7 +832,7 @@ class ProcessBucketProducer:
                     target=_process_worker,
                     args=(self.robot_name, self._map_bytes, self._map_version,
                           mcfg, kcfg, self.batch_size, self._seq.entropy, key, self.torch_threads, send_end,
-                          ctrl_recv, self._slots, self._stop),
+                          ctrl_recv, self._slots, self._stop, self._nonfinite),
                     name=f"pdmp-producer-proc-{i}", daemon=True,
                 )
                 p.start()

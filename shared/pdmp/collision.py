@@ -61,6 +61,10 @@ class CheckerConfig:
     ``broadphase``: cull pairs with coal's dynamic AABB tree before the narrow phase (same answers,
     about 10x faster on the built-in scenes; the active pair list is respected). Off: every active
     pair goes through the narrow phase.
+    ``margin``: clearance (metres) the robot keeps from every scene obstacle: the obstacles are
+    checked grown by it (:meth:`~pdmp.scenes.model.Obstacle.inflated`; primitives only, a mesh
+    obstacle raises SceneError). 0, the default, is contact: a path may pass within micrometres of
+    an obstacle. Self-collision pairs are not padded. The broad phase sees the grown shapes too.
     """
 
     resolution: float = 0.05
@@ -68,8 +72,11 @@ class CheckerConfig:
     num_threads: int = 1
     batch_min: int = 8
     broadphase: bool = True
+    margin: float = 0.0
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.margin) and 0 <= self.margin <= 1.0):
+            raise ValueError(f"CheckerConfig.margin must be a clearance of 0 to 1 m, got {self.margin!r}")
         if not (math.isfinite(self.resolution) and self.resolution > 0):
             raise ValueError(f"CheckerConfig.resolution must be a positive number of rad, got {self.resolution!r}")
         if self.num_threads < 1:
@@ -160,7 +167,7 @@ class CollisionChecker:
                 raise ConfigurationError(
                     f"scene {self.scene.name!r}: obstacle name {obs.name!r} clashes with a robot geometry"
                 )
-            go = pin.GeometryObject(obs.name, 0, 0, _se3(obs.pose), obs.coal_geometry())
+            go = pin.GeometryObject(obs.name, 0, 0, _se3(obs.pose), obs.inflated(self.config.margin).coal_geometry())
             obstacle_ids.append(gm.addGeometryObject(go))
         self.obstacle_names = tuple(o.name for o in self.scene.obstacles)
 

@@ -226,6 +226,7 @@ class InProcessPDMP:
         self.bucket.clear()
         self.bucket.reset_counts()
         persistent = hasattr(self.producer, "pause")  # process workers: spawn once, pause between queries
+        nf0 = getattr(self.producer, "nonfinite_dropped", None)
         if persistent:
             self.producer.resume()
         else:
@@ -242,6 +243,8 @@ class InProcessPDMP:
                 self.producer.stop()
         r.sampler = "pdmp"
         r.extra["bucket"] = self.bucket.stats().to_dict()
+        if nf0 is not None:  # morphed rows that came out NaN/inf, dropped by the producer (its log says more)
+            r.extra["nonfinite_dropped"] = int(self.producer.nonfinite_dropped) - int(nf0)
         r.extra["map"] = self.net is not None
         return r
 
@@ -387,11 +390,11 @@ def _overhead_runs(robot, checker, bucket, prod, persistent, start, goal, seed, 
                         prod.pause()
                     else:
                         prod.stop()
-            if r.planning_time <= 0:
+            if r.search_time <= 0:
                 raise PlanningError(f"producer_overhead: the query failed at once ({r.status.value}: {r.message})")
-            rates[mode].append(r.iterations / r.planning_time)
+            rates[mode].append(r.iterations / r.search_time)
             if mode == "with":
-                produced.append((prod.produced - p0) / r.planning_time)
+                produced.append((prod.produced - p0) / r.search_time)
 
 
 def load_map_for(scene, progress: bool = False):
@@ -403,18 +406,22 @@ def load_map_for(scene, progress: bool = False):
 
 def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: str = "uniform",
               budget_s: float = 5.0, seed: int = 0, simplify: bool = False, net=None,
-              warmup_s: float = 0.0, defensive: DefensiveMixture = DEFAULT, **overrides: Any) -> PlanResult:
+              warmup_s: float = 0.0, defensive: DefensiveMixture = DEFAULT, margin: float = 0.0,
+              **overrides: Any) -> PlanResult:
     """Plan one query on a built-in robot and scene (or a scene YAML path): the ``pdmp plan`` core.
-    ``defensive``: the PDMP query's :class:`pdmp.mixture.DefensiveMixture`.
+    ``defensive``: the PDMP query's :class:`pdmp.mixture.DefensiveMixture`; ``margin``: the clearance
+    (metres) kept from the obstacles (:class:`pdmp.collision.CheckerConfig`).
 
     ``planner='stomp'`` runs the STOMP baseline on the map's cost; the other planners go through
     :class:`InProcessPDMP` (``sampler='pdmp'`` learns or loads the scene's map when ``net`` is None).
     """
+    from .collision import CheckerConfig, CollisionChecker
     from .robots import load_robot
     from .scenes.builtin import get_scene
 
     robot = load_robot(robot_name)
     scene = get_scene(scene_name, robot.name)
+    checker = CollisionChecker(robot, scene, CheckerConfig(margin=margin))
     if planner not in PLANNER_NAMES:
         raise PlanningError(f"unknown planner {planner!r}; one of {', '.join(PLANNER_NAMES)}")
     if sampler not in SAMPLERS:
@@ -424,10 +431,8 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
     if (sampler == "pdmp" or planner == "stomp") and net is None:
         net, _ = load_map_for(scene)
     if planner == "stomp":
-        from .collision import CollisionChecker
         from .planners.stomp import OccupancyCost, Stomp, StompConfig
 
-        checker = CollisionChecker(robot, scene)
         s, g = resolve_query(scene, robot, checker, seed=seed)
         cost = OccupancyCost(robot, net)
         r = Stomp(checker, cost, StompConfig(seed=seed, simplify=simplify, **overrides)).plan(s, g, budget_s)
@@ -435,7 +440,7 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
         return r
     cfg = InProcessConfig(planner=planner, sampler=sampler, seed=seed, warmup_s=warmup_s,
                           planner_overrides=dict(simplify=simplify, **overrides), defensive=defensive)
-    with InProcessPDMP(robot, scene, net if sampler == "pdmp" else None, cfg) as pd:
+    with InProcessPDMP(robot, scene, net if sampler == "pdmp" else None, cfg, checker=checker) as pd:
         warm = pd.warm_up()  # a spawned producer's start-up (seconds) is charged to no query
         r = pd.plan(budget_s=budget_s)
     r.extra["producer_warm"] = warm

@@ -194,10 +194,17 @@ class KeepAwaySphere:
 
 @dataclass(frozen=True)
 class JointRegionBias:
-    """Joint-space bias toward the box ``[lower, upper]``: ``weight * 0.5 * |q - proj(q)|^2``.
+    """Joint-space bias toward the box ``[lower, upper]``: ``weight * 0.5 * |d(q)|^2``, ``d`` the
+    per-joint signed distance to the box (``q - proj(q)``), differentiable by autograd.
 
     Zero inside the box; a point target is ``lower == upper``. ``continuous`` joints measure the
-    difference the short way round.
+    distance on the circle: the box is the arc from ``lower`` counter-clockwise to ``upper`` (one
+    with ``upper < lower`` runs through +-pi; a width of 2 pi or more is the whole circle). With
+    ``m = (q - lower) mod 2 pi`` and arc width ``w``, ``d = 0`` for ``m <= w``, else the nearer end:
+    ``m - w`` (past ``upper``) or ``m - 2 pi`` (short of ``lower``), whichever is smaller in size.
+    So ``q = -3.0`` is 0.283 rad from ``[2.5, 3.0]`` (across the seam), and the cost is periodic in
+    ``q``: continuous at +-pi (its gradient only flips sign at the arc's antipode, where both ends
+    are equally far).
     """
 
     lower: tuple[float, ...]
@@ -212,8 +219,15 @@ class JointRegionBias:
             raise ConfigurationError(f"JointRegionBias: bounds need {Q.shape[1]} values, got {tuple(lo.shape)}")
         d = Q - torch.clamp(Q, lo, hi)
         if self.continuous is not None:
-            cont = torch.as_tensor(self.continuous, device=Q.device)
-            d = torch.where(cont, torch.atan2(torch.sin(d), torch.cos(d)), d)
+            cont = torch.as_tensor(self.continuous, device=Q.device, dtype=torch.bool)
+            if cont.shape != lo.shape:
+                raise ConfigurationError(f"JointRegionBias: continuous needs {Q.shape[1]} flags, got {tuple(cont.shape)}")
+            two_pi = 2.0 * np.pi
+            w = torch.where(hi >= lo, hi - lo, torch.remainder(hi - lo, two_pi))  # arc width
+            m = torch.remainder(Q - lo, two_pi)  # angle past lower, in [0, 2 pi)
+            past, short = m - w, m - two_pi  # to upper (>= 0 outside), to lower (< 0)
+            d_arc = torch.where(m <= w, torch.zeros_like(m), torch.where(past <= -short, past, short))
+            d = torch.where(cont, d_arc, d)
         return self.weight * 0.5 * d.square().sum(-1)
 
 
@@ -358,6 +372,9 @@ class Morpher:
         self._lower = torch.as_tensor(self.space.lower, **opts)
         self._upper = torch.as_tensor(self.space.upper, **opts)
         self._cont = torch.as_tensor(self.space.continuous, device=self.device)
+        # no range (lower == upper), judged in the morph's dtype: a float32 width can round to zero
+        locked = (self._upper <= self._lower) & ~self._cont
+        self._locked = locked if bool(locked.any()) else None
         self._any_cont = bool(self.space.continuous.any())
         self._lock = threading.Lock()
         self._net: nn.Module | None = None
@@ -508,6 +525,8 @@ class Morpher:
     def _step(self, Qt: torch.Tensor, net, fn) -> torch.Tensor:
         """``eta * clip(grad c(Q))``: ``(B, dof)``."""
         _, g = self._cost_and_grad(Qt, net, fn)
+        if self._locked is not None:  # a locked joint cannot move: spend none of the clip's norm on it
+            g = g.masked_fill(self._locked, 0.0)
         cfg = self.config
         if cfg.max_grad_norm is not None:
             n = g.norm(dim=-1, keepdim=True)
@@ -521,14 +540,24 @@ class Morpher:
         return torch.where(self._cont, w, Qt)
 
     def _bound(self, Qt: torch.Tensor) -> torch.Tensor:
-        """Keep bounded joints in their limits (clamp or reflect); wrap continuous ones."""
+        """Keep bounded joints in their limits (clamp or reflect); wrap continuous ones.
+
+        Reflection folds ``q`` into ``[lo, lo + w]`` (``w = hi - lo``) as a triangle wave of period
+        ``2 w``: ``m = (q - lo) mod 2w``, ``q' = lo + w - |m - w|``. A locked joint (``w = 0``, a
+        custom URDF's ``lower == upper``) has nothing to fold into and maps to ``lo`` (the mod by
+        zero would make every sample NaN)."""
         lo, hi = self._lower, self._upper
         if self.config.boundary == "clamp":
             out = torch.minimum(torch.maximum(Qt, lo), hi)
         else:
             w = hi - lo
-            m = torch.remainder(Qt - lo, 2 * w)
-            out = lo + w - (m - w).abs()
+            if self._locked is not None:
+                safe = torch.where(self._locked, torch.ones_like(w), w)
+                m = torch.remainder(Qt - lo, 2 * safe)
+                out = torch.where(self._locked, lo.expand_as(Qt), lo + safe - (m - safe).abs())
+            else:
+                m = torch.remainder(Qt - lo, 2 * w)
+                out = lo + w - (m - w).abs()
         if self._any_cont:
             out = torch.where(self._cont, torch.remainder(Qt + np.pi, 2 * np.pi) - np.pi, out)
         return out

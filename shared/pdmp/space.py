@@ -1,7 +1,10 @@
 """The planning joint space: a box of joint limits, some joints continuous (angles wrapped to [-pi, pi]).
 
 Distances and interpolation take the short way round on continuous joints, so a straight
-joint-space segment is well defined for every robot.
+joint-space segment is well defined for every robot. Planners search on wrapped angles, but the
+paths they return are *unwrapped* (:meth:`JointSpace.unwrap_path`): consecutive waypoints differ by
+the short-way step their segment was checked along, so a controller interpolating them as plain
+numbers moves along the checked segments.
 """
 
 from __future__ import annotations
@@ -22,7 +25,13 @@ def wrap_angle(x: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class JointSpace:
-    """``lower``/``upper`` are ``(dof,)``; ``continuous`` marks joints planned as angles in [-pi, pi]."""
+    """``lower``/``upper`` are ``(dof,)``; ``continuous`` marks joints planned as angles in [-pi, pi].
+
+    Configurations inside the planners are wrapped (:meth:`normalize`); a returned path is unwrapped
+    on continuous joints (:meth:`unwrap_path`): its waypoint 0 is the start as the caller gave it and
+    each next waypoint is the previous one plus the short-way :meth:`difference`, so values may leave
+    [-pi, pi) there. Bounded joints are never unwrapped.
+    """
 
     names: tuple[str, ...]
     lower: np.ndarray
@@ -65,8 +74,42 @@ class JointSpace:
         return np.where(self.continuous, wrap_angle(q), q)
 
     def clip(self, q: np.ndarray) -> np.ndarray:
-        """Clamp bounded joints to their limits and wrap continuous ones."""
-        return self.normalize(np.clip(q, self.lower, self.upper))
+        """Clamp bounded joints to their limits and wrap continuous ones (never clamp those: 3.5 rad
+        is the angle -2.78, not the limit pi)."""
+        q = np.asarray(q, dtype=float)
+        clamped = np.clip(q, self.lower, self.upper)
+        if not self.continuous.any():
+            return clamped
+        return np.where(self.continuous, wrap_angle(q), clamped)
+
+    def unwrap_path(self, path: np.ndarray, start: np.ndarray) -> np.ndarray:
+        """The ``(K, dof)`` path with its continuous joints unwrapped: ``(K, dof)``.
+
+        Waypoint 0 is ``start`` (``(dof,)``) exactly as given, not wrapped; waypoint ``i > 0`` is
+        ``q_{i-1} + difference(p_{i-1}, p_i)``, the short-way step the segment ``p_{i-1} -> p_i`` was
+        checked along, so continuous joints change continuously (no ~2 pi jumps at the seam) and the
+        last waypoint equals ``p_{K-1}`` (the goal) modulo 2 pi. A step of exactly pi (both ways
+        equally short) is taken as -pi, since :func:`wrap_angle` maps +pi to -pi, as
+        :meth:`interpolate` and the motion checks do. On continuous joints each waypoint is computed
+        as ``p_i + 2 pi k_i`` (integer ``k_i``), so rounding does not accumulate along the path.
+        Bounded joints keep the path's values (waypoint 0 too, unless ``start`` differs there).
+        """
+        path = np.asarray(path, dtype=float)
+        start = np.asarray(start, dtype=float)
+        if path.ndim != 2 or path.shape[1] != self.dof or start.shape != (self.dof,):
+            raise ConfigurationError(f"unwrap_path: expected a (K, {self.dof}) path and a ({self.dof},) start, "
+                                     f"got {path.shape} and {start.shape}")
+        out = path.copy()
+        if len(out) == 0:
+            return out
+        cont = np.flatnonzero(self.continuous)
+        if len(cont) and len(out) > 1:
+            steps = wrap_angle(path[1:, cont] - path[:-1, cont])  # (K-1, C): difference() on these joints
+            target = start[cont] + np.cumsum(steps, axis=0)
+            k = np.round((target - path[1:, cont]) / TWO_PI)
+            out[1:, cont] = path[1:, cont] + TWO_PI * k
+        out[0] = start
+        return out
 
     def check(self, q: object, what: str = "configuration") -> np.ndarray:
         """Validate a ``(dof,)`` configuration: length, finiteness, limits. Returns it as float64.

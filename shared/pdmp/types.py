@@ -1,7 +1,8 @@
 """Typed results and the Protocols at the seams of the library (Sampler, StateValidator, Planner).
 
 Shapes: a configuration is a ``(dof,)`` float64 array of *planning* joint values (continuous joints
-as angles in [-pi, pi]); a batch is ``(B, dof)``.
+as angles in [-pi, pi]); a batch is ``(B, dof)``. A returned path is the exception: unwrapped on
+continuous joints (see :class:`PlanResult`).
 """
 
 from __future__ import annotations
@@ -32,14 +33,26 @@ class PlanStatus(str, enum.Enum):
 
 @dataclass
 class PlanResult:
-    """Result of one planning query. ``path`` is ``(N, dof)`` (empty ``(0, dof)`` unless solved)."""
+    """Result of one planning query. ``path`` is ``(N, dof)`` (empty ``(0, dof)`` unless solved).
+
+    ``path`` is unwrapped on continuous joints (:meth:`pdmp.space.JointSpace.unwrap_path`):
+    ``path[0]`` is the start exactly as the caller gave it (not wrapped), and consecutive waypoints
+    differ by the short-way difference, the segment the dense re-validation checked (a difference
+    of exactly pi is taken as -pi: ``wrap_angle`` maps +pi to -pi). So a continuous joint may leave
+    [-pi, pi), and ``path[-1]`` equals the goal modulo 2 pi there; bounded joints are as planned.
+    Compare waypoints with ``space.distance`` (or ``space.normalize`` them first), not ``==``.
+
+    ``planning_time`` is the wall time of the whole ``plan()`` call, simplification and the dense
+    re-check included (0 for a query refused before the search: invalid start or goal);
+    ``time_to_solution`` is when the search first had a solution.
+    """
 
     status: PlanStatus
     path: np.ndarray
     planner: str = ""
     sampler: str = ""
     time_to_solution: float = float("nan")  # seconds to the first solution (nan when unsolved)
-    planning_time: float = 0.0  # seconds spent in total (anytime planners run the budget)
+    planning_time: float = 0.0  # wall seconds of the whole plan() call, post-processing included
     cost: float = float("inf")  # joint-space path length of the returned path
     iterations: int = 0
     checks: int = 0  # state validity checks (edge checks count their states)
@@ -55,6 +68,12 @@ class PlanResult:
     @property
     def solved(self) -> bool:
         return self.status is PlanStatus.SOLVED
+
+    @property
+    def search_time(self) -> float:
+        """Seconds of the search alone (``planning_time`` less simplification and the dense
+        re-check): what iteration and check rates are measured over."""
+        return float(self.extra.get("search_time", self.planning_time))
 
     @property
     def morphed_share(self) -> float:

@@ -52,3 +52,25 @@ def test_plan_bad_arguments_fail_cleanly(tmp_path):
     assert p.returncode == 2 and "invalid choice" in p.stderr
     p = _run(["plan", "--sampler", "uniform", "--defensive", "1,2"], tmp_path)
     assert p.returncode == 2 and "START_S,RAMP_S,MAX_SHARE" in p.stderr and "Traceback" not in p.stderr
+
+
+@pytest.mark.integration
+def test_plan_margin_keeps_clearance_and_names_it(tmp_path):
+    out = tmp_path / "m.json"
+    p = _run(["plan", "--robot", "jaco", "--scene", "divider", "--planner", "rrtc", "--sampler", "uniform",
+              "--budget", "30", "--seed", "1", "--margin", "0.005", "--json", str(out)], tmp_path)
+    assert p.returncode == 0, p.stderr[-2000:]
+    path = json.loads(out.read_text())["path"]
+    import numpy as np
+    from pdmp.collision import CheckerConfig, CollisionChecker
+    from pdmp.robots import load_robot
+    from pdmp.scenes.builtin import get_scene
+
+    robot = load_robot("jaco")
+    padded = CollisionChecker(robot, get_scene("divider", "jaco"), CheckerConfig(margin=0.005))
+    assert all(padded.motion_valid(a, b, resolution=0.01) for a, b in zip(np.array(path[:-1]), np.array(path[1:]), strict=True))
+    # the Jaco's divider goal sits within 1 cm of a bottle: refused, naming the pair and the margin
+    p = _run(["plan", "--robot", "jaco", "--scene", "divider", "--sampler", "uniform", "--margin", "0.01"], tmp_path)
+    assert p.returncode == 1 and "invalid_goal" in p.stdout and "0.01 m margin" in p.stdout
+    p = _run(["plan", "--sampler", "uniform", "--margin", "-1"], tmp_path)
+    assert p.returncode == 2 and "--margin" in p.stderr and "Traceback" not in p.stderr

@@ -33,7 +33,9 @@ class BoxWorld:
         return None
 
     def _free(self, Q):
-        """``(B, dof)`` -> ``(B,)`` inside the box and outside every obstacle (vectorised)."""
+        """``(B, dof)`` -> ``(B,)`` inside the box and outside every obstacle (vectorised). Continuous
+        joints are wrapped first, as the real checker does (returned paths are unwrapped there)."""
+        Q = self.space.normalize(np.asarray(Q, float))
         ok = self.space.within_limits(Q)
         for _, a, b in self.obstacles:
             ok &= ~(np.all(Q > a, axis=1) & np.all(Q < b, axis=1))

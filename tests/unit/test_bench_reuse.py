@@ -95,7 +95,8 @@ def test_run_planners_builds_one_wiring_per_variant_with_per_run_seeds(jaco_cupb
         b = x["bucket"]
         assert b["popped_morphed"] + b["popped_prior"] == x["morphed"] + x["prior"]
         assert b["popped_morphed"] == x["morphed"]
-        assert x["iterations_per_s"] == pytest.approx(x["iterations"] / x["planning_time"])
+        assert x["iterations_per_s"] == pytest.approx(x["iterations"] / x["search_time"])
+        assert x["search_time"] <= x["planning_time"]  # the rates leave out simplification and the re-check
     # the thread producer ran during the runs (warmup 0.3 s fills the bucket before each)
     assert sum(x["morphed"] for x in pd["pdmp"]["per_run"]) > 0
     assert not built[1].producer.running

@@ -428,3 +428,70 @@ def test_bucket_feeder_is_called_every_n_pops_and_on_every_empty_pop():
         b.set_feeder(42)
     with pytest.raises(ConfigurationError):
         b.set_feeder(lambda: None, every=0)
+
+
+class _OneNaNRow:
+    """A morpher whose batches have one NaN row (row 0): what a degenerate joint range produced."""
+
+    has_net = True
+
+    def __init__(self, space):
+        self.space, self.dof = space, space.dof
+        self.calls = 0
+
+    def sample(self, n, rng):
+        self.calls += 1
+        Q = self.space.sample_uniform(rng, n)
+        Q[0, 1] = np.nan
+        return Q, np.full(n, SampleSource.MORPHED, dtype=np.uint8)
+
+
+def test_producer_drops_nonfinite_rows_and_keeps_running(caplog):
+    space = _id_space(3)
+    b = Bucket(1000, space, np.random.default_rng(0))
+    morpher = _OneNaNRow(space)
+    prod = BucketProducer(b, morpher, batch_size=10, seed=0).start()
+    try:
+        assert _wait_until(lambda: len(b) >= 9)  # the batch's other 9 rows arrive
+        Q, src = b.pop_many(len(b))  # room again: the worker goes on with the next batch
+        assert np.isfinite(Q).all() and (src == SampleSource.MORPHED).all()
+        assert _wait_until(lambda: morpher.calls >= 3 and len(b) >= 9)
+        assert prod.running and not prod.errors
+    finally:
+        prod.stop()
+    assert prod.nonfinite_dropped == prod.nonfinite_batches == prod.batches >= 2
+    assert prod.produced == 9 * prod.batches and b.stats().pushed == prod.produced
+    assert "non-finite" in caplog.text
+    with pytest.raises(ConfigurationError, match="NaN"):  # the bucket itself still refuses garbage
+        b.push_batch(np.full((1, 3), np.nan))
+
+
+def test_process_worker_drops_nonfinite_rows_before_sending(monkeypatch):
+    """The worker (run here in a thread) sends a batch's finite rows and counts the rest."""
+    import multiprocessing as mp
+    from dataclasses import asdict
+
+    from pdmp.bucket import _process_worker
+    from pdmp.kinematics import KinematicsConfig
+    from pdmp.occupancy import map_to_bytes
+    from pdmp.protocol import SampleBatch, decode
+
+    robot = load_robot("panda")
+    monkeypatch.setattr(Morpher, "sample", lambda self, n, rng: _OneNaNRow(robot.space).sample(n, rng))
+    recv, send = mp.Pipe(duplex=False)
+    ctrl_recv, _ctrl_send = mp.Pipe(duplex=False)
+    slots, stop = threading.Semaphore(2), threading.Event()
+    counter = mp.get_context("spawn").Array("q", 2)  # what a ProcessBucketProducer shares with its workers
+    th = threading.Thread(target=_process_worker, args=(
+        "panda", map_to_bytes(_panda_net(0)), 1, asdict(MorphConfig(device="cpu")), asdict(KinematicsConfig()),
+        20, 0, (0,), torch.get_num_threads(), send, ctrl_recv, slots, stop, counter), daemon=True)
+    th.start()
+    try:
+        assert recv.poll(60.0), "the worker sent nothing"
+        msg = decode(recv.recv_bytes(), SampleBatch)
+    finally:
+        stop.set()
+        th.join(10.0)
+    assert not th.is_alive()
+    assert msg.configs.shape == (19, robot.dof) and np.isfinite(msg.configs).all()
+    assert counter[0] >= 1 and counter[0] == counter[1]  # one row in each batch morphed so far

@@ -258,3 +258,50 @@ def test_broadphase_matches_narrow_phase(robot_name):
     np.testing.assert_array_equal(slow.is_valid_batch(Q), expect)
     for k in range(0, 10, 2):
         assert fast.motion_valid(Q[k], Q[k + 1]) == slow.motion_valid(Q[k], Q[k + 1])
+
+
+def _obstacle_clearance(checker: CollisionChecker, q: np.ndarray) -> float:
+    """Smallest distance (m) at ``q`` from a moving robot geometry to an obstacle, by coal's distance
+    queries on ``checker``'s margin-0 geometry (self-collision pairs and the fixed base left out: a
+    base pair cannot change with ``q``, the checker drops it when it touches)."""
+    import pinocchio as pin
+
+    gm, gd = checker.gmodel, pin.GeometryData(checker.gmodel)
+    pin.computeDistances(checker.model, checker.data, gm, gd, checker.robot.to_pin(q))
+    obs = set(checker.obstacle_names)
+    go = gm.geometryObjects
+    return min(gd.distanceResults[k].min_distance for k, cp in enumerate(gm.collisionPairs)
+               if (go[cp.first].name in obs) != (go[cp.second].name in obs)
+               and go[cp.first].parentJoint != 0)
+
+
+@pytest.mark.parametrize("broadphase", [True, False])
+def test_margin_keeps_that_clearance_from_obstacles(panda, broadphase):
+    scene = _wall_scene()
+    exact = CollisionChecker(panda, scene, CheckerConfig(broadphase=broadphase))
+    padded = CollisionChecker(panda, scene, CheckerConfig(margin=0.03, broadphase=broadphase))
+    Q = panda.space.sample_uniform(np.random.default_rng(3), 600)
+    v0, v1 = exact.is_valid_batch(Q), padded.is_valid_batch(Q)
+    assert not (v1 & ~v0).any()  # a margin only ever removes states
+    clear = np.array([_obstacle_clearance(exact, q) for q in Q])
+    assert (clear[v1] >= 0.03 - 1e-6).all()  # every state kept is at least the margin away
+    near = v0 & (clear < 0.03)
+    assert near.sum() >= 5 and not v1[near].any()  # and states closer than that were removed
+    # boxes grow by the margin on each side: states far enough from them keep their verdict
+    far = clear > 0.03 * np.sqrt(3) + 1e-3
+    assert (v1[far] == v0[far]).all()
+
+
+def test_margin_on_a_mesh_obstacle_and_bad_margins_are_clear_errors(panda, tmp_path):
+    import trimesh
+    from pdmp.errors import SceneError
+
+    stl = tmp_path / "cube.stl"
+    trimesh.creation.box(extents=(0.1, 0.1, 0.1)).export(stl)
+    scene = Scene("m", (Obstacle("cube", "mesh", mesh_path=str(stl), pose=Pose((0.5, 0, 0.5))),))
+    CollisionChecker(panda, scene, CheckerConfig())  # no margin: fine
+    with pytest.raises(SceneError, match="cube.*primitive"):
+        CollisionChecker(panda, scene, CheckerConfig(margin=0.01))
+    for bad in (-0.01, float("nan"), 2.0):
+        with pytest.raises(ValueError, match="margin"):
+            CheckerConfig(margin=bad)

@@ -363,3 +363,69 @@ def test_analytic_mlp_fourier_encoding_without_hidden_layers_matches_autograd():
     (gref,) = torch.autograd.grad(ref.sum(), x)
     lg, gx = mlp(x.detach())
     assert torch.allclose(lg, ref.detach(), atol=1e-12) and torch.allclose(gx, gref, atol=1e-12)
+
+
+def _with_locked_joint(robot, j: int, value: float):
+    """``robot`` with bounded joint ``j`` given ``lower == upper == value`` (a custom URDF's locked joint)."""
+    import dataclasses
+
+    from pdmp.space import JointSpace
+
+    sp = robot.space
+    lo, hi = sp.lower.copy(), sp.upper.copy()
+    lo[j] = hi[j] = value
+    return dataclasses.replace(robot, space=JointSpace(sp.names, lo, hi, sp.continuous.copy()))
+
+
+@pytest.mark.parametrize("boundary", ["reflect", "clamp"])
+def test_zero_range_joint_morphs_to_finite_samples_inside_the_limits(panda, boundary):
+    robot = _with_locked_joint(panda, 3, -1.5)
+    m = _morpher(robot, SphereNet(), dtype="float32", boundary=boundary, epsilon=0.0, inverse_max_iter=5)
+    Q, src = m.sample(64, np.random.default_rng(0))
+    assert np.isfinite(Q).all() and (src == SampleSource.MORPHED).all()
+    assert robot.space.within_limits(Q).all()
+    assert np.all(Q[:, 3] == -1.5)  # the locked joint stays where it is locked
+    # the other joints still move (the morph is not a no-op)
+    Q0 = robot.space.sample_uniform(np.random.default_rng(1), 64)
+    assert np.abs(m.morph(Q0) - Q0)[:, [0, 1, 2, 4, 5, 6]].max() > 1e-3
+    back = m.inverse(m.morph(Q0[:8]))  # a few fixed-point iterations: finiteness is the point here
+    assert np.isfinite(back).all() and np.all(back[:, 3] == -1.5)
+
+
+def test_joint_region_bias_measures_continuous_joints_on_the_circle():
+    bias = JointRegionBias((2.5,), (3.0,), weight=2.0, continuous=(True,))
+
+    def cost(q):
+        Q = torch.tensor(np.asarray(q, dtype=float).reshape(-1, 1), requires_grad=True)
+        c = bias.cost(torch.zeros(len(Q), 1, 3, dtype=Q.dtype), Q)
+        (g,) = torch.autograd.grad(c.sum(), Q)
+        return c.detach().numpy(), g.numpy()[:, 0]
+
+    # q = -3.0 is 0.283 rad from 3.0 across the seam (not 0.783 from 2.5 on the real line)
+    c, g = cost([-3.0])
+    d = 2 * np.pi - 6.0
+    assert c[0] == pytest.approx(0.5 * 2.0 * d**2) and g[0] == pytest.approx(2.0 * d)
+    c, _ = cost([2.7, 2.5, 3.0, 2.7 - 2 * np.pi])  # inside the arc (any turn of it): zero
+    assert np.allclose(c, 0.0)
+    c, g = cost([2.0])  # short of lower by 0.5: pulled up
+    assert c[0] == pytest.approx(0.25) and g[0] == pytest.approx(-1.0)
+    # continuous at +-pi: no jump in cost or gradient across the seam
+    eps = 1e-9
+    (ca, cb), (ga, gb) = cost([np.pi - eps, -np.pi + eps])
+    assert ca == pytest.approx(cb, abs=1e-7) and ga == pytest.approx(gb, abs=1e-7)
+    # gradient matches finite differences away from the antipode of the arc (where it flips sign)
+    q = np.linspace(-np.pi, np.pi, 41)
+    q = q[np.abs(np.cos(q - 2.75) + 1) > 1e-2]
+    _, g = cost(q)
+    h = 1e-6
+    fd = (cost(q + h)[0] - cost(q - h)[0]) / (2 * h)
+    assert np.allclose(g, fd, atol=1e-5)
+    # an arc through the seam (upper < lower): [3.0, pi) u [-pi, -3.0]
+    seam = JointRegionBias((3.0,), (-3.0,), continuous=(True,))
+    Q = torch.tensor([[3.1], [-3.1], [np.pi], [0.0]], dtype=torch.float64)
+    c = seam.cost(torch.zeros(4, 1, 3, dtype=Q.dtype), Q).numpy()
+    assert np.allclose(c[:3], 0.0) and c[3] == pytest.approx(0.5 * 3.0**2)
+    # bounded joints keep the box distance
+    flat = JointRegionBias((-0.5, 2.5), (0.5, 3.0), continuous=(False, True))
+    c = flat.cost(None, torch.tensor([[1.0, -3.0]], dtype=torch.float64)).numpy()
+    assert c[0] == pytest.approx(0.5 * (0.5**2 + d**2))

@@ -125,3 +125,37 @@ def test_ompl_path_that_clips_a_wall_is_replanned_not_returned():
         assert _dense_ok(world, r.path)
         repairs += r.extra["repairs"]
     assert repairs > 0  # some first path went through the wall and was planned again
+
+
+def test_ompl_path_is_unwrapped_from_the_start_as_given():
+    # j1 = 3.5 is the angle -2.78; the slab leaves only the way through the +-pi seam of j1
+    world = BoxWorld(2, [("slab", [0.45, -2.5], [0.55, 2.5])], continuous=[False, True])
+    sp = world.space
+    s, g = np.array([0.1, 3.5]), np.array([0.9, 2.9])
+    r = OMPLPlanner("rrtc", world, OMPLConfig(seed=1)).plan(s, g, 10.0)
+    assert r.status is PlanStatus.SOLVED, r.message
+    assert np.array_equal(r.path[0], s)
+    steps = np.diff(r.path, axis=0)
+    assert np.allclose(steps, sp.difference(r.path[:-1], r.path[1:]), atol=1e-9)
+    assert float(sp.distance(r.path[-1], g)) < 1e-9
+    assert _dense_ok(world, r.path)
+    assert r.cost == pytest.approx(path_cost(sp, r.path))
+
+
+def test_ompl_planning_time_includes_simplification(monkeypatch):
+    import time
+
+    import pdmp.planners.simplify as simp
+
+    def slow_simplify(validator, space, path, **kw):
+        time.sleep(0.3)  # stands in for OMPL's time-bounded shortcutting
+        return np.asarray(path, dtype=float).copy()
+
+    monkeypatch.setattr(simp, "simplify_path", slow_simplify)
+    world, s, g = wall_world(2)
+    t = time.perf_counter()
+    r = OMPLPlanner("rrtc", world, OMPLConfig(seed=0, simplify=True)).plan(s, g, 10.0)
+    wall = time.perf_counter() - t
+    assert r.status is PlanStatus.SOLVED, r.message
+    assert r.planning_time >= r.extra["search_time"] + 0.3
+    assert wall - 0.05 <= r.planning_time <= wall

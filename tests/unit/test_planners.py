@@ -25,6 +25,16 @@ def _dense_ok(world: BoxWorld, path: np.ndarray, step: float = 1e-3) -> bool:
     return True
 
 
+def _assert_unwrapped(sp: JointSpace, path: np.ndarray, start: np.ndarray, goal: np.ndarray) -> None:
+    """A returned path: waypoint 0 is the start as given, consecutive waypoints differ by the short-way
+    difference (no 2 pi jump on a continuous joint), and the last one is the goal modulo 2 pi."""
+    assert np.array_equal(path[0], start)
+    steps = np.diff(path, axis=0)
+    assert np.allclose(steps, sp.difference(path[:-1], path[1:]), atol=1e-9)
+    assert np.all(np.abs(steps[:, sp.continuous]) <= np.pi + 1e-9)
+    assert float(sp.distance(path[-1], goal)) < 1e-9
+
+
 def _plan(name, world, start, goal, seed=0, budget=20.0, **cfg):
     sampler = UniformToySampler(world.space, seed, morphed_every=4)
     cfg.setdefault("max_iterations", CAPS.get(name))
@@ -73,11 +83,12 @@ def test_nearest_neighbours_l1_metric_matches_brute_force_with_wrapping():
 
 def test_rrtc_l1_metric_solves_and_is_deterministic():
     # the slab world of test_solves_3d_with_continuous_joint: the way round crosses the +-pi seam
+    # (its straight edge is free: try_direct off, so that the trees search)
     world = BoxWorld(3, [("slab", [0.45, -2.5, -1.0], [0.55, 2.5, 2.0])], continuous=[False, True, False])
     s, g = np.array([0.1, 3.0, 0.5]), np.array([0.9, 3.0, 0.5])
-    a = _plan("rrtc", world, s, g, seed=5, metric="l1")
-    b = _plan("rrtc", world, s, g, seed=5, metric="l1")
-    c = _plan("rrtc", world, s, g, seed=5)
+    a = _plan("rrtc", world, s, g, seed=5, metric="l1", try_direct=False)
+    b = _plan("rrtc", world, s, g, seed=5, metric="l1", try_direct=False)
+    c = _plan("rrtc", world, s, g, seed=5, try_direct=False)
     assert a.status is PlanStatus.SOLVED and _dense_ok(world, a.path)
     assert a.extra["metric"] == "l1" and c.extra["metric"] == "l2"
     assert np.array_equal(a.path, b.path)
@@ -110,11 +121,13 @@ def test_solves_wall_world_with_valid_path(name):
 @pytest.mark.parametrize("name", OURS)
 def test_solves_3d_with_continuous_joint(name):
     # A slab blocks joint 0 across j1 in [-2.5, 2.5]; the way round is through the +-pi seam of j1.
+    # (The straight edge at j1 = 3 is free: try_direct off, so that the search has to go round.)
     world = BoxWorld(3, [("slab", [0.45, -2.5, -1.0], [0.55, 2.5, 2.0])], continuous=[False, True, False])
     s, g = np.array([0.1, 3.0, 0.5]), np.array([0.9, 3.0, 0.5])
-    r = _plan(name, world, s, g)
+    r = _plan(name, world, s, g, try_direct=False)
     assert r.status is PlanStatus.SOLVED, r.message
     assert _dense_ok(world, r.path)
+    _assert_unwrapped(world.space, r.path, s, g)
 
 
 @pytest.mark.parametrize("name", OURS)
@@ -345,3 +358,122 @@ def test_lazyprmstar_expands_out_of_a_pocket():
     assert r.status is PlanStatus.SOLVED, r.message
     assert _dense_ok(world, r.path) and r.extra["expansions"] > 0
     assert r.samples_morphed + r.samples_prior == r.iterations  # expansions draw from the Sampler too
+
+
+# ---- returned paths: unwrapped on continuous joints, from the start as given ----
+
+def _slab_world():
+    """The slab world of test_solves_3d_with_continuous_joint (j1 continuous, blocked in [-2.5, 2.5])."""
+    return BoxWorld(3, [("slab", [0.45, -2.5, -1.0], [0.55, 2.5, 2.0])], continuous=[False, True, False])
+
+
+@pytest.mark.parametrize("name", OURS)
+def test_returned_path_is_unwrapped_from_the_start_as_given(name):
+    world = _slab_world()
+    # j1 = 3.5 is the angle -2.78: the path must start at 3.5 itself, and cross the seam to 2.9
+    # without a 2 pi jump between waypoints
+    s, g = np.array([0.1, 3.5, 0.5]), np.array([0.9, 2.9, 0.5])
+    r = _plan(name, world, s, g, try_direct=False)
+    assert r.status is PlanStatus.SOLVED, r.message
+    _assert_unwrapped(world.space, r.path, s, g)
+    assert _dense_ok(world, r.path)
+    assert r.cost == pytest.approx(float(np.linalg.norm(np.diff(r.path, axis=0), axis=1).sum()))
+    # validation and cost are unchanged: the wrapped path verifies as the unwrapped one does
+    assert verify_path(world, world.space, world.space.normalize(r.path), 0.002)[0]
+    assert verify_path(world, world.space, r.path, 0.002)[0]
+    if name != "lazyprmstar":  # the direct edge (try_direct) is unwrapped the same way
+        d = _plan(name, world, s, g)
+        assert d.extra["direct"] and d.path.shape == (2, 3)
+        _assert_unwrapped(world.space, d.path, s, g)
+
+
+def test_jaco_divider_path_has_no_2pi_jumps():
+    """The reviewer's case: Jaco divider, RRT-Connect seed 0; its wrapped path jumps ~2 pi on the
+    continuous joints, the returned one steps the short way (what the dense re-check checked)."""
+    pytest.importorskip("pdmp.collision")
+    from pdmp.bucket import UniformSampler
+    from pdmp.collision import CollisionChecker
+    from pdmp.inprocess import resolve_query
+    from pdmp.robots import load_robot
+    from pdmp.scenes.builtin import builtin_scene
+
+    robot = load_robot("jaco")
+    scene = builtin_scene("divider", "jaco")
+    checker = CollisionChecker(robot, scene)
+    s, g = resolve_query(scene, robot, checker, seed=0)
+    sp = robot.space
+    assert sp.continuous.any()
+    s = s + np.where(sp.continuous, 2 * np.pi, 0.0)  # the same start, given one turn up
+    p = make_planner("rrtc", checker, UniformSampler(sp, np.random.default_rng(0)), default_config("rrtc", seed=0))
+    r = p.plan(s, g, 30.0)
+    assert r.status is PlanStatus.SOLVED, r.message
+    _assert_unwrapped(sp, r.path, s, g)
+    assert np.abs(np.diff(sp.normalize(r.path), axis=0)).max() > np.pi  # the wrapped path does jump
+    ok, msg = verify_path(checker, sp, r.path, checker.config.resolution / 5)
+    assert ok, msg
+
+
+# ---- the direct edge (try_direct) ----
+
+@pytest.mark.parametrize("name,extra", [("rrtc", {}), ("rrtstar", {}), ("rrtstar", {"bidirectional": False})])
+def test_short_move_takes_the_direct_edge(name, extra):
+    world, s, _ = wall_world(2)
+    g = s + np.array([0.0, 0.05])  # a 0.05 move in free space
+    r = _plan(name, world, s, g, **extra)
+    assert r.status is PlanStatus.SOLVED, r.message
+    assert np.array_equal(r.path, np.stack([s, g]))
+    assert r.cost == pytest.approx(0.05)
+    assert r.iterations == 0 and r.extra["direct"] and r.checks > 0
+    assert 0 < r.time_to_solution <= r.planning_time
+    assert r.cost_history == [(r.time_to_solution, pytest.approx(0.05))]
+    # start == goal: solved at once, cost 0
+    z = _plan(name, world, s, s.copy(), **extra)
+    assert z.status is PlanStatus.SOLVED and np.array_equal(z.path, np.stack([s, s]))
+    assert z.cost == 0.0 and z.iterations == 0
+
+
+@pytest.mark.parametrize("name,extra", [("rrtc", {}), ("rrtstar", {}), ("rrtstar", {"bidirectional": False})])
+def test_blocked_direct_edge_plans_as_before(name, extra):
+    world, s, g = wall_world(2)
+    on = _plan(name, world, s, g, seed=2, max_iterations=1500, **extra)
+    world, s, g = wall_world(2)
+    off = _plan(name, world, s, g, seed=2, max_iterations=1500, try_direct=False, **extra)
+    assert on.status is PlanStatus.SOLVED and off.status is PlanStatus.SOLVED
+    assert not on.extra["direct"] and not off.extra["direct"]
+    # the same search (the direct check draws no random numbers), plus the one blocked edge's checks
+    assert np.array_equal(on.path, off.path) and on.iterations == off.iterations > 0
+    assert on.checks > off.checks
+
+
+@pytest.mark.parametrize("name", ["rrtc", "rrtstar"])
+def test_direct_edge_failing_the_fine_check_is_not_taken(name):
+    # the coarse check misses the thin wall; the fine check sees it: no direct answer, the search runs
+    world = _CoarseOnlyWorld(2, [("thin", [0.49, -1.0], [0.51, 0.8])], resolution=0.01)
+    s, g = np.array([0.1, 0.5]), np.array([0.9, 0.5])
+    over = {"stop_on_first": True} if name == "rrtstar" else {}
+    r = _plan(name, world, s, g, max_iterations=20000, **over)
+    assert r.status is PlanStatus.SOLVED and not r.extra["direct"] and r.iterations > 0
+    assert _dense_ok(world, r.path)
+
+
+# ---- planning_time covers the whole plan() call ----
+
+@pytest.mark.parametrize("name", OURS)
+def test_planning_time_includes_simplification(name, monkeypatch):
+    import time
+
+    import pdmp.planners.simplify as simp
+
+    def slow_simplify(validator, space, path, **kw):
+        time.sleep(0.3)  # stands in for OMPL's time-bounded shortcutting
+        return np.asarray(path, dtype=float).copy()
+
+    monkeypatch.setattr(simp, "simplify_path", slow_simplify)
+    world, s, g = wall_world(2)
+    t = time.perf_counter()
+    r = _plan(name, world, s, g, simplify=True)
+    wall = time.perf_counter() - t
+    assert r.status is PlanStatus.SOLVED, r.message
+    assert r.planning_time >= r.extra["search_time"] + 0.3
+    assert wall - 0.05 <= r.planning_time <= wall
+    assert r.time_to_solution <= r.extra["search_time"]

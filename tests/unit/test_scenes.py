@@ -211,3 +211,14 @@ def test_lab_clutter_options():
     assert "shelf_can_near" not in names["panda"]  # the Panda's wide hand would not fit between them
     assert {"jar", "can", "shelf_can_near", "shelf_can_far", "shelf_can_entrance"} <= names["jaco"]
     assert not {"jar", "can", "shelf_can_entrance"} & names["ur5"]
+
+
+@pytest.mark.parametrize("shape,size,grown", [("box", (0.2, 0.4, 0.6), (0.3, 0.5, 0.7)), ("sphere", (0.1,), (0.15,)),
+                                              ("cylinder", (0.1, 0.5), (0.15, 0.6)), ("capsule", (0.1, 0.5), (0.15, 0.5))])
+def test_inflated_obstacles_grow_by_the_margin_on_every_side(shape, size, grown):
+    from pdmp.scenes.model import Obstacle, Pose
+
+    o = Obstacle("o", shape, size, Pose((0.1, 0.2, 0.3)))
+    g = o.inflated(0.05)
+    assert g.size == pytest.approx(grown) and g.pose == o.pose and g.name == "o"
+    assert o.inflated(0.0) is o

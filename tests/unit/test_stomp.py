@@ -66,3 +66,17 @@ def test_stomp_deterministic_and_typed_failures():
     r = Stomp(wall, _soft_cost, StompConfig(max_iterations=6, waypoints=8, rollouts=8)).plan(
         np.array([0.1, 0.5]), np.array([0.9, 0.5]), 5.0)
     assert r.status is PlanStatus.TIMEOUT and "iteration cap" in r.message
+
+
+def test_stomp_path_is_unwrapped_across_the_seam():
+    # j1 continuous; start and goal either side of +-pi, the block far from the straight line
+    world = BoxWorld(2, [("block", [0.35, -0.5], [0.65, 0.5])], continuous=[False, True], resolution=0.005)
+    sp = world.space
+    s, g = np.array([0.1, 3.0 + 2 * np.pi]), np.array([0.9, -3.0])
+    r = Stomp(world, _soft_cost, StompConfig(seed=0, waypoints=8, rollouts=8, max_iterations=20)).plan(s, g, 30.0)
+    assert r.status is PlanStatus.SOLVED, r.message
+    assert np.array_equal(r.path[0], s)  # the start as given, not wrapped
+    steps = np.diff(r.path, axis=0)
+    assert np.allclose(steps, sp.difference(r.path[:-1], r.path[1:]), atol=1e-9)
+    assert np.abs(steps[:, 1]).max() < 0.1  # the short way across the seam, no 2 pi jump
+    assert float(sp.distance(r.path[-1], g)) < 1e-9

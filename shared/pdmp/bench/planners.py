@@ -109,13 +109,14 @@ def run_record(r, seed: int) -> dict[str, Any]:
     """The per-run fields the tables and plots need, from a :class:`pdmp.types.PlanResult`."""
     tts = r.time_to_solution if r.solved else float("nan")
     return {
-        "iterations_per_s": _frac(int(r.iterations), float(r.planning_time)),
-        "checks_per_s": _frac(int(r.checks), float(r.planning_time)),
+        "iterations_per_s": _frac(int(r.iterations), r.search_time),
+        "checks_per_s": _frac(int(r.checks), r.search_time),
         "seed": seed,
         "status": r.status.value,
         "solved": bool(r.solved),
         "time_to_solution": float(tts),
         "planning_time": float(r.planning_time),
+        "search_time": r.search_time,  # the rates' denominator: the search without post-processing
         "cost": float(r.cost) if r.solved else float("nan"),
         "iterations": int(r.iterations),
         "checks": int(r.checks),

@@ -260,7 +260,10 @@ def collision_message(validator: StateValidator, q: np.ndarray, what: str) -> st
             log.debug("first_collision failed: %s", exc)
             pair = None
         if pair:
-            return f"{what} in collision: {pair[0]} vs {pair[1]}"
+            margin = getattr(getattr(validator, "config", None), "margin", 0.0)
+            padded = margin and pair[1] in getattr(validator, "obstacle_names", ())  # self-collision is not padded
+            close = f" (closer than the {margin:g} m margin, or touching)" if padded else ""
+            return f"{what} in collision: {pair[0]} vs {pair[1]}{close}"
     return f"{what} is invalid (in collision or outside the validator's limits)"
 
 
@@ -391,7 +394,15 @@ class CommonConfig:
     ``record_sample_validity``: check each drawn sample once (one state check, reused when the
     extension reaches it) so results carry feasible shares by source (paper, Table 1).
     ``verify_resolution``: dense re-check of the returned path (None: the validator's / 5).
-    ``simplify`` / ``simplify_time``: OMPL shortcutting + smoothing of the result.
+    ``simplify`` / ``simplify_time``: OMPL shortcutting + smoothing of the result. With
+    ``simplify=True`` the same ``seed`` can give different paths: OMPL's simplifier stops after
+    ``simplify_time`` seconds of wall time (how far it got depends on the machine's load), and
+    OMPL's global RNG is seeded only once per process (:func:`pdmp.planners.ompl_backend.seed_ompl`),
+    so later queries continue its stream. Seeded runs are reproducible with ``simplify=False``.
+    ``try_direct`` (RRT-Connect and RRT*; Lazy-PRM* links the goal itself and the OMPL planners
+    and STOMP ignore it): before searching, check the straight motion start -> goal once (at the
+    search's resolution, then at the dense re-check's) and return ``[start, goal]`` when it is
+    free -- the shortest joint-space path, so even an anytime planner is done.
     """
 
     seed: int = 0
@@ -402,6 +413,21 @@ class CommonConfig:
     simplify_time: float = 0.5
     trace_every_s: float = 0.01
     trace_every_n: int = 256
+    try_direct: bool = True
+
+
+def direct_path(validator: StateValidator, space: JointSpace, qs: np.ndarray, qg: np.ndarray, fine: float
+                ) -> np.ndarray | None:
+    """``[qs, qg]`` ``(2, dof)`` when the straight motion between them is free, else None.
+
+    Checked at the validator's own (search) resolution first -- a blocked edge, the usual case,
+    fails cheaply there -- then at ``fine``, the dense re-check every accepted path passes, so a
+    returned edge never fails :func:`verify_path`. ``qs == qg`` (distance 0) needs no motion check.
+    Both endpoints are assumed valid (:func:`check_query`)."""
+    if float(space.distance(qs, qg)) > 0.0 and not (
+            validator.motion_valid(qs, qg) and validator.motion_valid(qs, qg, resolution=fine)):
+        return None
+    return np.stack([qs, qg]).astype(float)
 
 
 def finish(
@@ -411,11 +437,20 @@ def finish(
     config: CommonConfig,
     checks0: int,
     slog: SampleLog | None,
+    start: np.ndarray | None = None,
+    t0: float | None = None,
 ) -> PlanResult:
     """Common epilogue: optional simplification (dropped when the simplified path fails the dense
     re-check while the planner's own path passes), dense re-validation (SOLVED only if it passes),
     cost, checks and sample counts. ``checks`` counts the search only; the checks of simplification
-    and re-validation go to ``extra['post_checks']``."""
+    and re-validation go to ``extra['post_checks']``.
+
+    Then, on the verified path (validation and cost are on the planner's wrapped waypoints), the
+    continuous joints are unwrapped from ``start``, the caller's start as given (``(dof,)``; None:
+    the path's own first waypoint), by :meth:`pdmp.space.JointSpace.unwrap_path`. ``t0``: the
+    ``time.perf_counter()`` at which ``plan()`` began; ``planning_time`` becomes the wall time from
+    it to the end of this epilogue (None: left as the planner set it). ``extra['search_time']``
+    keeps the planner's own figure (the search alone)."""
     result.checks = checks_of(validator) - checks0
     if result.status is PlanStatus.SOLVED:
         raw = result.path
@@ -440,6 +475,10 @@ def finish(
             ok, msg = verify_path(validator, space, result.path, res)
         if ok:
             result.cost = path_cost(space, result.path)
+            # after validation: a controller interpolating the waypoints as numbers must follow the
+            # short-way segments just checked, not jump 2 pi at the seam of a continuous joint
+            path = np.asarray(result.path, dtype=float)
+            result.path = space.unwrap_path(path, path[0] if start is None else start)
         else:
             result.extra["unverified_path"] = np.asarray(result.path).tolist()
             result.status = PlanStatus.ERROR
@@ -449,4 +488,7 @@ def finish(
     result.extra["post_checks"] = checks_of(validator) - checks0 - result.checks
     if slog is not None:
         slog.fill(result)
+    if t0 is not None:
+        result.extra["search_time"] = result.planning_time
+        result.planning_time = time.perf_counter() - t0
     return result

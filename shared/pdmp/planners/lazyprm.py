@@ -251,7 +251,7 @@ class LazyPRMStar:
             result.message = f"no solution within the iteration cap of {cfg.max_iterations}"
         else:
             result.message = f"no solution within the budget of {budget:g} s"
-        return finish(result, val, sp, cfg, checks0, slog)
+        return finish(result, val, sp, cfg, checks0, slog, start=np.asarray(start, dtype=float), t0=t0)
 
     @staticmethod
     def _shortest(n: int, E: _Edges) -> list[int] | None:

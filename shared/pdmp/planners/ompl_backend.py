@@ -372,4 +372,5 @@ class OMPLPlanner:
             result.message = f"no exact solution within the budget of {budget:g} s ({status})"
             if repairs:
                 result.message += f"; {repairs} found path(s) failed the dense re-check at {fine:g} rad"
-        return finish(result, self.validator, self.space, cfg, checks0, slog if self.sampler else None)
+        return finish(result, self.validator, self.space, cfg, checks0, slog if self.sampler else None,
+                      start=np.asarray(start, dtype=float), t0=t0)

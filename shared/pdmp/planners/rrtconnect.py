@@ -23,6 +23,9 @@ RRTConnect at the same range): jaco divider 0.33-0.45 / 0.13-0.18 / 0.15-0.16 s,
 0.24 / 0.42 s. So L1 explains OMPL's lead on jaco divider, and is no better elsewhere: L2 stays the
 default.
 
+With ``try_direct`` (default) the straight edge start -> goal is checked first and, when free, is
+the answer (``[start, goal]``, 0 iterations): the trees never try it and would return a detour.
+
 Edges are checked at the validator's resolution while searching. A found path is re-checked edge
 by edge at the fine resolution (``verify_resolution``, default validator resolution / 5) before it
 is returned; an edge that fails there (it clipped a corner between coarse states) is cut from its
@@ -49,6 +52,7 @@ from .common import (
     check_metric,
     check_query,
     checks_of,
+    direct_path,
     draw,
     finish,
     space_of,
@@ -129,8 +133,10 @@ class RRTConnect:
         result = PlanResult.failure(PlanStatus.TIMEOUT, self.space.dof, "", planner=self.name)
         it = 0
         start_tree = True
-        path = None
         fine = cfg.verify_resolution or validator_resolution(self.validator) / 5.0
+        # a free straight edge is the shortest path: the trees would only find a detour around it
+        path = direct_path(self.validator, self.space, qs, qg, fine) if cfg.try_direct else None
+        result.extra["direct"] = path is not None
         repairs = 0
         while path is None:
             if time.perf_counter() - t0 >= budget:
@@ -180,4 +186,5 @@ class RRTConnect:
             result.time_to_solution = t
             result.message = "solved"
             result.cost_history = [(t, float(self.space.distance(path[:-1], path[1:]).sum()))]
-        return finish(result, self.validator, self.space, cfg, checks0, slog)
+        return finish(result, self.validator, self.space, cfg, checks0, slog,
+                      start=np.asarray(start, dtype=float), t0=t0)

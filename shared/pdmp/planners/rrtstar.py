@@ -27,6 +27,10 @@ rewiring), so each tree stays a shortest-path tree from its root; every meeting 
 is kept, and the solution is the cheapest meeting ``c_start(x) + c_goal(x)``, improving as both
 trees rewire -- anytime and asymptotically optimal as RRT*.
 
+Direct edge (``try_direct``, default): before either search the straight motion start -> goal is
+checked once; when it is free it is returned at once (0 iterations), also by the anytime planner:
+a straight segment is the shortest path in joint space, so no later solution could be cheaper.
+
 Dense re-check: a new best path is re-checked edge by edge at ``verify_resolution`` (default the
 validator's resolution / 5) before it is accepted; a failing edge is cut from the tree with its
 child's subtree (marked dead in the nearest-neighbour structure) and the search goes on. The best
@@ -52,6 +56,7 @@ from .common import (
     check_budget,
     check_query,
     checks_of,
+    direct_path,
     draw,
     finish,
     space_of,
@@ -115,11 +120,25 @@ class RRTStar:
         if isinstance(q, PlanResult):
             return q
         qs, qg = q
+        q0 = np.asarray(start, dtype=float)  # the caller's start, unwrapped from in finish()
         rng = np.random.default_rng(cfg.seed)
         slog = SampleLog(t0, cfg.trace_every_s, cfg.trace_every_n)
         fine = cfg.verify_resolution or validator_resolution(val) / 5.0
+        direct = direct_path(val, sp, qs, qg, fine) if cfg.try_direct else None
+        if direct is not None:
+            # The straight edge is the shortest joint-space path there is: nothing left to improve,
+            # so even the anytime search stops here (and the trees would never try it).
+            t = time.perf_counter() - t0
+            result = PlanResult.failure(PlanStatus.TIMEOUT, sp.dof, "", planner=self.name)
+            result.planning_time = t
+            result.extra.update(nodes=2 if cfg.bidirectional else 1, range=self.range, goal_samples=0, repairs=0,
+                                dead_nodes=0, direct=True)
+            if cfg.bidirectional:
+                result.extra.update(meetings=0, bidirectional=True)
+            result.cost_history = [(t, float(sp.distance(qs, qg)))]
+            return self._conclude(result, direct, t, 0, budget, checks0, slog, q0, t0)
         if cfg.bidirectional:
-            return self._plan_connect(qs, qg, budget, t0, checks0, rng, slog, fine)
+            return self._plan_connect(qs, qg, budget, t0, checks0, rng, slog, fine, q0)
         tr = _Tree(sp, qs)
         best, best_path = math.inf, None
         history: list[tuple[float, float]] = []
@@ -161,11 +180,11 @@ class RRTStar:
         result.iterations = it
         result.planning_time = t
         result.extra.update(nodes=tr.nn.n, range=self.range, goal_samples=goal_samples, repairs=repairs,
-                            dead_nodes=tr.nn.n_dead)
+                            dead_nodes=tr.nn.n_dead, direct=False)
         result.cost_history = history
-        return self._conclude(result, best_path, t_first, it, budget, checks0, slog)
+        return self._conclude(result, best_path, t_first, it, budget, checks0, slog, q0, t0)
 
-    def _plan_connect(self, qs, qg, budget, t0, checks0, rng, slog, fine) -> PlanResult:
+    def _plan_connect(self, qs, qg, budget, t0, checks0, rng, slog, fine, q0) -> PlanResult:
         """The bidirectional search (RRT*-Connect); see the module docstring."""
         cfg, sp, val = self.config, self.space, self.validator
         trees = (_Tree(sp, qs), _Tree(sp, qg))
@@ -230,13 +249,14 @@ class RRTStar:
         result.planning_time = t
         result.extra.update(nodes=trees[0].nn.n + trees[1].nn.n, range=self.range, goal_samples=goal_samples,
                             repairs=repairs, dead_nodes=trees[0].nn.n_dead + trees[1].nn.n_dead,
-                            meetings=len(meets), bidirectional=True)
+                            meetings=len(meets), bidirectional=True, direct=False)
         result.cost_history = history
-        return self._conclude(result, best_path, t_first, it, budget, checks0, slog)
+        return self._conclude(result, best_path, t_first, it, budget, checks0, slog, q0, t0)
 
     def _conclude(self, result: PlanResult, best_path, t_first: float, it: int, budget: float, checks0: int,
-                  slog: SampleLog) -> PlanResult:
-        """Fill the outcome shared by both modes (solved, or why not) and run the common final step."""
+                  slog: SampleLog, start: np.ndarray, t0: float) -> PlanResult:
+        """Fill the outcome shared by both modes (solved, or why not) and run the common final step
+        (``start``: the caller's start as given; ``t0``: when ``plan()`` began)."""
         cfg = self.config
         if best_path is not None:
             result.path = best_path
@@ -247,7 +267,7 @@ class RRTStar:
             result.message = f"no solution within the iteration cap of {cfg.max_iterations}"
         else:
             result.message = f"no solution within the budget of {budget:g} s"
-        return finish(result, self.validator, self.space, cfg, checks0, slog)
+        return finish(result, self.validator, self.space, cfg, checks0, slog, start=start, t0=t0)
 
     def _extend(self, tr: _Tree, q_rand: np.ndarray, q_valid: bool | None, qg: np.ndarray | None
                 ) -> tuple[int, bool]:

@@ -208,7 +208,7 @@ class Stomp:
             if bad.any():
                 result.message += "; " + collision_message(self.validator, last[int(np.flatnonzero(bad)[0])],
                                                            f"waypoint {int(np.flatnonzero(bad)[0])}")
-        return finish(result, self.validator, sp, cfg, checks0, None)
+        return finish(result, self.validator, sp, cfg, checks0, None, start=np.asarray(start, dtype=float), t0=t0)
 
     def _state_cost(self, Q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         """``(B, dof) -> (B,)``: occupancy cost plus ``limit_weight`` x rad outside the joint box."""

@@ -7,6 +7,7 @@ mesh ``scale`` (sx, sy, sz). Poses are a position and a unit quaternion (x, y, z
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -83,6 +84,27 @@ class Obstacle:
                 )
             if s.max() > 2 * MAX_EXTENT_M:
                 raise SceneError(f"obstacle {self.name!r}: size {self.size!r} is over {2 * MAX_EXTENT_M:g} m")
+
+    def inflated(self, margin: float) -> Obstacle:
+        """This obstacle grown by ``margin`` metres on every side (a clearance the checker keeps).
+
+        Box sides grow by ``2 margin`` (its corners then reach ``sqrt(3) margin`` further out than a
+        true offset surface: conservative); sphere, cylinder and capsule radii by ``margin``, a
+        cylinder's length by ``2 margin``. A mesh has no such closed form: SceneError."""
+        if margin == 0:
+            return self
+        if self.shape == "mesh":
+            raise SceneError(f"obstacle {self.name!r}: a clearance margin needs primitive obstacles, this is a mesh")
+        m, s = float(margin), self.size
+        if self.shape == "box":
+            grown = tuple(x + 2 * m for x in s)
+        elif self.shape == "sphere":
+            grown = (s[0] + m,)
+        elif self.shape == "cylinder":
+            grown = (s[0] + m, s[1] + 2 * m)
+        else:  # capsule: the radius covers the caps too
+            grown = (s[0] + m, s[1])
+        return dataclasses.replace(self, size=grown)
 
     def coal_geometry(self):
         """The coal collision geometry in the object's local frame."""
