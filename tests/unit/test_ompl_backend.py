@@ -140,22 +140,3 @@ def test_ompl_path_is_unwrapped_from_the_start_as_given():
     assert float(sp.distance(r.path[-1], g)) < 1e-9
     assert _dense_ok(world, r.path)
     assert r.cost == pytest.approx(path_cost(sp, r.path))
-
-
-def test_ompl_planning_time_includes_simplification(monkeypatch):
-    import time
-
-    import pdmp.planners.simplify as simp
-
-    def slow_simplify(validator, space, path, **kw):
-        time.sleep(0.3)  # stands in for OMPL's time-bounded shortcutting
-        return np.asarray(path, dtype=float).copy()
-
-    monkeypatch.setattr(simp, "simplify_path", slow_simplify)
-    world, s, g = wall_world(2)
-    t = time.perf_counter()
-    r = OMPLPlanner("rrtc", world, OMPLConfig(seed=0, simplify=True)).plan(s, g, 10.0)
-    wall = time.perf_counter() - t
-    assert r.status is PlanStatus.SOLVED, r.message
-    assert r.planning_time >= r.extra["search_time"] + 0.3
-    assert wall - 0.05 <= r.planning_time <= wall
