@@ -14,7 +14,7 @@ setup: $(STAMP)
 $(STAMP): pyproject.toml Makefile
 	test -x $(VPY) || $(PY) -m venv $(VENV)
 	$(VPY) -m pip install -q --upgrade pip setuptools wheel
-	$(VPY) -m pip install -q "$(TORCH_SPEC)"
+	$(VPY) -m pip install -q $(TORCH_SPEC)  # unquoted: TORCH_SPEC may carry --index-url (README "CUDA")
 	$(VPY) -m pip install -q -e ".[dev]"
 	# example-robot-data-loaders 5.0.0 pins example-robot-data==5.0.0 but works with the 6.0.0 data
 	# (which ships the Jaco 2 / kinova model): install it without its pins.

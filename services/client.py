@@ -206,13 +206,14 @@ class PlannerClient:
             a = np.asarray(q if q is not None else np.nan, dtype=float)
             if a.ndim != 1 or not np.isfinite(a).all():
                 raise ConfigurationError(f"{name} must be a finite (dof,) vector, got {q!r}")
+        total = float(timeout) if timeout is not None else float(budget) + self.grace
         req = PlanRequest(
             request_id=uuid.uuid4().hex, robot=robot, start=np.asarray(start, dtype=float),
             goal=np.asarray(goal, dtype=float), scene=scene if isinstance(scene, str) else "",
             scene_inline=None if isinstance(scene, str) else dict(scene), map_id=map_id, planner=planner,
-            budget_s=float(budget), seed=seed, sampler=SamplerMode(sampler), simplify=simplify)
+            budget_s=float(budget), seed=seed, sampler=SamplerMode(sampler), simplify=simplify,
+            wait_s=total)  # the planner skips it once we have given up
         payload = encode(req)
-        total = float(timeout) if timeout is not None else float(budget) + self.grace
         t_end = time.monotonic() + total
         tried: set[str] = set()
         if not self._alive:

@@ -34,4 +34,12 @@ for s in "$@"; do
 keyUsage=critical,digitalSignature,keyEncipherment
 extendedKeyUsage=clientAuth"
 done
+# the containers run as uid 1000 (docker/Dockerfile.*) and read the keys through a bind mount
+uid=${PDMP_CERT_UID:-1000}
+if [ "$(id -u)" = 0 ]; then
+  chown -R "$uid:$uid" "$out"
+elif [ "$(id -u)" != "$uid" ]; then
+  echo "warning: the keys belong to uid $(id -u), the containers run as uid $uid and cannot read them:" >&2
+  echo "  sudo chown -R $uid:$uid $out" >&2
+fi
 echo "certificates in $out"

@@ -16,6 +16,7 @@ import sys
 import time
 
 import numpy as np
+from pdmp.types import PlanStatus
 from pdmp_services.common import add_zenoh_args
 
 
@@ -58,7 +59,15 @@ def _plan(args: argparse.Namespace) -> int:
               f"map {reply.map_id or '-'} v{reply.map_version}")
         if not reply.ok:
             print(f"error {reply.error_kind.value}: {reply.error_message}")
-    return 0 if reply.ok else 1
+    return plan_exit_code(reply)
+
+
+def plan_exit_code(reply) -> int:
+    """0: a path came back; 1: a typed error (nothing planned, or the planner failed); 4: the planner
+    ran and returned no path (timeout, start or goal invalid), so a script must not go on to execute."""
+    if not reply.ok:
+        return 1
+    return 0 if reply.status is PlanStatus.SOLVED and len(reply.path) else 4
 
 
 def _planners(args: argparse.Namespace) -> int:
@@ -114,7 +123,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("request", help="send requests to running pdmp services", description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="request", metavar="REQUEST", required=True)
-    pp = sub.add_parser("plan", help="plan one query on a discovered planner")
+    pp = sub.add_parser("plan", help="plan one query on a discovered planner (exit 0 a path, 4 no path: timeout or "
+                                     "invalid start/goal, 1 an error)")
     pp.add_argument("--robot", default="panda")
     pp.add_argument("--scene", default="divider", help="scene id served by the planners")
     pp.add_argument("--start", type=_vec, default=None, help="start configuration, e.g. --start=0,-0.5,... (use '=' when it begins with '-'; default: the scene's)")

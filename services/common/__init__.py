@@ -96,6 +96,13 @@ def _zenoh_config(args: argparse.Namespace) -> zenoh.Config:
         if conf.get_json("connect/retry") in ("null", ""):
             # retry every <= 1 s (zenoh's default backs off to 4 s): back within ~1 s of a router restart
             conf.insert_json5("connect/retry", json.dumps(RECONNECT_RETRY))
+    elif getattr(args, "config", None):
+        # endpoints from the file: a finite --connect-timeout (the request commands' default, or given)
+        # still bounds the wait, else a client would block in zenoh.open while the router is down
+        t = getattr(args, "connect_timeout", -1.0)
+        if t is not None and t >= 0:
+            ms = int(t * 1000)
+            conf.insert_json5("connect/timeout_ms", json.dumps({"router": ms, "peer": ms, "client": ms}))
     listen = getattr(args, "listen", None) or _env_list("PDMP_ZENOH_LISTEN")
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
@@ -369,11 +376,13 @@ class Service:
 
         The signal handlers only flip ``stop_signal``; the loop turns it into ``stop`` between two
         steps (each step waits at most a fraction of a second)."""
-        if install_signals:
-            self.stop_signal.install()
         try:
             if self.session is None:
+                # before our handlers: a stop while zenoh waits for an unreachable router (inside native
+                # code, where Python handlers never run) then ends the process at once, not after a SIGKILL
                 self.session = open_session(self.args)
+            if install_signals:
+                self.stop_signal.install()
             self.setup()
             self.declare(self.session.liveliness().declare_token(self.keys.alive(self.service, self.instance)))
             self.start_thread(self._stats_loop, "stats")

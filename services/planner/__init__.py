@@ -356,10 +356,19 @@ class PlannerService(Service):
                 job = self.jobs.get(timeout=0.1)
             except queue.Empty:
                 continue
+            queue_s = time.monotonic() - job.t_in
+            if job.request.wait_s and queue_s >= job.request.wait_s:
+                # its client has given up: planning it would only keep the next requests waiting
+                self.counters.inc("requests_expired")
+                self._reply(job.query, PlanReply.error(
+                    job.request.request_id, ErrorKind.BUSY, f"waited {queue_s:.1f} s in the queue of planner "
+                    f"{self.instance}, past the client's {job.request.wait_s:.1f} s: not planned",
+                    instance=self.instance, queue_s=queue_s))
+                continue
             with self.in_flight_lock:
                 self.in_flight += 1
             try:
-                reply = self.handle(job.request, local_checkers, queue_s=time.monotonic() - job.t_in)
+                reply = self.handle(job.request, local_checkers, queue_s=queue_s)
             except Exception as exc:
                 if log_sparingly(self.counters.inc("request_failures")):  # a peer may repeat the request
                     log.exception("request %s failed", job.request.request_id)

@@ -75,10 +75,20 @@ class SensorService(Service):
         self.stop.wait(max(0.0, min(0.2, self.next_t - time.monotonic())))
 
 
+def _default_robot() -> str:
+    robots = env_list("PDMP_ROBOTS", [])
+    if len(robots) > 1 and not os.environ.get("PDMP_ROBOT"):
+        log.warning("sensor: PDMP_ROBOTS names %s; observing the scenes as set up for %s (set PDMP_ROBOT or "
+                    "--robot to choose; a map id holds one layout)", ",".join(robots), robots[0])
+    return os.environ.get("PDMP_ROBOT") or (robots[0] if robots else "panda")
+
+
 def register_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scene", "--scenes", nargs="+", default=env_list("PDMP_SCENES", ["divider", "cupboard", "lab"]),
                    help="scene name(s) or file(s) to observe (default: the built-in scenes; env PDMP_SCENES)")
-    p.add_argument("--robot", default=os.environ.get("PDMP_ROBOT", "panda"), help="robot the scene is set up for")
+    p.add_argument("--robot", default=_default_robot(),
+                   help="robot the scene is set up for (built-in scenes differ per robot; default: env PDMP_ROBOT, "
+                        "else the first of PDMP_ROBOTS, as the planners and samplers serve, else panda)")
     p.add_argument("--map-id", default=None, help="map id to publish under (default: the scene id)")
     p.add_argument("--period", type=float, default=5.0, help="seconds between rounds (default 5)")
     p.add_argument("--count", type=int, default=0, help="stop publishing after this many rounds (0 = never)")

@@ -128,7 +128,8 @@ def _service(*extra: str):
     svc.streams, svc.streams_lock = {}, threading.Lock()
     svc.scene_sources = {"divider": "divider"}
     svc.recent_share, svc.defensive = deque(maxlen=100), None
-    svc._rate_t0, svc._rate_n, svc.in_flight = 0.0, 0, 0
+    svc._rate_t0, svc._rate_n, svc.in_flight, svc.in_flight_lock = 0.0, 0, 0, threading.Lock()
+    svc.checkers, svc.checkers_lock = {}, threading.Lock()
     svc.jobs = __import__("queue").Queue()
     return svc
 
@@ -256,3 +257,37 @@ def test_stopping_answers_the_queued_requests_at_once_and_waits_for_threads_toge
     assert sorted(r.request_id for r in replies) == ["r0", "r1", "r2"]
     assert all(r.error_kind is ErrorKind.SHUTTING_DOWN for r in replies)
     assert took < 5.0  # one shared deadline (0.5 s here); the old 5 s per thread took 15 s
+
+
+def test_a_request_its_client_gave_up_on_is_not_planned(monkeypatch):
+    import threading
+    import time
+
+    import pdmp.planners
+    from pdmp.protocol import ErrorKind, PlanRequest
+    from pdmp.types import PlanStatus
+    from pdmp_services.planner import _Job
+
+    svc = _service()
+    planned: list = []
+    monkeypatch.setattr(pdmp.planners, "make_planner", lambda name, checker, sampler, cfg:
+                        _FakePlanner(sampler, lambda: planned.append(1), PlanStatus.TIMEOUT))
+    monkeypatch.setattr(svc, "_shared_checker", lambda robot, scene: type("C", (), {"clone": lambda self: object()})())
+    replies: list = []
+    q = np.array([0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8])
+    now = time.monotonic()
+    for rid, wait, queued in (("gone", 5.0, 6.0), ("live", 5.0, 1.0), ("unsaid", 0.0, 100.0)):
+        req = PlanRequest(request_id=rid, robot="panda", start=q, goal=q + 0.1, scene="divider", budget_s=0.5,
+                          seed=1, wait_s=wait)
+        svc.jobs.put(_Job(_Query(replies), req, now - queued))
+    t = threading.Thread(target=svc._worker)
+    t.start()
+    deadline = time.monotonic() + 20
+    while len(replies) < 3 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    svc.stop.set()
+    t.join(5)
+    by = {r.request_id: r for r in replies}
+    assert by["gone"].error_kind is ErrorKind.BUSY and "not planned" in by["gone"].error_message
+    assert by["live"].ok and by["unsaid"].ok and len(planned) == 2  # no wait given: planned, as before
+    assert svc.counters.counts["requests_expired"] == 1

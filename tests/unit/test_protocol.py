@@ -78,6 +78,18 @@ def test_plan_request_round_trip_scene_id_and_inline():
     assert out.scene_inline == inline and out.seed is None and out.stream_map_id == ""
 
 
+def test_plan_request_wait_round_trips_and_is_optional():
+    import msgpack
+
+    assert decode(encode(_request(wait_s=7.5)), PlanRequest).wait_s == 7.5
+    wire = msgpack.unpackb(encode(_request(wait_s=7.5)), raw=False)
+    del wire["wait_s"]  # a client of before the field
+    assert decode(msgpack.packb(wire, use_bin_type=True), PlanRequest).wait_s == 0.0
+    wire["wait_s"] = -1.0
+    with pytest.raises(ProtocolError, match="wait_s"):
+        decode(msgpack.packb(wire, use_bin_type=True), PlanRequest)
+
+
 def test_plan_reply_round_trip_and_result():
     res = PlanResult(status=PlanStatus.SOLVED, path=np.linspace(0, 1, 21).reshape(3, 7), planner="rrtc",
                      sampler="pdmp", time_to_solution=0.25, planning_time=0.3, cost=1.5, iterations=10,

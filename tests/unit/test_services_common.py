@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 import pytest
 from pdmp.protocol import validate_id
@@ -17,6 +18,8 @@ from pdmp_services.common import (
     default_instance,
     zenoh_config,
 )
+
+REPO = Path(__file__).resolve().parents[2]
 
 
 def _parse(argv, env=None, monkeypatch=None):
@@ -146,3 +149,65 @@ def test_planner_service_defensive_flag_and_its_sampler(monkeypatch):
     assert len(b) == 16 and b.stats().prior_defensive == 10
     s = make_bucket_sampler(b, None, seed=3)  # no mixture: the bucket's samples
     assert s.sample()[1] is SampleSource.MORPHED
+
+
+def test_router_keeps_a_config_files_tls_endpoints_and_the_environments(monkeypatch):
+    from pdmp_services.router import DEFAULT_LISTEN, default_listen
+    from pdmp_services.router import register_args as router_args
+
+    p = argparse.ArgumentParser()
+    router_args(p)
+    a = p.parse_args(["--config", str(REPO / "docker" / "zenoh-tls-router.json5")])
+    default_listen(a)
+    assert json.loads(zenoh_config(a).get_json("listen/endpoints")) == ["tls/0.0.0.0:7447"]  # was tcp: TLS off
+    monkeypatch.setenv("PDMP_ZENOH_LISTEN", "tcp/127.0.0.1:7999")
+    a = p.parse_args([])
+    default_listen(a)
+    assert json.loads(zenoh_config(a).get_json("listen/endpoints")) == ["tcp/127.0.0.1:7999"]
+    monkeypatch.delenv("PDMP_ZENOH_LISTEN")
+    a = p.parse_args([])
+    default_listen(a)
+    assert a.listen == [DEFAULT_LISTEN]
+
+
+def test_a_clients_connect_timeout_bounds_a_config_files_endpoints_too():
+    from pdmp_services.commands import request
+
+    p = argparse.ArgumentParser()
+    request.register(p.add_subparsers())
+    cfg = str(REPO / "docker" / "zenoh-tls-client.json5")
+    a = p.parse_args(["request", "stats", "--config", cfg])  # the request commands wait 10 s by default
+    assert json.loads(zenoh_config(a).get_json("connect/timeout_ms"))["client"] == 10000
+    a = p.parse_args(["request", "stats", "--config", cfg, "--connect-timeout", "-1"])  # as the file says
+    assert json.loads(zenoh_config(a).get_json("connect/timeout_ms")) in (-1, {"router": -1, "peer": -1, "client": -1})
+
+
+def test_request_plan_exit_code_says_whether_a_path_came_back():
+    import numpy as np
+    from pdmp.protocol import ErrorKind, PlanReply
+    from pdmp.types import PlanStatus
+    from pdmp_services.commands.request import plan_exit_code
+
+    path = np.zeros((2, 7))
+    assert plan_exit_code(PlanReply(request_id="r", status=PlanStatus.SOLVED, path=path)) == 0
+    for st in (PlanStatus.TIMEOUT, PlanStatus.INVALID_START, PlanStatus.INVALID_GOAL):  # were all exit 0
+        assert plan_exit_code(PlanReply(request_id="r", status=st, path=np.zeros((0, 7)))) == 4
+    assert plan_exit_code(PlanReply.error("r", ErrorKind.BUSY, "busy")) == 1
+
+
+def test_sensor_observes_the_robot_the_deployment_serves(monkeypatch):
+    from pdmp_services.sensor import register_args as sensor_args
+
+    def robot() -> str:
+        p = argparse.ArgumentParser()
+        sensor_args(p)
+        return p.parse_args([]).robot
+
+    monkeypatch.delenv("PDMP_ROBOT", raising=False)
+    monkeypatch.setenv("PDMP_ROBOTS", "jaco")  # compose's variable: the sensor used to ignore it (panda)
+    assert robot() == "jaco"
+    monkeypatch.setenv("PDMP_ROBOT", "ur5")
+    assert robot() == "ur5"
+    monkeypatch.delenv("PDMP_ROBOT")
+    monkeypatch.delenv("PDMP_ROBOTS")
+    assert robot() == "panda"

@@ -307,7 +307,10 @@ class SampleBatch(Message):
 class PlanRequest(Message):
     """One planning query. ``scene`` is a scene id (built-in name; also the map id) unless
     ``scene_inline`` carries a scene dict in the pdmp YAML format; ``map_id`` (default: ``scene``)
-    picks the sample stream. ``start``/``goal`` are ``(dof,)`` float64 planning-joint vectors."""
+    picks the sample stream. ``start``/``goal`` are ``(dof,)`` float64 planning-joint vectors.
+    ``wait_s``: how long the client waits for the reply from sending it (0: not said); a planner
+    does not start a request that waited that long in its queue (nobody would read the reply).
+    Optional on the wire, so planners and clients of before it still understand each other."""
 
     TYPE: ClassVar[str] = "PlanRequest"
     request_id: str
@@ -322,9 +325,11 @@ class PlanRequest(Message):
     seed: int | None = None
     sampler: SamplerMode = SamplerMode.PDMP
     simplify: bool = True
+    wait_s: float = 0.0
 
     def to_wire(self) -> dict[str, Any]:
         return {
+            "wait_s": float(self.wait_s),
             "request_id": self.request_id, "robot": self.robot, "scene": self.scene,
             "scene_inline": self.scene_inline, "map_id": self.map_id,
             "start": array_to_wire(np.asarray(self.start, dtype=float).reshape(-1), "float64"),
@@ -373,6 +378,7 @@ class PlanRequest(Message):
             budget_s=_float(d, "budget_s", lo=1e-3, hi=lim.max_budget_s), seed=seed,
             sampler=_enum(d, "sampler", SamplerMode, False, SamplerMode.PDMP),
             simplify=_bool(d, "simplify", False, True),
+            wait_s=_float(d, "wait_s", False, 0.0, lo=0.0, hi=1e6),
         )
 
 
