@@ -210,7 +210,12 @@ class MapTrainerService(Service):
         blob = encode(msg)
         with self.lock:
             md.net, md.version, md.blob = net, msg.version, blob
-        self._persist(map_id, md)
+        try:
+            self._persist(map_id, md)
+        except OSError as exc:  # a full disk or a volume of another uid: serve the map, say so loudly
+            if log_sparingly(self.counters.inc("persist_failures")):
+                log.error("map-trainer: cannot persist map %s version %d under %s: %s (published anyway; "
+                          "a restart resumes an older version)", map_id, md.version, self.state_dir, exc)
         self._publish(map_id, blob)
         self.counters.inc("maps_published")
         self.counters.set("last_train_s", time.monotonic() - t0)

@@ -87,3 +87,16 @@ def test_map_ids_are_bounded(rng):
 def test_a_bad_workspace_is_a_clear_error(bad):
     with pytest.raises(ValueError, match="--workspace"):
         workspace_bounds(bad)
+
+
+def test_a_state_dir_it_cannot_write_does_not_stop_publishing(rng, tmp_path, monkeypatch):
+    t, published = _trainer("--state-dir", str(tmp_path / "state"))
+    xyz, lab = _scene_points(rng)
+    t.on_points(_points("cell", xyz, lab))
+
+    def denied(*a, **kw):
+        raise PermissionError(13, "Permission denied")  # e.g. a volume owned by another uid
+
+    monkeypatch.setattr(type(tmp_path), "write_bytes", denied)
+    t.train("cell", t.maps["cell"])  # raised before, and the service exited (compose: a crash loop)
+    assert [m for m, _ in published] == ["cell"] and t.counters.counts["persist_failures"] == 1
