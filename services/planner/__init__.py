@@ -260,7 +260,6 @@ class PlannerService(Service):
             if old_version and log_sparingly(changes):
                 log.warning("planner %s: samples of %s/%s now of map version %d; dropped %d held of version %d",
                             self.instance, msg.robot, msg.map_id, msg.map_version, flushed, old_version)
-        self._rate_n += len(Q)
         self.counters.inc("sample_batches")
         self.counters.inc("sample_configs", len(Q))
         return True
@@ -466,9 +465,11 @@ class PlannerService(Service):
 
     def update_gauges(self) -> None:
         now = time.monotonic()
+        # from the (locked) counter, read only here: the drain thread never races this thread
+        n = self.counters.counts.get("sample_configs", 0)
         dt = now - self._rate_t0
-        self.counters.set("sample_configs_per_s", self._rate_n / dt if dt > 0 else 0.0)
-        self._rate_t0, self._rate_n = now, 0
+        self.counters.set("sample_configs_per_s", (n - self._rate_n) / dt if dt > 0 else 0.0)
+        self._rate_t0, self._rate_n = now, n
         self.counters.set("queue_depth", self.jobs.qsize())
         self.counters.set("in_flight", self.in_flight)
         self.counters.set("concurrency", self.args.concurrency)

@@ -195,7 +195,6 @@ class SamplerService(Service):
                           seq=s.seq, sampler=self.instance, stamp=time.time())
         s.publisher.put(encode(msg))
         s.published += len(Q)
-        self._rate_n += len(Q)
         self.counters.inc(f"configs_{tag.value}", len(Q))
         self.counters.inc("batches")
 
@@ -255,10 +254,13 @@ class SamplerService(Service):
 
     def update_gauges(self) -> None:
         now = time.monotonic()
+        # from the (locked) counters, read only here: the publishing loop never races this thread
+        c = self.counters.counts
+        n = c.get("configs_morphed", 0) + c.get("configs_prior", 0)
         dt = now - self._rate_t0
         if dt > 0:
-            self.counters.set("configs_per_s", self._rate_n / dt)
-        self._rate_t0, self._rate_n = now, 0
+            self.counters.set("configs_per_s", (n - self._rate_n) / dt)
+        self._rate_t0, self._rate_n = now, n
         self.counters.set("paused", float(self.pause_signal.value))
         for s in self.streams:
             self.counters.set(f"version_{s.robot}_{s.map_id}", s.version)
