@@ -31,12 +31,11 @@ from pdmp.protocol import (
     PlanRequest,
     ProtocolError,
     SamplerMode,
-    Stats,
     decode,
     encode,
 )
 
-from .common import open_session, payload_bytes
+from .common import open_session, payload_bytes, stats_from_sample
 
 log = logging.getLogger("pdmp_services.client")
 
@@ -137,12 +136,8 @@ class PlannerClient:
                 self._alive.add(inst)
 
     def _on_stats(self, sample: zenoh.Sample) -> None:
-        try:
-            st = decode(payload_bytes(sample), Stats)
-            origin = self.keys.parse_stats(str(sample.key_expr))
-        except ProtocolError:
-            return
-        if origin != ("planner", st.instance) or st.service != "planner":  # trust the key (the ACL checks it)
+        st = stats_from_sample(self.keys, sample)
+        if st is None or st.service != "planner":
             return
         with self._lock:
             self._load[st.instance] = (st.gauges.get("queue_depth", 0.0) + st.gauges.get("in_flight", 0.0), st.stamp)

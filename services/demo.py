@@ -24,7 +24,9 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
-from pdmp.protocol import Keys, ProtocolError, Stats, decode
+from pdmp.protocol import Keys, Stats
+
+from .common import stats_from_sample
 
 log = logging.getLogger("pdmp_services.demo")
 
@@ -132,19 +134,13 @@ class StatsWatcher:
 
     def __init__(self, session: zenoh.Session, keys: Keys) -> None:
         self.latest: dict[tuple[str, str], Stats] = {}
-        self.mismatched = 0  # stats whose payload names another service/instance than their key
         self._keys = keys
         self._lock = threading.Lock()
         self._sub = session.declare_subscriber(f"{keys.prefix}/stats/**", self._on)
 
     def _on(self, sample: zenoh.Sample) -> None:
-        try:
-            st = decode(sample.payload.to_bytes(), Stats)
-            origin = self._keys.parse_stats(str(sample.key_expr))
-        except ProtocolError:
-            return
-        if origin != (st.service, st.instance):  # the key is what the ACL checks: trust it, not the payload
-            self.mismatched += 1
+        st = stats_from_sample(self._keys, sample)
+        if st is None:
             return
         with self._lock:
             self.latest[(st.service, st.instance)] = st

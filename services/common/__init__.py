@@ -24,6 +24,7 @@ from typing import Any
 import zenoh
 from pdmp.errors import PdmpError
 from pdmp.protocol import DEFAULT_LIMITS, Keys, ProtocolError, Stats, encode, sanitize_id, validate_id
+from pdmp.ratelimit import log_sparingly  # the services' policy: first 20, then every 1000th
 
 log = logging.getLogger("pdmp_services")
 
@@ -141,10 +142,18 @@ def payload_bytes(x: Any) -> bytes:
     return p.to_bytes() if p is not None else b""
 
 
-def log_sparingly(n: int) -> bool:
-    """Whether the ``n``-th occurrence of a logged event is logged: the first 20, then every 1000th,
-    so a flood cannot fill the disk."""
-    return n <= 20 or n % 1000 == 0
+def stats_from_sample(keys: Keys, sample: Any) -> Stats | None:
+    """The :class:`Stats` a ``stats/<service>/<instance>`` sample carries, or None when it does not
+    decode or its payload names another service or instance than its key: the key is what zenoh's
+    access control checks, so it is trusted and the payload is not."""
+    from pdmp.protocol import decode
+
+    try:
+        st = decode(payload_bytes(sample), Stats)
+        origin = keys.parse_stats(str(sample.key_expr))
+    except ProtocolError:
+        return None
+    return st if origin == (st.service, st.instance) else None
 
 
 class Counters:

@@ -34,6 +34,7 @@ import numpy as np
 
 from .errors import ConfigurationError
 from .mixture import DefensiveMixture
+from .ratelimit import log_sparingly
 from .space import JointSpace
 from .types import SampleSource
 
@@ -408,8 +409,7 @@ def _seed_sequence(seed: int | np.random.SeedSequence | None) -> np.random.SeedS
     return seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
 
 
-_NONFINITE_LOG_FIRST = 3  # batches with non-finite rows logged one by one, then every _EVERY-th
-_NONFINITE_LOG_EVERY = 1000
+_NONFINITE_LOG_FIRST = 3  # batches with non-finite rows logged one by one, then every 1000th
 
 
 def finite_rows(Q: np.ndarray, src: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
@@ -425,7 +425,7 @@ def finite_rows(Q: np.ndarray, src: np.ndarray) -> tuple[np.ndarray, np.ndarray,
 
 def log_nonfinite(who: str, rows: int, total_rows: int, batches: int) -> None:
     """Warn about the ``batches``-th batch with non-finite rows: the first few, then rarely."""
-    if batches <= _NONFINITE_LOG_FIRST or batches % _NONFINITE_LOG_EVERY == 0:
+    if log_sparingly(batches, first=_NONFINITE_LOG_FIRST):
         log.warning("%s: dropped %d non-finite morphed row(s) (%d in %d batches so far); the rest of "
                     "each batch is kept", who, rows, total_rows, batches)
 

@@ -421,11 +421,11 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
 
     robot = load_robot(robot_name)
     scene = get_scene(scene_name, robot.name)
-    checker = CollisionChecker(robot, scene, CheckerConfig(margin=margin))
     if planner not in PLANNER_NAMES:
         raise PlanningError(f"unknown planner {planner!r}; one of {', '.join(PLANNER_NAMES)}")
     if sampler not in SAMPLERS:
         raise PlanningError(f"unknown sampler {sampler!r}; one of {', '.join(SAMPLERS)}")
+    checker = CollisionChecker(robot, scene, CheckerConfig(margin=margin))
     if planner.startswith("ompl-"):
         sampler = "uniform"  # OMPL's own sampling: no bucket, no map
     if (sampler == "pdmp" or planner == "stomp") and net is None:

@@ -211,3 +211,19 @@ def test_sensor_observes_the_robot_the_deployment_serves(monkeypatch):
     monkeypatch.delenv("PDMP_ROBOT")
     monkeypatch.delenv("PDMP_ROBOTS")
     assert robot() == "panda"
+
+
+def test_stats_are_attributed_by_their_key_not_their_payload():
+    from pdmp.protocol import Keys, Stats, encode
+    from pdmp_services.common import stats_from_sample
+
+    class _Sample:
+        def __init__(self, key, data):
+            self.key_expr, self.payload = key, type("P", (), {"to_bytes": lambda _self: data})()
+
+    keys = Keys("ns")
+    st = Stats(service="planner", instance="p1", uptime_s=1.0)
+    assert stats_from_sample(keys, _Sample(keys.stats("planner", "p1"), encode(st))).instance == "p1"
+    # a sensor's key (all the ACL lets it publish on) claiming to be planner p1: ignored
+    assert stats_from_sample(keys, _Sample(keys.stats("sensor", "s1"), encode(st))) is None
+    assert stats_from_sample(keys, _Sample(keys.stats("planner", "p1"), b"junk")) is None
