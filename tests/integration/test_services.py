@@ -486,7 +486,9 @@ def test_demo_exits_cleanly_without_orphans(tmp_path):
     assert "solved" in statuses, out.stdout
     for r in rows:
         if r[3] == "solved":  # answered from morphed samples of a trained map
-            assert float(r[5]) > 0.5 and int(r[6]) >= 1, out.stdout
+            # any share > 0: past the defensive mixture's start (1 s) a query draws more and more from
+            # the prior by design, so a slow machine's long query legitimately ends well below 0.5
+            assert float(r[5]) > 0.0 and int(r[6]) >= 1, out.stdout
     assert "cleanly" in out.stdout
     # the map-trainer, the sampler and both planners heard (the sensor too if it lived a stats period), none with a problem
     health = re.search(r"health: (\d+) services heard, no problems", out.stdout)
