@@ -159,16 +159,16 @@ def health_problems(stats: Stats) -> list[str]:
 
     A crashed worker thread (``thread_crashes``) for every service; for a planner, sample feeds
     silent for longer than its ``feed_silent_s`` (from the ``feed_age_s_<robot>_<map>`` gauges); for
-    a sampler, maps it ignored as older than its own (``weights_older``: a map-trainer restarted
-    without its state counts from version 1 again, and the samplers keep the old map)."""
+    a sampler, maps it ignored as older than its own (``weights_older``: maps are ordered by trainer
+    epoch, then version, so this is a map of an earlier trainer run, or a peer's)."""
     out = []
     crashes = stats.counters.get("thread_crashes", 0)
     if crashes:
         out.append(f"{crashes} worker thread(s) crashed (see its log)")
     older = stats.counters.get("weights_older", 0)
     if older:
-        out.append(f"ignored {older} map(s) older than its installed one: a map-trainer restarted without "
-                   "--state-dir? (its maps are ignored until their version passes the installed one)")
+        out.append(f"ignored {older} map(s) older than its installed one (an earlier trainer epoch, or a "
+                   "lower version of the same): two map-trainers for one map, or a peer replaying old maps?")
     after = stats.gauges.get("feed_silent_s", 0.0)
     if stats.service == "planner" and after > 0:
         quiet = sorted((k.removeprefix("feed_age_s_"), v) for k, v in stats.gauges.items()

@@ -11,7 +11,9 @@ warm start from the current net once new data has been quiet for ``--debounce`` 
 ``--max-wait`` has passed), and answers the queryable ``maps/*`` with the latest weights for late
 joiners. The latest weights and version of every map are persisted under ``--state-dir``
 (``<map_id>.map`` written atomically + ``<map_id>.json``) so a restarted trainer resumes and publishes
-a strictly newer version.
+a strictly newer version. Without a state directory a restart counts from version 1 again, under a
+new ``epoch`` (the time the count began): samplers order maps by ``(epoch, version)``, so the
+restarted trainer's maps still replace the ones it published before.
 """
 
 from __future__ import annotations
@@ -49,6 +51,9 @@ class _MapData:
     first_new_t: float = 0.0
     last_new_t: float = 0.0
     version: int = 0
+    # when this map's version count began (ms since the UNIX epoch): a trainer restarted without its
+    # state counts from 1 again under a later epoch, which receivers rank above any older version
+    epoch: int = field(default_factory=lambda: time.time_ns() // 1_000_000)
     net: Any = None
     blob: bytes = b""  # encoded MapWeights of the latest version
 
@@ -99,7 +104,7 @@ class MapTrainerService(Service):
             except Exception as exc:  # a corrupt state file must not stop the service
                 log.warning("ignoring persisted state %s: %s", meta_path, exc)
                 continue
-            self.maps[map_id] = _MapData(version=msg.version, net=net, blob=blob)
+            self.maps[map_id] = _MapData(version=msg.version, epoch=msg.epoch, net=net, blob=blob)
             log.warning("map-trainer: resumed map %s at version %d", map_id, msg.version)
 
     def _persist(self, map_id: str, md: _MapData) -> None:
@@ -206,7 +211,8 @@ class MapTrainerService(Service):
         # schema takes finite numbers only
         metrics = {k: float(v) for k, v in metrics.items() if math.isfinite(v)}
         msg = MapWeights(map_id=map_id, version=md.version + 1, weights=map_to_bytes(net.cpu(), report),
-                         metrics=metrics, trainer=self.instance, n_points=len(data), stamp=time.time())
+                         metrics=metrics, trainer=self.instance, n_points=len(data), stamp=time.time(),
+                         epoch=md.epoch)
         blob = encode(msg)
         with self.lock:
             md.net, md.version, md.blob = net, msg.version, blob

@@ -84,6 +84,7 @@ class StreamState:
 
     bucket: Any
     version: int = 0  # map version of the morphed samples held (0: none yet)
+    epoch: int = 0  # its trainer epoch (MapWeights.epoch): a later epoch is newer whatever its version
     batches: int = 0
     configs: int = 0
     last_t: float = 0.0  # monotonic time of the last accepted batch (0: none yet)
@@ -92,17 +93,19 @@ class StreamState:
     changes: int = 0  # map version changes so far (a request compares it before and after planning)
 
     def accept(self, Q: np.ndarray, source: SampleSource, map_version: int, now: float,
-               hold_s: float = VERSION_HOLD_S) -> tuple[FeedOutcome, int]:
-        """Push ``Q (n, dof)`` of ``source`` morphed under ``map_version`` at time ``now``; returns the
-        outcome and how many held samples were flushed for the change of version."""
+               hold_s: float = VERSION_HOLD_S, map_epoch: int = 0) -> tuple[FeedOutcome, int]:
+        """Push ``Q (n, dof)`` of ``source`` morphed under ``map_version`` of trainer epoch ``map_epoch``
+        at time ``now``; returns the outcome and how many held samples were flushed for the change of
+        version. Versions are ordered by ``(epoch, version)``."""
         flushed = 0
         outcome = FeedOutcome.PUSHED
         if source is SampleSource.MORPHED:
-            if map_version < self.version and now - self.version_t <= hold_s:
+            new, held = (map_epoch, map_version), (self.epoch, self.version)
+            if new < held and now - self.version_t <= hold_s:
                 return FeedOutcome.STALE, 0
-            if map_version != self.version:
+            if new != held:
                 flushed = self.bucket.clear()
-                self.version = map_version
+                self.version, self.epoch = map_version, map_epoch
                 self.changes += 1
                 outcome = FeedOutcome.NEW_VERSION
             self.version_t = now
@@ -249,7 +252,7 @@ class PlannerService(Service):
             return False
         src = SampleSource.MORPHED if msg.source is SampleTag.MORPHED else SampleSource.PRIOR
         old_version = st.version
-        outcome, flushed = st.accept(Q, src, msg.map_version, time.monotonic())
+        outcome, flushed = st.accept(Q, src, msg.map_version, time.monotonic(), map_epoch=msg.map_epoch)
         if outcome is FeedOutcome.STALE:
             self.counters.inc("sample_batches_stale")
             self.counters.inc("sample_configs_stale", len(Q))

@@ -50,6 +50,7 @@ class _MapState:
     version: int
     net: Any
     metrics: dict[str, float]
+    epoch: int = 0
 
 
 @dataclass
@@ -59,6 +60,7 @@ class _Stream:
     publisher: Any
     morpher: Any = None
     version: int = 0
+    epoch: int = 0
     seq: int = 0
     published: int = 0
 
@@ -152,14 +154,14 @@ class SamplerService(Service):
         if msg.map_id not in served:
             return False
         cur = self.maps.get(msg.map_id)
-        if cur is not None and msg.version <= cur.version:
+        if cur is not None and msg.order <= (cur.epoch, cur.version):
             self.counters.inc("weights_stale")  # mostly the same version again (a late joiner's query)
-            if msg.version < cur.version:
+            if msg.order < (cur.epoch, cur.version):
                 n = self.counters.inc("weights_older")
                 if log_sparingly(n):
-                    log.warning("sampler %s: ignored map %s version %d from trainer %r: older than the installed "
-                                "version %d (a map-trainer restarted without --state-dir counts from 1 again)",
-                                self.instance, msg.map_id, msg.version, msg.trainer, cur.version)
+                    log.warning("sampler %s: ignored map %s version %d (epoch %d) from trainer %r: older than the "
+                                "installed version %d (epoch %d)", self.instance, msg.map_id, msg.version,
+                                msg.epoch, msg.trainer, cur.version, cur.epoch)
             return False
         try:
             net, _meta = map_from_bytes(msg.weights, what=f"map {msg.map_id} v{msg.version}")
@@ -176,10 +178,15 @@ class SamplerService(Service):
         except (MapError, PdmpError, ValueError, TypeError, RuntimeError) as exc:
             self.counters.reject("bad_weights", where, str(exc))
             return False
-        self.maps[msg.map_id] = _MapState(msg.version, net, msg.metrics)
+        if cur is not None and msg.epoch > cur.epoch:
+            # a trainer that started its count again (restarted without --state-dir)
+            self.counters.inc("map_epochs_changed")
+            log.warning("sampler %s: map %s from a new trainer epoch %d (was %d): version %d replaces %d",
+                        self.instance, msg.map_id, msg.epoch, cur.epoch, msg.version, cur.version)
+        self.maps[msg.map_id] = _MapState(msg.version, net, msg.metrics, msg.epoch)
         for s in self.streams:
             if s.map_id == msg.map_id:
-                s.morpher, s.version = morphers[s.robot], msg.version
+                s.morpher, s.version, s.epoch = morphers[s.robot], msg.version, msg.epoch
         self.counters.inc("maps_swapped")
         self.counters.set_info(f"map_{msg.map_id}", str(msg.version))
         log.warning("sampler %s: map %s now version %d", self.instance, msg.map_id, msg.version)
@@ -192,7 +199,7 @@ class SamplerService(Service):
     def _publish(self, s: _Stream, Q: np.ndarray, tag: SampleTag) -> None:
         s.seq += 1
         msg = SampleBatch(robot=s.robot, map_id=s.map_id, map_version=s.version, source=tag, configs=Q,
-                          seq=s.seq, sampler=self.instance, stamp=time.time())
+                          seq=s.seq, sampler=self.instance, stamp=time.time(), map_epoch=s.epoch)
         s.publisher.put(encode(msg))
         s.published += len(Q)
         self.counters.inc(f"configs_{tag.value}", len(Q))

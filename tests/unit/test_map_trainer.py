@@ -100,3 +100,27 @@ def test_a_state_dir_it_cannot_write_does_not_stop_publishing(rng, tmp_path, mon
     monkeypatch.setattr(type(tmp_path), "write_bytes", denied)
     t.train("cell", t.maps["cell"])  # raised before, and the service exited (compose: a crash loop)
     assert [m for m, _ in published] == ["cell"] and t.counters.counts["persist_failures"] == 1
+
+
+def test_a_restart_resumes_its_epoch_with_the_state_and_starts_a_later_one_without(rng, tmp_path):
+    """Samplers order maps by (epoch, version): with --state-dir a restart keeps counting in the same
+    epoch; without it, version 1 comes again under a later epoch and so still replaces what was there."""
+    state = str(tmp_path / "state")
+    xyz, lab = _scene_points(rng)
+    t, published = _trainer("--state-dir", state)
+    for _ in range(2):
+        t.on_points(_points("cell", xyz, lab))
+        t.train("cell", t.maps["cell"])
+    first = [decode(b, MapWeights) for _, b in published]
+    assert [m.version for m in first] == [1, 2] and first[0].epoch == first[1].epoch > 0
+    resumed, published = _trainer("--state-dir", state)
+    resumed.on_points(_points("cell", xyz, lab))
+    resumed.train("cell", resumed.maps["cell"])
+    (_, blob), = published
+    assert decode(blob, MapWeights).order == (first[0].epoch, 3)
+    fresh, published = _trainer()  # no state: counts from 1 again
+    fresh.on_points(_points("cell", xyz, lab))
+    fresh.train("cell", fresh.maps["cell"])
+    (_, blob), = published
+    again = decode(blob, MapWeights)
+    assert again.version == 1 and again.order > first[1].order

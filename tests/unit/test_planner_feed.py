@@ -50,6 +50,16 @@ def test_an_older_maps_batch_is_dropped_while_the_newer_one_arrives(st):
     assert st.accept(_q(0.1), M, 2, now=10.0, hold_s=5.0) == (FeedOutcome.STALE, 0)
 
 
+def test_a_later_trainer_epoch_is_newer_whatever_its_version(st):
+    """A map-trainer restarted without its state counts from version 1 again under a later epoch."""
+    st.accept(_q(0.5), M, 7, now=1.0, map_epoch=100)
+    assert st.accept(_q(0.1), M, 1, now=1.5, hold_s=5.0, map_epoch=200) == (FeedOutcome.NEW_VERSION, 4)
+    assert (st.version, st.epoch, len(st.bucket)) == (1, 200, 4)
+    # the old epoch's version 7, still arriving from a sampler not yet swapped, is the older one now
+    assert st.accept(_q(0.5), M, 7, now=2.0, hold_s=5.0, map_epoch=100) == (FeedOutcome.STALE, 0)
+    assert st.accept(_q(0.1), M, 2, now=2.5, hold_s=5.0, map_epoch=200) == (FeedOutcome.NEW_VERSION, 4)
+
+
 def test_a_version_that_stops_arriving_holds_the_others_off_for_the_hold_only(st):
     st.accept(_q(0.5), M, 2, now=1.0)
     # a stray batch far ahead (a misconfigured or hostile peer), once

@@ -65,6 +65,25 @@ def test_sample_batch_round_trip():
         "panda", "divider", 3, SampleTag.MORPHED, 5, "s1", 12.5)
     assert out.configs.dtype == np.float32 and out.configs.shape == (16, 7)
     np.testing.assert_array_equal(out.configs, m.configs)
+    m.map_epoch = 1_765_958_400_123
+    assert decode(encode(m), SampleBatch).map_epoch == 1_765_958_400_123
+    assert out.map_epoch == 0  # not said
+
+
+def test_map_epoch_is_optional_and_orders_maps_before_the_version():
+    """An older peer's messages (no epoch) decode with epoch 0; a later epoch outranks any version."""
+    raw = _raw(MapWeights(map_id="m", version=7, weights=b"w", epoch=5))
+    assert raw["epoch"] == 5
+    del raw["epoch"]
+    old = decode(_pack(raw), MapWeights)
+    assert old.epoch == 0 and old.order == (0, 7)
+    assert MapWeights(map_id="m", version=1, weights=b"w", epoch=1).order > old.order
+    raw = _raw(_samples())
+    del raw["map_epoch"]
+    assert decode(_pack(raw), SampleBatch).map_epoch == 0
+    for bad in (-1, 2**63, 1.5, "3"):
+        with pytest.raises(ProtocolError, match="epoch"):
+            decode(_pack({**_raw(MapWeights(map_id="m", version=1, weights=b"w")), "epoch": bad}), MapWeights)
 
 
 def test_plan_request_round_trip_scene_id_and_inline():
@@ -125,9 +144,11 @@ def test_point_batch_round_trip():
 
 
 def test_map_weights_and_stats_round_trip():
-    w = MapWeights(map_id="cupboard", version=2, weights=b"\x01" * 1000, metrics={"accuracy": 0.97}, n_points=5)
+    w = MapWeights(map_id="cupboard", version=2, weights=b"\x01" * 1000, metrics={"accuracy": 0.97}, n_points=5,
+                   epoch=1_765_958_400_123)
     out = decode(encode(w), MapWeights)
     assert out.version == 2 and out.weights == w.weights and out.metrics == {"accuracy": 0.97}
+    assert out.epoch == 1_765_958_400_123
     s = Stats(service="planner", instance="p1", counters={"requests": 4}, rejected={"bad_version": 2},
               gauges={"queue_depth": 1.0, "nan_gauge": float("nan")}, info={"maps": "divider:3"}, uptime_s=2.0)
     out = decode(encode(s), Stats)

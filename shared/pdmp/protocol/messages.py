@@ -270,7 +270,8 @@ class SampleBatch(Message):
     """A batch of configurations ``configs`` ``(B, dof)`` float32 for one (robot, map) stream.
 
     ``source`` says whether they were morphed through the map's diffeomorphism (paper eq. 5) or drawn
-    from the uniform prior; ``map_version`` is the version of the weights that morphed them (0 = none).
+    from the uniform prior; ``map_version`` is the version of the weights that morphed them (0 = none),
+    ``map_epoch`` their :attr:`MapWeights.epoch` (0: not said); receivers order them by both.
     """
 
     TYPE: ClassVar[str] = "SampleBatch"
@@ -282,12 +283,14 @@ class SampleBatch(Message):
     seq: int = 0
     sampler: str = ""
     stamp: float = 0.0
+    map_epoch: int = 0
 
     def to_wire(self) -> dict[str, Any]:
         return {
             "robot": self.robot, "map_id": self.map_id, "map_version": int(self.map_version),
             "source": SampleTag(self.source).value, "configs": array_to_wire(self.configs, "float32"),
             "seq": int(self.seq), "sampler": self.sampler, "stamp": float(self.stamp),
+            "map_epoch": int(self.map_epoch),
         }
 
     @classmethod
@@ -300,6 +303,7 @@ class SampleBatch(Message):
             map_version=_int(d, "map_version", lo=0, hi=2**62), source=_enum(d, "source", SampleTag),
             configs=configs, seq=_int(d, "seq", False, 0, lo=0, hi=2**63 - 1),
             sampler=_str(d, "sampler", lim, False, ""), stamp=_float(d, "stamp", False, 0.0, lo=0.0),
+            map_epoch=_int(d, "map_epoch", False, 0, lo=0, hi=2**62),
         )
 
 
@@ -522,7 +526,12 @@ class PointBatch(Message):
 @dataclass
 class MapWeights(Message):
     """Version ``version`` (>= 1, increasing per map) of the occupancy net of ``map_id``: ``weights``
-    is the byte blob of ``pdmp.occupancy.map_to_bytes`` (no pickle); ``metrics`` e.g. accuracy, loss."""
+    is the byte blob of ``pdmp.occupancy.map_to_bytes`` (no pickle); ``metrics`` e.g. accuracy, loss.
+
+    ``epoch``: when the trainer's count of this map began (ms since the UNIX epoch; 0: not said).
+    Receivers order maps by ``(epoch, version)`` (:meth:`order`), so a trainer restarted without its
+    state, which counts from version 1 again under a later epoch, supersedes what it published before.
+    """
 
     TYPE: ClassVar[str] = "MapWeights"
     map_id: str
@@ -532,12 +541,18 @@ class MapWeights(Message):
     trainer: str = ""
     n_points: int = 0
     stamp: float = 0.0
+    epoch: int = 0
+
+    @property
+    def order(self) -> tuple[int, int]:
+        """``(epoch, version)``: the larger is the newer map (a later trainer epoch wins over any version)."""
+        return (int(self.epoch), int(self.version))
 
     def to_wire(self) -> dict[str, Any]:
         return {
             "map_id": self.map_id, "version": int(self.version), "weights": bytes(self.weights),
             "metrics": {str(k): float(v) for k, v in self.metrics.items()}, "trainer": self.trainer,
-            "n_points": int(self.n_points), "stamp": float(self.stamp),
+            "n_points": int(self.n_points), "stamp": float(self.stamp), "epoch": int(self.epoch),
         }
 
     @classmethod
@@ -551,6 +566,7 @@ class MapWeights(Message):
             map_id=_id(d, "map_id", lim), version=_int(d, "version", lo=1, hi=2**62), weights=w,
             metrics=_num_map(d, "metrics", lim, integer=False), trainer=_str(d, "trainer", lim, False),
             n_points=_int(d, "n_points", False, 0, lo=0, hi=2**62), stamp=_float(d, "stamp", False, 0.0, lo=0.0),
+            epoch=_int(d, "epoch", False, 0, lo=0, hi=2**62),
         )
 
 
