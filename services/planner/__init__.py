@@ -449,7 +449,8 @@ class PlannerService(Service):
         except (PlanningError, TypeError) as exc:
             return err(ErrorKind.UNKNOWN_PLANNER, str(exc))
         version, changes = (st.version, st.changes) if use_bucket else (-1, 0)
-        result = planner.plan(req.start, req.goal, req.budget_s)
+        # the service's stop event: a shutdown ends the search within an iteration (OMPL: a slice)
+        result = planner.plan(req.start, req.goal, req.budget_s, stop=self.stop)
         if not result.sampler:
             result.sampler = "pdmp" if use_bucket else "uniform"
         if use_bucket and st.changes != changes:
@@ -461,7 +462,11 @@ class PlannerService(Service):
             version = st.version
         self.recent_share.append(result.morphed_share)
         self.counters.inc(f"status_{result.status.value}")
-        kind = ErrorKind.INTERNAL if result.status is PlanStatus.ERROR else ErrorKind.NONE  # e.g. failed re-check
+        kind = {PlanStatus.ERROR: ErrorKind.INTERNAL,  # e.g. a failed dense re-check
+                PlanStatus.CANCELLED: ErrorKind.SHUTTING_DOWN,  # stopped mid-search: safe to resend elsewhere
+                }.get(result.status, ErrorKind.NONE)
+        if result.status is PlanStatus.CANCELLED:
+            result.message = f"planner {self.instance} is stopping: {result.message}; safe to resend"
         return PlanReply.from_result(req.request_id, result, instance=self.instance, map_id=map_id,
                                      map_version=version if result.samples_morphed else -1, queue_s=queue_s,
                                      error_kind=kind)

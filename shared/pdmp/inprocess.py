@@ -34,7 +34,7 @@ from .mixture import DEFAULT, DefensiveMixture, coin_rng
 from .planners import PLANNER_NAMES, default_config, make_planner
 from .planners.common import max_extent
 from .robots import BUILTIN_ROBOTS
-from .types import PlanResult
+from .types import PlanResult, StopSignal
 
 log = logging.getLogger(__name__)
 
@@ -209,9 +209,11 @@ class InProcessPDMP:
             log.warning("InProcessPDMP.warm_up: no batch from the producer within %.0f s", timeout_s)
         return got
 
-    def plan(self, start=None, goal=None, budget_s: float = 5.0, seed: int | None = None) -> PlanResult:
+    def plan(self, start=None, goal=None, budget_s: float = 5.0, seed: int | None = None,
+             stop: StopSignal | None = None) -> PlanResult:
         """One query (the scene's own / a seeded one when ``start``/``goal`` are None). ``seed``: re-seed
-        first (:meth:`reseed`), so query ``i`` of a reused instance can use its own seed."""
+        first (:meth:`reseed`), so query ``i`` of a reused instance can use its own seed. ``stop``: a
+        signal that ends the search early (:class:`~pdmp.types.Planner`)."""
         if seed is not None:
             self.reseed(seed)
         if start is None or goal is None:
@@ -220,7 +222,7 @@ class InProcessPDMP:
             goal = g if goal is None else goal
         self.queries += 1
         if self.producer is None:
-            r = self.planner.plan(start, goal, budget_s)
+            r = self.planner.plan(start, goal, budget_s, stop=stop)
             r.sampler = self.config.sampler
             return r
         self.bucket.clear()
@@ -235,7 +237,7 @@ class InProcessPDMP:
             if self.config.warmup_s > 0:  # the bucket fills (a pulling producer delivers on request)
                 self.bucket.wait_for(self.config.warmup_s)
             self.sampler.reset()  # the defensive mixture's clock starts with the planner's
-            r = self.planner.plan(start, goal, budget_s)
+            r = self.planner.plan(start, goal, budget_s, stop=stop)
         finally:
             if persistent:
                 self.producer.pause()

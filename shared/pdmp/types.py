@@ -29,6 +29,15 @@ class PlanStatus(str, enum.Enum):
     INVALID_START = "invalid_start"
     INVALID_GOAL = "invalid_goal"
     ERROR = "error"
+    CANCELLED = "cancelled"  # the caller's stop signal was set before a path was found
+
+
+@runtime_checkable
+class StopSignal(Protocol):
+    """What a planner polls to stop early: a :class:`threading.Event` fits (a service shutting down,
+    an operator's cancel)."""
+
+    def is_set(self) -> bool: ...
 
 
 @dataclass
@@ -126,8 +135,13 @@ class StateValidator(Protocol):
 
 @runtime_checkable
 class Planner(Protocol):
-    """A motion planner answering one query within a time budget."""
+    """A motion planner answering one query within a time budget.
+
+    ``stop`` (optional): polled while planning; once set the planner returns what it has, within
+    about one iteration (OMPL's planners: within :data:`pdmp.planners.common.STOP_POLL_S`): its best
+    path if it found one (SOLVED), else status CANCELLED."""
 
     name: str
 
-    def plan(self, start: np.ndarray, goal: np.ndarray, budget_s: float) -> PlanResult: ...
+    def plan(self, start: np.ndarray, goal: np.ndarray, budget_s: float,
+             stop: StopSignal | None = None) -> PlanResult: ...

@@ -69,3 +69,36 @@ def test_planner_killed_mid_request_typed_error_and_other_keeps_serving(system: 
             assert rep.ok and rep.status is PlanStatus.SOLVED and rep.instance == "pB", rep
     system.start("pA")
     system.wait_up(("pA",))
+
+
+def test_planner_stopped_mid_request_answers_it_at_once(system: FaultSystem, easy_query):
+    """SIGTERM while a request runs: the search sees the stop and the reply comes at once (anytime RRT*:
+    its best path so far; a search with none answers ``shutting_down``, status cancelled, see the unit
+    tests), not a lost query after the stop grace period."""
+    import signal
+
+    budget = 60.0  # far beyond the stop grace (8 s): only a search that sees the stop answers in time
+    with PlannerClient(system.session, namespace="faults", grace=GRACE) as client:
+        assert client.wait_for_planners(2, timeout=30) == ["pA", "pB"]
+        outcome: dict = {}
+
+        def running() -> None:
+            try:  # anytime RRT* runs its whole budget unless stopped
+                outcome["reply"] = client.plan("panda", SCENE, *easy_query, planner="rrtstar", budget=budget,
+                                               seed=1, instance="pA")
+            except Exception as exc:  # recorded and asserted below
+                outcome["error"] = exc
+
+        th = threading.Thread(target=running)
+        th.start()
+        wait_for(lambda: (s := system.stats("planner", "pA")) and s.gauges.get("in_flight", 0) >= 1, 10,
+                 "pA running the request", system.procs)
+        system.kill("pA", signal.SIGTERM)  # waits for pA to exit
+        th.join(30)
+        assert not th.is_alive(), "no reply within 30 s of the stop"
+        rep = outcome.get("reply")
+        assert rep is not None, outcome  # before: PlannerLostError once the 8 s stop grace ran out
+        assert rep.ok and rep.status is PlanStatus.SOLVED and len(rep.path) and rep.instance == "pA", rep
+        assert rep.planning_time < budget / 2
+    system.start("pA")
+    system.wait_up(("pA",))

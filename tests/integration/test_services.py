@@ -181,6 +181,9 @@ def test_request_stats_reports_every_service_and_the_quiet_feed(system, capsys):
 
     from pdmp_services.cli import main
 
+    # the test above fed the quiet feed last: wait until pA's own stats call it silent again
+    _wait(lambda: _stats(system["watcher"], "planner", "pA").gauges.get(f"feed_age_s_{ROBOT}_quiet", 0.0) > 1.0,
+          20, "the quiet feed silent again", system["procs"])
     rc = main(["request", "stats", "--json", "--wait", "1.5", "--mode", "client", "--connect", system["ep"],
                "--no-multicast-scouting", "--namespace", NS])
     got = {(d["service"], d["instance"]): d for d in json.loads(capsys.readouterr().out)}
@@ -416,6 +419,8 @@ def test_sensor_feeds_map_trainer_with_persistence(tmp_path):
         for g in (b"\x00\x01", encode(PointBatch(map_id=SCENE, xyz=np.zeros((3, 3), np.float32),
                                                  labels=np.zeros(3, np.uint8)))[:-3]):
             router.put(KEYS.points(SCENE), g)
+        # the first trainer logs them before it is stopped (the restarted one never sees them)
+        _wait(lambda: "rejected message on points" in procs.log_text("mt"), 20, "the garbage counted", procs)
         procs.stop("sensor")
         procs.stop("mt")
         assert (state / f"{SCENE}.json").exists()
@@ -427,8 +432,7 @@ def test_sensor_feeds_map_trainer_with_persistence(tmp_path):
         xyz = rng.uniform(-0.5, 0.5, (2000, 3)).astype(np.float32)
         router.put(KEYS.points(SCENE), encode(PointBatch(map_id=SCENE, xyz=xyz, labels=(xyz[:, 2] < 0).astype(np.uint8))))
         m2 = _wait(got_version(m1.version + 1), 60, "a newer version after restart", procs)
-        assert m2.version == m1.version + 1
-        assert "rejected message on points" in procs.log_text("mt")
+        assert m2.version == m1.version + 1 and m2.epoch == m1.epoch > 0  # the same count, resumed
     finally:
         if sub is not None:
             sub.undeclare()

@@ -346,7 +346,7 @@ def test_process_producer_drops_batches_of_a_replaced_map():
     try:
         prod.start()
         assert _filled(small, 400, timeout=120)
-        small.wait_for(1.0)  # the workers fill the 3 slots in flight while the bucket has no room
+        small.wait_for(3.0)  # the workers fill the 3 slots in flight while the bucket has no room (~60 ms here)
         prod.pause()
         prod.set_net(_panda_net(1))
         small.pop_many(len(small))

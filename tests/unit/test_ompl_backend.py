@@ -76,6 +76,26 @@ def test_unsolvable_returns_timeout():
     assert r.status is PlanStatus.TIMEOUT and r.path.shape == (0, 2)
 
 
+@pytest.mark.parametrize("name", ["rrtc", "prmstar"])
+def test_a_stop_signal_ends_an_ompl_search_between_slices(name):
+    """OMPL terminates in C++ only: with a stop signal it solves in slices and looks between them."""
+    import threading
+
+    world = BoxWorld(2, [("left", [0.7, 0.7], [0.8, 1.1]), ("bottom", [0.7, 0.7], [1.1, 0.8])])
+    stop = threading.Event()
+    timer = threading.Timer(0.6, stop.set)
+    timer.start()
+    try:
+        r = OMPLPlanner(name, world).plan(np.array([0.1, 0.1]), np.array([0.9, 0.9]), 600.0, stop=stop)
+    finally:
+        timer.cancel()
+    assert r.status is PlanStatus.CANCELLED and "stop signal" in r.message and r.path.shape == (0, 2)
+    # a solvable query with a stop that never comes: sliced, it is solved as before
+    world, s, g = wall_world(2)
+    r = OMPLPlanner(name, world, config=OMPLConfig(seed=0)).plan(s, g, 10.0, stop=threading.Event())
+    assert r.status is PlanStatus.SOLVED and _dense_ok(world, r.path)
+
+
 @pytest.mark.parametrize("name", ["rrtc", "ompl-rrtc"])
 def test_simplify_option_shortens_and_stays_valid(name):
     world, s, g = wall_world(2)

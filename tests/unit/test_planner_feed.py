@@ -182,9 +182,10 @@ class _FakePlanner:
     def __init__(self, sampler, during, status):
         self.sampler, self.during, self.status = sampler, during, status
 
-    def plan(self, start, goal, budget_s):
+    def plan(self, start, goal, budget_s, stop=None):
         from pdmp.types import PlanResult
 
+        self.stop = stop
         drawn = [self.sampler.sample() for _ in range(3)]
         self.during()
         drawn += [self.sampler.sample() for _ in range(3)]
@@ -301,3 +302,26 @@ def test_a_request_its_client_gave_up_on_is_not_planned(monkeypatch):
     assert by["gone"].error_kind is ErrorKind.BUSY and "not planned" in by["gone"].error_message
     assert by["live"].ok and by["unsaid"].ok and len(planned) == 2  # no wait given: planned, as before
     assert svc.counters.counts["requests_expired"] == 1
+
+
+@pytest.mark.parametrize("planner", ["rrtc", "ompl-rrtc"])
+def test_a_request_planning_when_the_service_stops_is_answered_resendable(planner):
+    """The planners poll the service's stop event: a shutdown ends a running search at once with a typed
+    ``shutting_down`` reply (the client resends it elsewhere) instead of no reply at all."""
+    from pdmp.inprocess import resolve_query
+    from pdmp.protocol import ErrorKind, PlanRequest
+    from pdmp.scenes import get_scene
+    from pdmp.types import PlanStatus
+
+    svc = _service()
+    svc._get_scene = get_scene
+    checker = svc._shared_checker("panda", "divider").clone()
+    s, g = resolve_query(checker.scene, svc.robots["panda"], checker)
+    assert not checker.motion_valid(s, g)  # no direct edge: the search itself must notice the stop
+    svc.stop.set()
+    req = PlanRequest(request_id="r", robot="panda", start=s, goal=g, scene="divider", budget_s=600.0, seed=1,
+                      planner=planner)
+    rep = svc.handle(req, {("panda", "divider"): checker})
+    assert rep.status is PlanStatus.CANCELLED and rep.error_kind is ErrorKind.SHUTTING_DOWN
+    assert "is stopping" in rep.error_message and "safe to resend" in rep.error_message
+    assert rep.planning_time < 60  # not the 600 s budget (a hang guard, not a speed goal)

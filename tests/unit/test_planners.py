@@ -35,11 +35,22 @@ def _assert_unwrapped(sp: JointSpace, path: np.ndarray, start: np.ndarray, goal:
     assert float(sp.distance(path[-1], goal)) < 1e-9
 
 
-def _plan(name, world, start, goal, seed=0, budget=20.0, **cfg):
+def _plan(name, world, start, goal, seed=0, budget=600.0, stop=None, **cfg):
     sampler = UniformToySampler(world.space, seed, morphed_every=4)
     cfg.setdefault("max_iterations", CAPS.get(name))
     config = default_config(name, seed=seed, **cfg)
-    return make_planner(name, world, sampler, config).plan(start, goal, budget)
+    return make_planner(name, world, sampler, config).plan(start, goal, budget, stop=stop)
+
+
+class StopAfter:
+    """A stop signal that reads set from its ``n``-th look on: deterministic, unlike a timer."""
+
+    def __init__(self, n: int) -> None:
+        self.n, self.looks = n, 0
+
+    def is_set(self) -> bool:
+        self.looks += 1
+        return self.looks > self.n
 
 
 def test_nearest_neighbours_match_brute_force_with_wrapping():
@@ -171,6 +182,27 @@ def test_unsolvable_times_out_without_hanging(name):
     assert r.status is PlanStatus.TIMEOUT
     assert "budget" in r.message and r.path.shape == (0, 2)
     assert r.planning_time < 5.0  # stopped near the budget (not a speed goal: a hang guard)
+
+
+@pytest.mark.parametrize("name", OURS)
+def test_a_stop_signal_ends_a_search_without_a_path_as_cancelled(name):
+    world = BoxWorld(2, [("left", [0.7, 0.7], [0.8, 1.1]), ("bottom", [0.7, 0.7], [1.1, 0.8])])
+    s, g = np.array([0.1, 0.1]), np.array([0.9, 0.9])
+    stop = StopAfter(300)
+    r = _plan(name, world, s, g, budget=600.0, max_iterations=None, stop=stop)  # would run 10 minutes
+    assert r.status is PlanStatus.CANCELLED and "stop signal" in r.message, r.message
+    assert r.path.shape == (0, 2) and stop.looks > 300 and r.iterations <= 301
+    already = _plan(name, world, s, g, budget=600.0, max_iterations=None, stop=StopAfter(0))
+    assert already.status is PlanStatus.CANCELLED and already.iterations == 0
+    with pytest.raises(PlanningError, match="is_set"):
+        _plan(name, world, s, g, stop=True)
+
+
+@pytest.mark.parametrize("name, extra", [("rrtstar", {}), ("lazyprmstar", {"anytime": True})])
+def test_a_stop_signal_ends_an_anytime_search_with_its_best_path(name, extra):
+    world, s, g = wall_world(2)
+    r = _plan(name, world, s, g, budget=600.0, max_iterations=None, stop=StopAfter(1500), **extra)
+    assert r.status is PlanStatus.SOLVED and _dense_ok(world, r.path), r.message
 
 
 def test_rrtstar_is_anytime_and_improves():

@@ -66,6 +66,14 @@ def test_stomp_deterministic_and_typed_failures():
     r = Stomp(wall, _soft_cost, StompConfig(max_iterations=6, waypoints=8, rollouts=8)).plan(
         np.array([0.1, 0.5]), np.array([0.9, 0.5]), 5.0)
     assert r.status is PlanStatus.TIMEOUT and "iteration cap" in r.message
+    r = Stomp(wall, _soft_cost, StompConfig(waypoints=8, rollouts=8)).plan(
+        np.array([0.1, 0.5]), np.array([0.9, 0.5]), 600.0, stop=_Set())
+    assert r.status is PlanStatus.CANCELLED and r.iterations == 0
+
+
+class _Set:
+    def is_set(self) -> bool:
+        return True
 
 
 def test_stomp_path_is_unwrapped_across_the_seam():

@@ -18,7 +18,7 @@ import numpy as np
 
 from ..errors import ConfigurationError, PlanningError
 from ..space import TWO_PI, JointSpace
-from ..types import PlanResult, PlanStatus, SampleSource, StateValidator
+from ..types import PlanResult, PlanStatus, SampleSource, StateValidator, StopSignal
 
 log = logging.getLogger(__name__)
 
@@ -295,6 +295,33 @@ def check_query(
     return out[0], out[1]
 
 
+# how often OMPL's planners (termination in C++ only) come back to look at a stop signal (seconds)
+STOP_POLL_S = 0.25
+
+
+class Deadline:
+    """When one ``plan()`` call must end: ``budget`` seconds after ``t0`` (``time.perf_counter()``),
+    or as soon as ``stop`` (a :class:`~pdmp.types.StopSignal`; None: never) is set."""
+
+    __slots__ = ("t0", "budget", "stop")
+
+    def __init__(self, t0: float, budget: float, stop: StopSignal | None = None) -> None:
+        if stop is not None and not callable(getattr(stop, "is_set", None)):
+            raise PlanningError(f"stop must have is_set() (e.g. a threading.Event), got {type(stop).__name__}")
+        self.t0, self.budget, self.stop = t0, budget, stop
+
+    def over(self) -> bool:
+        """The budget is spent or the stop signal is set."""
+        return time.perf_counter() - self.t0 >= self.budget or (self.stop is not None and self.stop.is_set())
+
+    @property
+    def cancelled(self) -> bool:
+        return self.stop is not None and bool(self.stop.is_set())
+
+    def remaining(self) -> float:
+        return self.budget - (time.perf_counter() - self.t0)
+
+
 def check_budget(budget_s: float) -> float:
     """Budgets must be positive finite seconds."""
     try:
@@ -439,6 +466,7 @@ def finish(
     slog: SampleLog | None,
     start: np.ndarray | None = None,
     t0: float | None = None,
+    deadline: Deadline | None = None,
 ) -> PlanResult:
     """Common epilogue: optional simplification (dropped when the simplified path fails the dense
     re-check while the planner's own path passes), dense re-validation (SOLVED only if it passes),
@@ -450,8 +478,12 @@ def finish(
     the path's own first waypoint), by :meth:`pdmp.space.JointSpace.unwrap_path`. ``t0``: the
     ``time.perf_counter()`` at which ``plan()`` began; ``planning_time`` becomes the wall time from
     it to the end of this epilogue (None: left as the planner set it). ``extra['search_time']``
-    keeps the planner's own figure (the search alone)."""
+    keeps the planner's own figure (the search alone). ``deadline``: a query without a path whose
+    stop signal was set ends CANCELLED (a path found before the signal is still returned)."""
     result.checks = checks_of(validator) - checks0
+    if deadline is not None and deadline.cancelled and result.status is PlanStatus.TIMEOUT:
+        result.status = PlanStatus.CANCELLED
+        result.message = f"cancelled after {time.perf_counter() - deadline.t0:.2f} s: the stop signal was set"
     if result.status is PlanStatus.SOLVED:
         raw = result.path
         if config.simplify and len(result.path) > 2:

@@ -35,9 +35,10 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 
 from ..space import JointSpace
-from ..types import PlanResult, PlanStatus, Sampler, StateValidator
+from ..types import PlanResult, PlanStatus, Sampler, StateValidator, StopSignal
 from .common import (
     CommonConfig,
+    Deadline,
     NearestNeighbors,
     SampleLog,
     check_budget,
@@ -117,8 +118,9 @@ class LazyPRMStar:
         self.k_prm = math.e * (1.0 + 1.0 / self.space.dof)
         self.range = self.config.range_fraction * max_extent(self.space)
 
-    def plan(self, start: np.ndarray, goal: np.ndarray, budget_s: float) -> PlanResult:
-        """Plan from ``start`` to ``goal`` (``(dof,)``) within ``budget_s`` seconds."""
+    def plan(self, start: np.ndarray, goal: np.ndarray, budget_s: float, stop: StopSignal | None = None) -> PlanResult:
+        """Plan from ``start`` to ``goal`` (``(dof,)``) within ``budget_s`` seconds, or until ``stop`` is
+        set (the best path so far, else CANCELLED)."""
         budget = check_budget(budget_s)
         cfg = self.config
         sp, val = self.space, self.validator
@@ -145,8 +147,8 @@ class LazyPRMStar:
         out_of_time = False
         expand: np.ndarray | None = None  # vertices of the smaller query component, when apart
 
-        def timeout() -> bool:
-            return time.perf_counter() - t0 >= budget
+        dl = Deadline(t0, budget, stop)
+        timeout = dl.over
 
         fine = cfg.verify_resolution or validator_resolution(val) / 5.0
 
@@ -251,7 +253,7 @@ class LazyPRMStar:
             result.message = f"no solution within the iteration cap of {cfg.max_iterations}"
         else:
             result.message = f"no solution within the budget of {budget:g} s"
-        return finish(result, val, sp, cfg, checks0, slog, start=np.asarray(start, dtype=float), t0=t0)
+        return finish(result, val, sp, cfg, checks0, slog, start=np.asarray(start, dtype=float), t0=t0, deadline=dl)
 
     @staticmethod
     def _shortest(n: int, E: _Edges) -> list[int] | None:

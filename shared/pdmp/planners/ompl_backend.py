@@ -36,9 +36,11 @@ import numpy as np
 
 from ..errors import PlanningError
 from ..space import JointSpace
-from ..types import PlanResult, PlanStatus, Sampler, StateValidator
+from ..types import PlanResult, PlanStatus, Sampler, StateValidator, StopSignal
 from .common import (
+    STOP_POLL_S,
     CommonConfig,
+    Deadline,
     SampleLog,
     check_budget,
     check_query,
@@ -278,12 +280,16 @@ class OMPLPlanner:
         # With our sampler this is make_planner's 'prmstar' (PDMP-PRM* when the sampler is the bucket).
         self.name = "prmstar" if sampler is not None else "ompl-" + algorithm
 
-    def plan(self, start: np.ndarray, goal: np.ndarray, budget_s: float) -> PlanResult:
-        """Plan with OMPL within ``budget_s`` seconds; the path is re-validated densely by our checker."""
+    def plan(self, start: np.ndarray, goal: np.ndarray, budget_s: float, stop: StopSignal | None = None) -> PlanResult:
+        """Plan with OMPL within ``budget_s`` seconds; the path is re-validated densely by our checker.
+
+        With ``stop``, OMPL solves in slices of :data:`STOP_POLL_S` (its planners keep their trees
+        and roadmap from one ``solve`` to the next) and the signal is looked at between slices."""
         budget = check_budget(budget_s)
         ob, og, _ = _ompl()
         cfg = self.config
         t0 = time.perf_counter()
+        dl = Deadline(t0, budget, stop)
         checks0 = checks_of(self.validator)
         q = check_query(self.space, self.validator, start, goal, planner=self.name)
         if isinstance(q, PlanResult):
@@ -331,14 +337,17 @@ class OMPLPlanner:
         while True:
             # Termination in C++ only: OMPL's PRM checks the condition from a second thread, and a Python
             # condition there would wait forever for the GIL that solve() holds.
-            remaining = budget - (time.perf_counter() - t0)
-            if remaining <= 1e-3:
-                break
-            ptc = ob.timedPlannerTerminationCondition(remaining)
-            if not cfg.anytime:
-                ptc = ob.plannerOrTerminationCondition(
-                    ptc, ob.exactSolnPlannerTerminationCondition(ss.getProblemDefinition()))
-            status = ss.solve(ptc)
+            remaining = dl.remaining()
+            if remaining > 1e-3 and not dl.cancelled:
+                sliced = stop is not None and remaining > STOP_POLL_S
+                ptc = ob.timedPlannerTerminationCondition(STOP_POLL_S if sliced else remaining)
+                if not cfg.anytime:
+                    ptc = ob.plannerOrTerminationCondition(
+                        ptc, ob.exactSolnPlannerTerminationCondition(ss.getProblemDefinition()))
+                status = ss.solve(ptc)
+                if sliced and not dl.cancelled and (cfg.anytime or not ss.haveExactSolutionPath()):
+                    continue  # one slice over and no stop: search on from where it was
+            # out of time or stopped: an (anytime) solution found so far is still checked and returned
             if not ss.haveExactSolutionPath():
                 break
             path = osp.path_to_array(ss.getSolutionPath())
@@ -373,4 +382,4 @@ class OMPLPlanner:
             if repairs:
                 result.message += f"; {repairs} found path(s) failed the dense re-check at {fine:g} rad"
         return finish(result, self.validator, self.space, cfg, checks0, slog if self.sampler else None,
-                      start=np.asarray(start, dtype=float), t0=t0)
+                      start=np.asarray(start, dtype=float), t0=t0, deadline=dl)

@@ -43,9 +43,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..space import JointSpace
-from ..types import PlanResult, PlanStatus, Sampler, StateValidator
+from ..types import PlanResult, PlanStatus, Sampler, StateValidator, StopSignal
 from .common import (
     CommonConfig,
+    Deadline,
     SampleLog,
     SearchTree,
     check_budget,
@@ -118,11 +119,13 @@ class RRTConnect:
         j = tree.add(q_new, i)
         return (REACHED if reached else ADVANCED), j
 
-    def plan(self, start: np.ndarray, goal: np.ndarray, budget_s: float) -> PlanResult:
-        """Plan from ``start`` to ``goal`` (each ``(dof,)``) within ``budget_s`` seconds."""
+    def plan(self, start: np.ndarray, goal: np.ndarray, budget_s: float, stop: StopSignal | None = None) -> PlanResult:
+        """Plan from ``start`` to ``goal`` (each ``(dof,)``) within ``budget_s`` seconds (or until ``stop``
+        is set: status CANCELLED)."""
         budget = check_budget(budget_s)
         cfg = self.config
         t0 = time.perf_counter()
+        deadline = Deadline(t0, budget, stop)
         checks0 = checks_of(self.validator)
         q = check_query(self.space, self.validator, start, goal, planner=self.name)
         if isinstance(q, PlanResult):
@@ -139,7 +142,7 @@ class RRTConnect:
         result.extra["direct"] = path is not None
         repairs = 0
         while path is None:
-            if time.perf_counter() - t0 >= budget:
+            if deadline.over():
                 result.message = f"no solution within the budget of {budget:g} s"
                 break
             if cfg.max_iterations is not None and it >= cfg.max_iterations:
@@ -159,7 +162,7 @@ class RRTConnect:
             # CONNECT: the other tree advances towards the new node until trapped or there.
             while True:
                 gc, k = self._grow(other, q_added, True)
-                if gc != ADVANCED or time.perf_counter() - t0 >= budget:
+                if gc != ADVANCED or deadline.over():
                     break
             if gc == REACHED:
                 # Dense re-check before accepting: a failing edge leaves its tree and the search goes on.
@@ -187,4 +190,4 @@ class RRTConnect:
             result.message = "solved"
             result.cost_history = [(t, float(self.space.distance(path[:-1], path[1:]).sum()))]
         return finish(result, self.validator, self.space, cfg, checks0, slog,
-                      start=np.asarray(start, dtype=float), t0=t0)
+                      start=np.asarray(start, dtype=float), t0=t0, deadline=deadline)

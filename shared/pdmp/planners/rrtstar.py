@@ -47,10 +47,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..space import JointSpace
-from ..types import PlanResult, PlanStatus, Sampler, StateValidator
+from ..types import PlanResult, PlanStatus, Sampler, StateValidator, StopSignal
 from .common import (
     GOAL_TOL,
     CommonConfig,
+    Deadline,
     SampleLog,
     SearchTree,
     check_budget,
@@ -109,12 +110,14 @@ class RRTStar:
         d = self.space.dof
         self.k_rrg = self.config.rewire_factor * (math.e + math.e / d)
 
-    def plan(self, start: np.ndarray, goal: np.ndarray, budget_s: float) -> PlanResult:
-        """Plan from ``start`` to ``goal`` (``(dof,)``); anytime within ``budget_s`` seconds."""
+    def plan(self, start: np.ndarray, goal: np.ndarray, budget_s: float, stop: StopSignal | None = None) -> PlanResult:
+        """Plan from ``start`` to ``goal`` (``(dof,)``); anytime within ``budget_s`` seconds, or until
+        ``stop`` is set (the best path so far, else CANCELLED)."""
         budget = check_budget(budget_s)
         cfg = self.config
         sp, val = self.space, self.validator
         t0 = time.perf_counter()
+        dl = Deadline(t0, budget, stop)
         checks0 = checks_of(val)
         q = check_query(sp, val, start, goal, planner=self.name)
         if isinstance(q, PlanResult):
@@ -136,16 +139,16 @@ class RRTStar:
             if cfg.bidirectional:
                 result.extra.update(meetings=0, bidirectional=True)
             result.cost_history = [(t, float(sp.distance(qs, qg)))]
-            return self._conclude(result, direct, t, 0, budget, checks0, slog, q0, t0)
+            return self._conclude(result, direct, t, 0, dl, checks0, slog, q0)
         if cfg.bidirectional:
-            return self._plan_connect(qs, qg, budget, t0, checks0, rng, slog, fine, q0)
+            return self._plan_connect(qs, qg, dl, checks0, rng, slog, fine, q0)
         tr = _Tree(sp, qs)
         best, best_path = math.inf, None
         history: list[tuple[float, float]] = []
         t_first = math.nan
         it = goal_samples = repairs = 0
         while True:
-            if time.perf_counter() - t0 >= budget:
+            if dl.over():
                 break
             if cfg.max_iterations is not None and it >= cfg.max_iterations:
                 break
@@ -161,7 +164,7 @@ class RRTStar:
             # One range step (a uniform sample) or successive steps up to the goal (goal bias).
             for _ in range(cfg.max_goal_steps if to_goal else 1):
                 new, reached = self._extend(tr, q_rand, q_valid, qg)
-                if new < 0 or reached or time.perf_counter() - t0 >= budget:
+                if new < 0 or reached or dl.over():
                     break
             if tr.goal >= 0 and tr.cost[tr.goal] < best - 1e-12:
                 if not tr.verify_chain(tr.goal, val, fine):
@@ -182,11 +185,12 @@ class RRTStar:
         result.extra.update(nodes=tr.nn.n, range=self.range, goal_samples=goal_samples, repairs=repairs,
                             dead_nodes=tr.nn.n_dead, direct=False)
         result.cost_history = history
-        return self._conclude(result, best_path, t_first, it, budget, checks0, slog, q0, t0)
+        return self._conclude(result, best_path, t_first, it, dl, checks0, slog, q0)
 
-    def _plan_connect(self, qs, qg, budget, t0, checks0, rng, slog, fine, q0) -> PlanResult:
+    def _plan_connect(self, qs, qg, dl: Deadline, checks0, rng, slog, fine, q0) -> PlanResult:
         """The bidirectional search (RRT*-Connect); see the module docstring."""
         cfg, sp, val = self.config, self.space, self.validator
+        t0 = dl.t0
         trees = (_Tree(sp, qs), _Tree(sp, qg))
         meets: list[tuple[int, int]] = []  # (start-tree node, goal-tree node) at the same configuration
         best, best_path = math.inf, None
@@ -195,7 +199,7 @@ class RRTStar:
         it = goal_samples = repairs = 0
         active = 0
         while True:
-            if time.perf_counter() - t0 >= budget:
+            if dl.over():
                 break
             if cfg.max_iterations is not None and it >= cfg.max_iterations:
                 break
@@ -216,7 +220,7 @@ class RRTStar:
             q_new = a.nn.points[new].copy()
             for _ in range(cfg.max_goal_steps):  # CONNECT: RRT* insertions of b towards q_new
                 k, reached = self._extend(b, q_new, True, None)
-                if k < 0 or reached or time.perf_counter() - t0 >= budget:
+                if k < 0 or reached or dl.over():
                     break
             if k >= 0 and reached:
                 meets.append((new, k) if a_is_start else (k, new))
@@ -251,12 +255,12 @@ class RRTStar:
                             repairs=repairs, dead_nodes=trees[0].nn.n_dead + trees[1].nn.n_dead,
                             meetings=len(meets), bidirectional=True, direct=False)
         result.cost_history = history
-        return self._conclude(result, best_path, t_first, it, budget, checks0, slog, q0, t0)
+        return self._conclude(result, best_path, t_first, it, dl, checks0, slog, q0)
 
-    def _conclude(self, result: PlanResult, best_path, t_first: float, it: int, budget: float, checks0: int,
-                  slog: SampleLog, start: np.ndarray, t0: float) -> PlanResult:
+    def _conclude(self, result: PlanResult, best_path, t_first: float, it: int, dl: Deadline, checks0: int,
+                  slog: SampleLog, start: np.ndarray) -> PlanResult:
         """Fill the outcome shared by both modes (solved, or why not) and run the common final step
-        (``start``: the caller's start as given; ``t0``: when ``plan()`` began)."""
+        (``start``: the caller's start as given; ``dl``: the call's deadline, from when ``plan()`` began)."""
         cfg = self.config
         if best_path is not None:
             result.path = best_path
@@ -266,8 +270,8 @@ class RRTStar:
         elif cfg.max_iterations is not None and it >= cfg.max_iterations:
             result.message = f"no solution within the iteration cap of {cfg.max_iterations}"
         else:
-            result.message = f"no solution within the budget of {budget:g} s"
-        return finish(result, self.validator, self.space, cfg, checks0, slog, start=start, t0=t0)
+            result.message = f"no solution within the budget of {dl.budget:g} s"
+        return finish(result, self.validator, self.space, cfg, checks0, slog, start=start, t0=dl.t0, deadline=dl)
 
     def _extend(self, tr: _Tree, q_rand: np.ndarray, q_valid: bool | None, qg: np.ndarray | None
                 ) -> tuple[int, bool]:

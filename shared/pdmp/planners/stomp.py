@@ -30,9 +30,10 @@ import torch
 
 from ..errors import PlanningError
 from ..space import JointSpace
-from ..types import PlanResult, PlanStatus, StateValidator
+from ..types import PlanResult, PlanStatus, StateValidator, StopSignal
 from .common import (
     CommonConfig,
+    Deadline,
     check_budget,
     check_query,
     checks_of,
@@ -137,11 +138,13 @@ class Stomp:
         fine = self.config.verify_resolution or validator_resolution(v) / 5.0
         return all(v.motion_valid(a, b, resolution=fine) for a, b in segs)
 
-    def plan(self, start: np.ndarray, goal: np.ndarray, budget_s: float) -> PlanResult:
-        """Optimise a trajectory from ``start`` to ``goal`` within ``budget_s`` seconds."""
+    def plan(self, start: np.ndarray, goal: np.ndarray, budget_s: float, stop: StopSignal | None = None) -> PlanResult:
+        """Optimise a trajectory from ``start`` to ``goal`` within ``budget_s`` seconds (or until ``stop``
+        is set: CANCELLED)."""
         budget = check_budget(budget_s)
         cfg, sp = self.config, self.space
         t0 = time.perf_counter()
+        dl = Deadline(t0, budget, stop)
         checks0 = checks_of(self.validator)
         q = check_query(sp, self.validator, start, goal)
         if isinstance(q, PlanResult):
@@ -161,7 +164,7 @@ class Stomp:
         solved = False
         history: list[tuple[float, float]] = []
         while True:
-            if time.perf_counter() - t0 >= budget:
+            if dl.over():
                 break
             if cfg.max_iterations is not None and it >= cfg.max_iterations:
                 break
@@ -208,7 +211,8 @@ class Stomp:
             if bad.any():
                 result.message += "; " + collision_message(self.validator, last[int(np.flatnonzero(bad)[0])],
                                                            f"waypoint {int(np.flatnonzero(bad)[0])}")
-        return finish(result, self.validator, sp, cfg, checks0, None, start=np.asarray(start, dtype=float), t0=t0)
+        return finish(result, self.validator, sp, cfg, checks0, None, start=np.asarray(start, dtype=float), t0=t0,
+                      deadline=dl)
 
     def _state_cost(self, Q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         """``(B, dof) -> (B,)``: occupancy cost plus ``limit_weight`` x rad outside the joint box."""
