@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import logging
+import numbers
 import threading
 import time
 import uuid
@@ -25,6 +26,7 @@ import numpy as np
 import zenoh
 from pdmp.errors import ConfigurationError, PdmpError
 from pdmp.protocol import (
+    MAX_MARGIN_M,
     ErrorKind,
     Keys,
     PlanReply,
@@ -65,6 +67,11 @@ class PlanRequestError(ClientError):
         super().__init__(f"{reply.error_kind.value}: {reply.error_message}")
         self.kind = reply.error_kind
         self.reply = reply
+
+
+class MarginIgnoredError(ClientError):
+    """The reply's path was planned with less clearance than the request asked for (an older planner
+    ignores the field); the path is withheld."""
 
 
 class PlannerClient:
@@ -188,26 +195,31 @@ class PlannerClient:
     def plan(self, robot: str, scene: str | dict, start: Any, goal: Any, *, planner: str = "rrtc",
              budget: float = 5.0, seed: int | None = None, sampler: str | SamplerMode = "pdmp",
              simplify: bool = True, map_id: str = "", timeout: float | None = None, instance: str | None = None,
-             raise_errors: bool = True) -> PlanReply:
+             raise_errors: bool = True, margin: float | None = None) -> PlanReply:
         """Plan ``start`` -> ``goal`` (``(dof,)``) for ``robot`` in ``scene`` (an id, or an inline scene
         dict in the pdmp YAML format). Returns the :class:`PlanReply` (``.to_result()`` gives the
         PlanResult). Raises :class:`PlanRequestError` for typed error replies (unless
         ``raise_errors=False``), :class:`PlannerTimeoutError` / :class:`PlannerLostError` when no
         reply came within ``timeout`` (default ``budget + grace``), :class:`NoPlannerError` when no
-        planner accepted it."""
+        planner accepted it. ``margin``: clearance (m) from the obstacles, at least the planner's own
+        ``--margin`` (None: that); a reply planned with less (a planner too old to know the field)
+        raises :class:`MarginIgnoredError`."""
         if self._session is None or not self._entities:
             self.connect()
         for name, q in (("start", start), ("goal", goal)):
             a = np.asarray(q if q is not None else np.nan, dtype=float)
             if a.ndim != 1 or not np.isfinite(a).all():
                 raise ConfigurationError(f"{name} must be a finite (dof,) vector, got {q!r}")
+        if margin is not None and not (isinstance(margin, numbers.Real) and not isinstance(margin, bool)
+                                       and 0.0 <= float(margin) <= MAX_MARGIN_M):
+            raise ConfigurationError(f"margin must be a clearance of 0 to {MAX_MARGIN_M:g} m, got {margin!r}")
         total = float(timeout) if timeout is not None else float(budget) + self.grace
         req = PlanRequest(
             request_id=uuid.uuid4().hex, robot=robot, start=np.asarray(start, dtype=float),
             goal=np.asarray(goal, dtype=float), scene=scene if isinstance(scene, str) else "",
             scene_inline=None if isinstance(scene, str) else dict(scene), map_id=map_id, planner=planner,
             budget_s=float(budget), seed=seed, sampler=SamplerMode(sampler), simplify=simplify,
-            wait_s=total)  # the planner skips it once we have given up
+            wait_s=total, margin=margin)  # the planner skips it once we have given up
         payload = encode(req)
         t_end = time.monotonic() + total
         tried: set[str] = set()
@@ -241,6 +253,11 @@ class PlannerClient:
                 continue
             if not reply.ok and raise_errors:
                 raise PlanRequestError(reply)
+            if margin is not None and reply.ok and len(reply.path) and reply.margin < margin - 1e-9:
+                # never hand back a path without the clearance asked for
+                raise MarginIgnoredError(f"planner {reply.instance} planned request {req.request_id} with a "
+                                         f"{reply.margin:g} m margin, not the {margin:g} m asked (a planner of "
+                                         "before per-request margins); path withheld")
             return reply
 
     def _query(self, inst: str, payload: bytes, timeout: float) -> tuple[PlanReply | None, float]:

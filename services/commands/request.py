@@ -43,7 +43,8 @@ def _plan(args: argparse.Namespace) -> int:
             client.wait_for_planners(1, timeout=args.discover_timeout)
             reply = client.plan(args.robot, args.scene, np.asarray(start), np.asarray(goal), planner=args.planner,
                                 budget=args.budget, seed=args.seed, sampler=args.sampler,
-                                simplify=not args.no_simplify, instance=args.instance, raise_errors=False)
+                                simplify=not args.no_simplify, instance=args.instance, raise_errors=False,
+                                margin=args.margin)
         except ClientError as exc:
             print(f"pdmp: error: {exc}", file=sys.stderr)
             return 1
@@ -56,7 +57,7 @@ def _plan(args: argparse.Namespace) -> int:
         tts = "-" if reply.time_to_solution is None else f"{reply.time_to_solution:.3f} s"
         print(f"{reply.status.value} by {reply.instance} ({reply.planner}, sampler {reply.sampler}): "
               f"time to solution {tts}, {len(reply.path)} waypoints, morphed share {reply.morphed_share:.2f}, "
-              f"map {reply.map_id or '-'} v{reply.map_version}")
+              f"map {reply.map_id or '-'} v{reply.map_version}" + (f", margin {reply.margin:g} m" if reply.margin else ""))
         if not reply.ok:
             print(f"error {reply.error_kind.value}: {reply.error_message}")
     return plan_exit_code(reply)
@@ -134,6 +135,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     pp.add_argument("--seed", type=int, default=None)
     pp.add_argument("--sampler", choices=("pdmp", "uniform"), default="pdmp")
     pp.add_argument("--no-simplify", action="store_true")
+    pp.add_argument("--margin", type=float, default=None,
+                    help="clearance in metres the path keeps from the obstacles (0 to 1; default: the planner's "
+                         "--margin, also the least it plans with)")
     pp.add_argument("--instance", default=None, help="send to this planner instance (default: least loaded)")
     pp.add_argument("--grace", type=float, default=5.0, help="seconds added to the budget before timing out")
     pp.add_argument("--discover-timeout", type=float, default=10.0)

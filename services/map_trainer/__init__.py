@@ -12,7 +12,7 @@ warm start from the current net once new data has been quiet for ``--debounce`` 
 joiners. The latest weights and version of every map are persisted under ``--state-dir``
 (``<map_id>.map`` written atomically + ``<map_id>.json``) so a restarted trainer resumes and publishes
 a strictly newer version. Without a state directory a restart counts from version 1 again, under a
-new ``epoch`` (the time the count began): samplers order maps by ``(epoch, version)``, so the
+new ``epoch`` (the time the count began): samplers order maps by epoch, then version (:func:`pdmp.protocol.compare_maps`), so the
 restarted trainer's maps still replace the ones it published before.
 """
 

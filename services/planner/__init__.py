@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import enum
 import logging
+import math
 import os
 import queue
 import threading
@@ -41,6 +42,7 @@ from pdmp.protocol import (
     SampleBatch,
     SamplerMode,
     SampleTag,
+    compare_maps,
     encode,
 )
 from pdmp.types import PlanStatus, SampleSource
@@ -54,6 +56,30 @@ DEFAULT_SCENES = ("divider", "cupboard", "lab")
 # planners a remote request may ask for (stomp needs a cost object, not expressible on the wire)
 SERVED_PLANNERS = ("rrtc", "rrtstar", "lazyprmstar", "prmstar", "ompl-rrtc", "ompl-rrtstar", "ompl-prmstar")
 MAX_STREAMS = 64  # bound on (robot, map) buckets a peer can make us create
+CHECKERS_CACHED = 32  # (robot, scene, margin) checkers kept, shared and per worker: requests pick margins
+
+
+def effective_margin(floor: float, requested: float | None) -> float:
+    """The clearance (m) a request is planned with: the service's ``--margin`` is the least, a request
+    may ask for more; rounded up to whole millimetres so that requests share checkers."""
+    if requested is None:
+        return float(floor)
+    return max(float(floor), math.ceil(float(requested) * 1000.0 - 1e-6) / 1000.0)
+
+
+def _lru_get(cache: dict, key: Any) -> Any:
+    """``cache[key]`` moved to the most recent end (None when absent)."""
+    v = cache.pop(key, None)
+    if v is not None:
+        cache[key] = v
+    return v
+
+
+def _lru_put(cache: dict, key: Any, value: Any, cap: int = CHECKERS_CACHED) -> Any:
+    cache[key] = value
+    while len(cache) > cap:
+        cache.pop(next(iter(cache)))
+    return value
 
 
 class FeedOutcome(enum.Enum):
@@ -96,14 +122,14 @@ class StreamState:
                hold_s: float = VERSION_HOLD_S, map_epoch: int = 0) -> tuple[FeedOutcome, int]:
         """Push ``Q (n, dof)`` of ``source`` morphed under ``map_version`` of trainer epoch ``map_epoch``
         at time ``now``; returns the outcome and how many held samples were flushed for the change of
-        version. Versions are ordered by ``(epoch, version)``."""
+        version. Versions are ordered by :func:`pdmp.protocol.compare_maps`."""
         flushed = 0
         outcome = FeedOutcome.PUSHED
         if source is SampleSource.MORPHED:
-            new, held = (map_epoch, map_version), (self.epoch, self.version)
-            if new < held and now - self.version_t <= hold_s:
+            order = compare_maps(map_epoch, map_version, self.epoch, self.version)
+            if order < 0 and now - self.version_t <= hold_s:
                 return FeedOutcome.STALE, 0
-            if new != held:
+            if order != 0:
                 flushed = self.bucket.clear()
                 self.version, self.epoch = map_version, map_epoch
                 self.changes += 1
@@ -207,7 +233,7 @@ class PlannerService(Service):
         if a.warm:
             for rname in self.robots:
                 for sid in self.scene_sources:
-                    self._shared_checker(rname, sid)
+                    self._shared_checker(rname, sid, float(a.margin))
         self.queryable = self.declare(self.session.declare_queryable(self.keys.plan(self.instance), self._on_query))
         self.counters.set_info("robots", ",".join(self.robots))
         self.counters.set_info("scenes", ",".join(self.scene_sources))
@@ -352,7 +378,7 @@ class PlannerService(Service):
                                                    "planner stopped before running the request", instance=self.instance))
 
     def _worker(self) -> None:
-        local_checkers: dict[tuple[str, str], Any] = {}
+        local_checkers: dict[tuple[str, str, float], Any] = {}  # LRU, CHECKERS_CACHED
         while not self.stop.is_set():
             try:
                 job = self.jobs.get(timeout=0.1)
@@ -382,14 +408,15 @@ class PlannerService(Service):
             self._reply(job.query, reply)
         self._refuse_queued()  # what arrived since teardown, so no querier waits for its timeout
 
-    def _shared_checker(self, robot: str, scene_id: str) -> Any:
+    def _shared_checker(self, robot: str, scene_id: str, margin: float) -> Any:
         from pdmp.collision import CheckerConfig, CollisionChecker
 
+        key = (robot, scene_id, margin)
         with self.checkers_lock:
-            c = self.checkers.get((robot, scene_id))
+            c = _lru_get(self.checkers, key)
             if c is None:
                 scene = self._get_scene(self.scene_sources[scene_id], robot)
-                c = self.checkers[(robot, scene_id)] = CollisionChecker(self.robots[robot], scene, CheckerConfig(margin=self.args.margin))
+                c = _lru_put(self.checkers, key, CollisionChecker(self.robots[robot], scene, CheckerConfig(margin=margin)))
             return c
 
     def handle(self, req: PlanRequest, local_checkers: dict, queue_s: float = 0.0) -> PlanReply:
@@ -399,6 +426,8 @@ class PlannerService(Service):
 
         def err(kind: ErrorKind, msg: str) -> PlanReply:
             return PlanReply.error(req.request_id, kind, msg, instance=self.instance, queue_s=queue_s)
+
+        margin = effective_margin(self.args.margin, req.margin)
 
         robot = self.robots.get(req.robot)
         if robot is None:
@@ -422,20 +451,21 @@ class PlannerService(Service):
                 return err(ErrorKind.UNKNOWN_SCENE, "inline scenes may not reference mesh files on the planner host")
             try:
                 scene = scene_from_dict(req.scene_inline, where="inline scene", robot=robot.name)
-                checker = CollisionChecker(robot, scene, CheckerConfig(margin=self.args.margin))
+                checker = CollisionChecker(robot, scene, CheckerConfig(margin=margin))
             except (SceneError, PdmpError, ValueError, TypeError) as exc:
                 return err(ErrorKind.UNKNOWN_SCENE, f"inline scene rejected: {exc}")
         else:
             if req.scene not in self.scene_sources:
                 return err(ErrorKind.UNKNOWN_SCENE,
                            f"scene {req.scene!r} is not served here (serving {', '.join(self.scene_sources)})")
-            key = (robot.name, req.scene)
-            checker = local_checkers.get(key)
+            key = (robot.name, req.scene, margin)
+            checker = _lru_get(local_checkers, key)
             if checker is None:
                 try:
-                    checker = local_checkers[key] = self._shared_checker(*key).clone()
-                except SceneError as exc:  # e.g. --margin with a mesh obstacle in the scene
-                    return err(ErrorKind.UNKNOWN_SCENE, f"scene {req.scene!r} cannot be checked here: {exc}")
+                    checker = _lru_put(local_checkers, key, self._shared_checker(*key).clone())
+                except SceneError as exc:  # e.g. a margin with a mesh obstacle in the scene
+                    return err(ErrorKind.UNKNOWN_SCENE, f"scene {req.scene!r} cannot be checked here with a "
+                                                        f"{margin:g} m margin: {exc}")
         seed = req.seed if req.seed is not None else int.from_bytes(os.urandom(4), "little")
         st = self._stream(robot.name, map_id, create=False) if map_id else None
         use_bucket = req.sampler is SamplerMode.PDMP and st is not None
@@ -469,7 +499,7 @@ class PlannerService(Service):
             result.message = f"planner {self.instance} is stopping: {result.message}; safe to resend"
         return PlanReply.from_result(req.request_id, result, instance=self.instance, map_id=map_id,
                                      map_version=version if result.samples_morphed else -1, queue_s=queue_s,
-                                     error_kind=kind)
+                                     error_kind=kind, margin=margin)
 
     def update_gauges(self) -> None:
         now = time.monotonic()
@@ -548,8 +578,8 @@ def register_args(p: argparse.ArgumentParser) -> None:
                    help="warn (log and the feeds_silent gauge) when a sample feed that delivered sends nothing "
                         "for this long; 0 turns the warning off (default 5; env PDMP_FEED_SILENT_S)")
     p.add_argument("--margin", type=float, default=float(os.environ.get("PDMP_MARGIN", "0")),
-                   help="clearance in metres every path keeps from the scene's obstacles (primitives only; "
-                        "default 0: contact; env PDMP_MARGIN)")
+                   help="clearance in metres every path keeps from the scene's obstacles, the least a request "
+                        "gets (its 'margin' may ask for more; primitives only; default 0: contact; env PDMP_MARGIN)")
     p.add_argument("--feed-forget-s", type=float, default=float(os.environ.get("PDMP_FEED_FORGET_S", "600")),
                    help="forget a sample feed (its bucket and gauges) silent for this long; 0 never. At the "
                         f"cap of {MAX_STREAMS} feeds the one silent longest is forgotten for a new one "

@@ -27,7 +27,15 @@ from typing import Any
 import numpy as np
 import zenoh
 from pdmp.errors import MapError, PdmpError
-from pdmp.protocol import DEFAULT_LIMITS, MapWeights, SampleBatch, SampleTag, encode, validate_id
+from pdmp.protocol import (
+    DEFAULT_LIMITS,
+    MapWeights,
+    SampleBatch,
+    SampleTag,
+    compare_maps,
+    encode,
+    validate_id,
+)
 
 from ..common import (
     BoundedInbox,
@@ -154,9 +162,10 @@ class SamplerService(Service):
         if msg.map_id not in served:
             return False
         cur = self.maps.get(msg.map_id)
-        if cur is not None and msg.order <= (cur.epoch, cur.version):
+        order = compare_maps(msg.epoch, msg.version, cur.epoch, cur.version) if cur is not None else 1
+        if order <= 0:
             self.counters.inc("weights_stale")  # mostly the same version again (a late joiner's query)
-            if msg.order < (cur.epoch, cur.version):
+            if order < 0:
                 n = self.counters.inc("weights_older")
                 if log_sparingly(n):
                     log.warning("sampler %s: ignored map %s version %d (epoch %d) from trainer %r: older than the "
@@ -178,7 +187,7 @@ class SamplerService(Service):
         except (MapError, PdmpError, ValueError, TypeError, RuntimeError) as exc:
             self.counters.reject("bad_weights", where, str(exc))
             return False
-        if cur is not None and msg.epoch > cur.epoch:
+        if cur is not None and msg.epoch != cur.epoch and msg.epoch > 0 and cur.epoch > 0:
             # a trainer that started its count again (restarted without --state-dir)
             self.counters.inc("map_epochs_changed")
             log.warning("sampler %s: map %s from a new trainer epoch %d (was %d): version %d replaces %d",

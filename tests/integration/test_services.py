@@ -30,6 +30,7 @@ from pdmp.protocol import (
     decode,
     encode,
 )
+from pdmp.types import PlanStatus
 from pdmp_services.client import PlannerClient, PlanRequestError
 from pdmp_services.demo import ProcessGroup, StatsWatcher, demo_query, free_port, loopback_session
 
@@ -351,6 +352,38 @@ def test_namespaces_isolate_deployments(system, query):
             other.plan(ROBOT, SCENE, *query, budget=1.0, instance="pA")
     with PlannerClient(system["router"], namespace=NS) as mine:
         assert "pA" in mine.planners(refresh=True, timeout=2.0)
+
+
+def test_a_request_gets_the_clearance_it_asks_for_and_the_client_checks_it(system, query, monkeypatch):
+    """``margin`` per request: the reply says what it was planned with; a reply with less (an older
+    planner ignores the field) never hands its path back."""
+    from pdmp.collision import CheckerConfig, CollisionChecker
+    from pdmp.inprocess import resolve_query
+    from pdmp.robots import load_robot
+    from pdmp.scenes import get_scene
+    from pdmp_services.client import MarginIgnoredError
+
+    robot, scene = load_robot(ROBOT), get_scene(SCENE, ROBOT)
+    # a query free with 2 cm of clearance (the scene's own start sits 5 mm from the divider)
+    roomy = resolve_query(scene, robot, CollisionChecker(robot, scene, CheckerConfig(margin=0.02)), seed=0,
+                          use_scene=False)
+    with PlannerClient(system["router"], namespace=NS) as client:
+        rep = client.plan(ROBOT, SCENE, *roomy, budget=10.0, seed=5, margin=0.0104, instance="pA")
+        assert rep.ok and rep.status is PlanStatus.SOLVED and rep.margin == pytest.approx(0.011), rep
+        plain = client.plan(ROBOT, SCENE, *roomy, budget=10.0, seed=5, instance="pA")
+        assert plain.ok and plain.margin == 0.0
+        rep = client.plan(ROBOT, SCENE, *query, budget=2.0, seed=5, margin=0.02, instance="pA")
+        assert rep.ok and rep.status is PlanStatus.INVALID_START and "0.02 m margin" in rep.error_message, rep
+        real = client._query
+
+        def old_planner(inst, payload, timeout):
+            reply, elapsed = real(inst, payload, timeout)
+            reply.margin = 0.0
+            return reply, elapsed
+
+        monkeypatch.setattr(client, "_query", old_planner)
+        with pytest.raises(MarginIgnoredError, match="0.02 m asked"):
+            client.plan(ROBOT, SCENE, *roomy, budget=10.0, seed=5, margin=0.02, instance="pA")
 
 
 def test_late_planner_gets_current_map_and_two_planners_share_load(system, query):

@@ -9,7 +9,7 @@ import argparse
 import numpy as np
 import pytest
 from pdmp.occupancy import map_from_bytes
-from pdmp.protocol import MapWeights, PointBatch, decode, encode
+from pdmp.protocol import MapWeights, PointBatch, compare_maps, decode, encode
 from pdmp_services.map_trainer import MAX_MAPS, MapTrainerService, register_args, workspace_bounds
 
 
@@ -103,7 +103,7 @@ def test_a_state_dir_it_cannot_write_does_not_stop_publishing(rng, tmp_path, mon
 
 
 def test_a_restart_resumes_its_epoch_with_the_state_and_starts_a_later_one_without(rng, tmp_path):
-    """Samplers order maps by (epoch, version): with --state-dir a restart keeps counting in the same
+    """Samplers order maps by epoch, then version: with --state-dir a restart keeps counting in the same
     epoch; without it, version 1 comes again under a later epoch and so still replaces what was there."""
     state = str(tmp_path / "state")
     xyz, lab = _scene_points(rng)
@@ -117,10 +117,11 @@ def test_a_restart_resumes_its_epoch_with_the_state_and_starts_a_later_one_witho
     resumed.on_points(_points("cell", xyz, lab))
     resumed.train("cell", resumed.maps["cell"])
     (_, blob), = published
-    assert decode(blob, MapWeights).order == (first[0].epoch, 3)
+    resumed_map = decode(blob, MapWeights)
+    assert (resumed_map.epoch, resumed_map.version) == (first[0].epoch, 3)
     fresh, published = _trainer()  # no state: counts from 1 again
     fresh.on_points(_points("cell", xyz, lab))
     fresh.train("cell", fresh.maps["cell"])
     (_, blob), = published
     again = decode(blob, MapWeights)
-    assert again.version == 1 and again.order > first[1].order
+    assert again.version == 1 and compare_maps(again.epoch, again.version, first[1].epoch, first[1].version) == 1

@@ -208,7 +208,7 @@ def test_a_reply_names_the_map_version_its_samples_came_from(monkeypatch, change
                         _FakePlanner(sampler, during, PlanStatus.TIMEOUT))
     q = np.array([0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8])
     req = PlanRequest(request_id="r", robot="panda", start=q, goal=q + 0.1, scene="divider", budget_s=1.0, seed=1)
-    rep = svc.handle(req, {("panda", "divider"): object()})
+    rep = svc.handle(req, {("panda", "divider", 0.0): object()})
     assert rep.ok and rep.map_version == (4 if change else 3)
     assert ("changed from version 3 to 4" in rep.error_message) is change
     assert svc.counters.counts["requests_across_map_change"] == int(change)
@@ -224,7 +224,7 @@ def test_a_planner_error_is_a_typed_error_reply(monkeypatch):
                         _FakePlanner(sampler, lambda: None, PlanStatus.ERROR))
     q = np.array([0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8])
     req = PlanRequest(request_id="r", robot="panda", start=q, goal=q + 0.1, scene="divider", budget_s=1.0, seed=1)
-    rep = svc.handle(req, {("panda", "divider"): object()})
+    rep = svc.handle(req, {("panda", "divider", 0.0): object()})
     assert not rep.ok and rep.error_kind is ErrorKind.INTERNAL  # e.g. a path that failed the dense re-check
 
 
@@ -283,7 +283,7 @@ def test_a_request_its_client_gave_up_on_is_not_planned(monkeypatch):
     planned: list = []
     monkeypatch.setattr(pdmp.planners, "make_planner", lambda name, checker, sampler, cfg:
                         _FakePlanner(sampler, lambda: planned.append(1), PlanStatus.TIMEOUT))
-    monkeypatch.setattr(svc, "_shared_checker", lambda robot, scene: type("C", (), {"clone": lambda self: object()})())
+    monkeypatch.setattr(svc, "_shared_checker", lambda robot, scene, margin: type("C", (), {"clone": lambda self: object()})())
     replies: list = []
     q = np.array([0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8])
     now = time.monotonic()
@@ -315,13 +315,40 @@ def test_a_request_planning_when_the_service_stops_is_answered_resendable(planne
 
     svc = _service()
     svc._get_scene = get_scene
-    checker = svc._shared_checker("panda", "divider").clone()
+    checker = svc._shared_checker("panda", "divider", 0.0).clone()
     s, g = resolve_query(checker.scene, svc.robots["panda"], checker)
     assert not checker.motion_valid(s, g)  # no direct edge: the search itself must notice the stop
     svc.stop.set()
     req = PlanRequest(request_id="r", robot="panda", start=s, goal=g, scene="divider", budget_s=600.0, seed=1,
                       planner=planner)
-    rep = svc.handle(req, {("panda", "divider"): checker})
+    rep = svc.handle(req, {("panda", "divider", 0.0): checker})
     assert rep.status is PlanStatus.CANCELLED and rep.error_kind is ErrorKind.SHUTTING_DOWN
     assert "is stopping" in rep.error_message and "safe to resend" in rep.error_message
     assert rep.planning_time < 60  # not the 600 s budget (a hang guard, not a speed goal)
+
+
+def test_margin_per_request_is_at_least_the_services_and_checkers_stay_bounded():
+    """A request's ``margin`` raises the clearance above the service's ``--margin`` (never below it),
+    in whole millimetres; the (robot, scene, margin) checkers are kept in bounded LRU caches."""
+    from pdmp.protocol import PlanRequest
+    from pdmp.scenes import get_scene
+    from pdmp.types import PlanStatus
+    from pdmp_services.planner import CHECKERS_CACHED, effective_margin
+
+    assert effective_margin(0.0, None) == 0.0 and effective_margin(0.02, None) == 0.02
+    assert effective_margin(0.02, 0.0) == 0.02  # the service's is the least
+    assert effective_margin(0.0, 0.0101) == 0.011 and effective_margin(0.0, 0.011) == 0.011
+    svc = _service("--margin", "0.005")
+    svc._get_scene = get_scene
+    q = np.asarray(get_scene("divider", "panda").start, dtype=float)  # free at contact, 5 mm from the divider
+    local: dict = {}
+    for i in range(CHECKERS_CACHED + 3):
+        req = PlanRequest(request_id=f"r{i}", robot="panda", start=q, goal=q, scene="divider", budget_s=1.0,
+                          seed=1, margin=0.1 + i / 1000)
+        rep = svc.handle(req, local)
+        assert rep.ok and rep.margin == pytest.approx(0.1 + i / 1000), rep
+    assert len(local) == CHECKERS_CACHED and len(svc.checkers) == CHECKERS_CACHED
+    req = PlanRequest(request_id="big", robot="panda", start=q, goal=q, scene="divider", budget_s=1.0, seed=1,
+                      margin=1.0)
+    rep = svc.handle(req, local)
+    assert rep.ok and rep.status is PlanStatus.INVALID_START and "1 m margin" in rep.error_message, rep

@@ -71,13 +71,18 @@ def test_sample_batch_round_trip():
 
 
 def test_map_epoch_is_optional_and_orders_maps_before_the_version():
+    from pdmp.protocol import compare_maps
+
     """An older peer's messages (no epoch) decode with epoch 0; a later epoch outranks any version."""
     raw = _raw(MapWeights(map_id="m", version=7, weights=b"w", epoch=5))
     assert raw["epoch"] == 5
     del raw["epoch"]
     old = decode(_pack(raw), MapWeights)
-    assert old.epoch == 0 and old.order == (0, 7)
-    assert MapWeights(map_id="m", version=1, weights=b"w", epoch=1).order > old.order
+    assert old.epoch == 0
+    assert compare_maps(200, 1, 100, 7) == 1 and compare_maps(100, 7, 200, 1) == -1  # epochs decide
+    assert compare_maps(100, 3, 100, 2) == 1 and compare_maps(100, 2, 100, 2) == 0  # then versions
+    # a map of a trainer of before epochs (0) is compared by version with any other
+    assert compare_maps(0, 8, 100, 7) == 1 and compare_maps(100, 1, 0, 7) == -1
     raw = _raw(_samples())
     del raw["map_epoch"]
     assert decode(_pack(raw), SampleBatch).map_epoch == 0
@@ -107,6 +112,22 @@ def test_plan_request_wait_round_trips_and_is_optional():
     wire["wait_s"] = -1.0
     with pytest.raises(ProtocolError, match="wait_s"):
         decode(msgpack.packb(wire, use_bin_type=True), PlanRequest)
+
+
+def test_plan_request_and_reply_margin_round_trip_and_are_optional():
+    assert decode(encode(_request(margin=0.03)), PlanRequest).margin == 0.03
+    assert decode(encode(_request()), PlanRequest).margin is None  # the planner's own
+    wire = _raw(_request(margin=0.03))
+    del wire["margin"]  # a client of before the field
+    assert decode(_pack(wire), PlanRequest).margin is None
+    for bad in (-0.01, 1.5, float("nan"), "5cm"):
+        with pytest.raises(ProtocolError, match="margin"):
+            decode(_pack({**wire, "margin": bad}), PlanRequest)
+    rep = PlanReply(request_id="r", status=PlanStatus.SOLVED, path=np.zeros((2, 7)), margin=0.03)
+    assert decode(encode(rep), PlanReply).margin == 0.03
+    wire = _raw(rep)
+    del wire["margin"]  # a planner of before the field: planned with none it knew of
+    assert decode(_pack(wire), PlanReply).margin == 0.0
 
 
 def test_plan_reply_round_trip_and_result():

@@ -5,6 +5,7 @@ from .codec import decode, encode
 from .keys import DEFAULT_NAMESPACE, Keys, sanitize_id, validate_id
 from .messages import (
     DEFAULT_LIMITS,
+    MAX_MARGIN_M,
     MESSAGE_TYPES,
     SCHEMA_VERSION,
     ErrorKind,
@@ -19,10 +20,11 @@ from .messages import (
     SamplerMode,
     SampleTag,
     Stats,
+    compare_maps,
 )
 
 __all__ = [
-    "DEFAULT_LIMITS", "DEFAULT_NAMESPACE", "MESSAGE_TYPES", "SCHEMA_VERSION", "ErrorKind", "Keys", "Limits",
+    "DEFAULT_LIMITS", "DEFAULT_NAMESPACE", "MAX_MARGIN_M", "MESSAGE_TYPES", "SCHEMA_VERSION", "ErrorKind", "Keys", "Limits",
     "MapWeights", "Message", "PlanReply", "PlanRequest", "PointBatch", "ProtocolError", "SampleBatch",
-    "SampleTag", "SamplerMode", "Stats", "decode", "encode", "sanitize_id", "validate_id",
+    "SampleTag", "SamplerMode", "Stats", "compare_maps", "decode", "encode", "sanitize_id", "validate_id",
 ]

@@ -50,6 +50,18 @@ class Limits:
 
 DEFAULT_LIMITS = Limits()
 
+def compare_maps(epoch_a: int, version_a: int, epoch_b: int, version_b: int) -> int:
+    """-1, 0 or 1: map version ``version_a`` of trainer epoch ``epoch_a`` is older than, the same as or
+    newer than ``version_b`` of ``epoch_b``. Two epochs that are both said (> 0) and differ decide
+    (the later trainer run is the newer map, whatever its version); otherwise the versions do, as
+    for maps of a trainer of before epochs (epoch 0)."""
+    if epoch_a > 0 and epoch_b > 0 and epoch_a != epoch_b:
+        return -1 if epoch_a < epoch_b else 1
+    return (version_a > version_b) - (version_a < version_b)
+
+
+MAX_MARGIN_M = 1.0  # the largest clearance a request may ask for (pdmp.collision.CheckerConfig's bound)
+
 # dtype names on the wire -> little-endian numpy dtypes.
 DTYPES: dict[str, np.dtype] = {
     "float32": np.dtype("<f4"),
@@ -314,7 +326,10 @@ class PlanRequest(Message):
     picks the sample stream. ``start``/``goal`` are ``(dof,)`` float64 planning-joint vectors.
     ``wait_s``: how long the client waits for the reply from sending it (0: not said); a planner
     does not start a request that waited that long in its queue (nobody would read the reply).
-    Optional on the wire, so planners and clients of before it still understand each other."""
+    ``margin``: clearance in metres (0..1) the path must keep from the scene's obstacles; None: the
+    planner's own ``--margin``, which is also the least it plans with. The reply's ``margin`` says
+    what was used (a planner of before this field ignores it and replies 0: check). Both optional
+    on the wire, so planners and clients of before them still understand each other."""
 
     TYPE: ClassVar[str] = "PlanRequest"
     request_id: str
@@ -330,10 +345,11 @@ class PlanRequest(Message):
     sampler: SamplerMode = SamplerMode.PDMP
     simplify: bool = True
     wait_s: float = 0.0
+    margin: float | None = None
 
     def to_wire(self) -> dict[str, Any]:
         return {
-            "wait_s": float(self.wait_s),
+            "wait_s": float(self.wait_s), "margin": None if self.margin is None else float(self.margin),
             "request_id": self.request_id, "robot": self.robot, "scene": self.scene,
             "scene_inline": self.scene_inline, "map_id": self.map_id,
             "start": array_to_wire(np.asarray(self.start, dtype=float).reshape(-1), "float64"),
@@ -383,6 +399,7 @@ class PlanRequest(Message):
             sampler=_enum(d, "sampler", SamplerMode, False, SamplerMode.PDMP),
             simplify=_bool(d, "simplify", False, True),
             wait_s=_float(d, "wait_s", False, 0.0, lo=0.0, hi=1e6),
+            margin=_float(d, "margin", False, None, lo=0.0, hi=MAX_MARGIN_M, nullable=True),
         )
 
 
@@ -412,6 +429,7 @@ class PlanReply(Message):
     error_kind: ErrorKind = ErrorKind.NONE
     error_message: str = ""
     queue_s: float = 0.0  # time the request waited in the planner's queue
+    margin: float = 0.0  # clearance (m) from the obstacles the path was planned and checked with
 
     @property
     def ok(self) -> bool:
@@ -430,7 +448,7 @@ class PlanReply(Message):
             "samples_morphed": int(self.samples_morphed), "samples_prior": int(self.samples_prior),
             "morphed_share": float(self.morphed_share), "map_id": self.map_id, "map_version": int(self.map_version),
             "error_kind": ErrorKind(self.error_kind).value, "error_message": self.error_message[:DEFAULT_LIMITS.max_text],
-            "queue_s": float(self.queue_s),
+            "queue_s": float(self.queue_s), "margin": float(self.margin),
         }
 
     @classmethod
@@ -454,6 +472,7 @@ class PlanReply(Message):
             error_kind=_enum(d, "error_kind", ErrorKind, False, ErrorKind.NONE),
             error_message=_str(d, "error_message", lim, False, "", max_len=lim.max_text),
             queue_s=_float(d, "queue_s", False, 0.0, lo=0.0),
+            margin=_float(d, "margin", False, 0.0, lo=0.0, hi=MAX_MARGIN_M),
         )
 
     @classmethod
@@ -529,8 +548,8 @@ class MapWeights(Message):
     is the byte blob of ``pdmp.occupancy.map_to_bytes`` (no pickle); ``metrics`` e.g. accuracy, loss.
 
     ``epoch``: when the trainer's count of this map began (ms since the UNIX epoch; 0: not said).
-    Receivers order maps by ``(epoch, version)`` (:meth:`order`), so a trainer restarted without its
-    state, which counts from version 1 again under a later epoch, supersedes what it published before.
+    Receivers order maps with :func:`compare_maps`, so a trainer restarted without its state, which
+    counts from version 1 again under a later epoch, supersedes what it published before.
     """
 
     TYPE: ClassVar[str] = "MapWeights"
@@ -542,11 +561,6 @@ class MapWeights(Message):
     n_points: int = 0
     stamp: float = 0.0
     epoch: int = 0
-
-    @property
-    def order(self) -> tuple[int, int]:
-        """``(epoch, version)``: the larger is the newer map (a later trainer epoch wins over any version)."""
-        return (int(self.epoch), int(self.version))
 
     def to_wire(self) -> dict[str, Any]:
         return {
