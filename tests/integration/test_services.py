@@ -364,9 +364,12 @@ def test_a_request_gets_the_clearance_it_asks_for_and_the_client_checks_it(syste
     from pdmp_services.client import MarginIgnoredError
 
     robot, scene = load_robot(ROBOT), get_scene(SCENE, ROBOT)
-    # a query free with 2 cm of clearance (the scene's own start sits 5 mm from the divider)
-    roomy = resolve_query(scene, robot, CollisionChecker(robot, scene, CheckerConfig(margin=0.02)), seed=0,
-                          use_scene=False)
+    # a short move free with 2 cm of clearance (the scene's own start sits 5 mm from the divider): its
+    # straight edge is the path, so the test does not hang on how hard the margin makes a search
+    roomy_checker = CollisionChecker(robot, scene, CheckerConfig(margin=0.02))
+    q0 = resolve_query(scene, robot, roomy_checker, seed=0, use_scene=False)[0]
+    roomy = (q0, q0 + np.r_[0.05, np.zeros(robot.dof - 1)])
+    assert roomy_checker.motion_valid(*roomy)
     with PlannerClient(system["router"], namespace=NS) as client:
         rep = client.plan(ROBOT, SCENE, *roomy, budget=10.0, seed=5, margin=0.0104, instance="pA")
         assert rep.ok and rep.status is PlanStatus.SOLVED and rep.margin == pytest.approx(0.011), rep
