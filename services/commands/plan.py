@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
+import threading
 from pathlib import Path
 
 
@@ -31,11 +33,37 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+class _InterruptStops:
+    """While planning, the first SIGINT (Ctrl-C) sets ``stop``: the search ends and its result (the best
+    path so far, or cancelled) is printed; a second one interrupts as usual."""
+
+    def __init__(self) -> None:
+        self.stop = threading.Event()
+        self._old = None
+
+    def _handler(self, signum, frame) -> None:
+        if self.stop.is_set():
+            raise KeyboardInterrupt
+        self.stop.set()
+
+    def arm(self) -> None:
+        if threading.current_thread() is not threading.main_thread():
+            return  # signal handlers belong to the main thread (an embedding caller's thread: plain)
+        print("planning (Ctrl-C stops the search and prints what it has)", file=sys.stderr, flush=True)
+        self._old = signal.signal(signal.SIGINT, self._handler)
+
+    def disarm(self) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+            self._old = None
+
+
 def run(args) -> int:
     import torch
     from pdmp.bench.planners import defensive_from_args
     from pdmp.collision import CheckerConfig
     from pdmp.inprocess import plan_once
+    from pdmp.types import PlanStatus
 
     try:
         CheckerConfig(margin=args.margin)
@@ -43,9 +71,14 @@ def run(args) -> int:
         print(f"pdmp: error: --margin: {exc}", file=sys.stderr)
         return 2
     torch.set_num_threads(1)
-    r = plan_once(args.robot, args.scene, planner=args.planner, sampler=args.sampler, budget_s=args.budget,
-                  seed=args.seed, simplify=args.simplify, warmup_s=args.warmup, defensive=defensive_from_args(args),
-                  margin=args.margin)
+    interrupt = _InterruptStops()
+    try:
+        r = plan_once(args.robot, args.scene, planner=args.planner, sampler=args.sampler, budget_s=args.budget,
+                      seed=args.seed, simplify=args.simplify, warmup_s=args.warmup,
+                      defensive=defensive_from_args(args), margin=args.margin, stop=interrupt.stop,
+                      on_search=interrupt.arm)
+    finally:
+        interrupt.disarm()
     d = r.to_dict()
     d["extra"] = {k: v for k, v in d["extra"].items() if k != "unverified_path"}
     tts = "-" if d["time_to_solution"] is None else f"{d['time_to_solution']:.3f} s"
@@ -59,6 +92,8 @@ def run(args) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(d, indent=1, default=_jsonable))
         print(f"  wrote {args.json}", file=sys.stderr)
+    if r.status is PlanStatus.CANCELLED:
+        return 130  # interrupted, as a shell reports Ctrl-C
     return 0 if r.solved else 1
 
 

@@ -598,8 +598,13 @@ def _process_worker(
     ``slots`` (the bound on batches in flight); maps arrive on ``ctrl_conn`` as
     :class:`pdmp.protocol.MapWeights` bytes (an empty message: no map). Rows that are not finite
     are dropped before sending (the decoder would refuse the whole batch) and counted in the shared
-    ``nonfinite`` array ``[rows, batches]``."""
+    ``nonfinite`` array ``[rows, batches]``. It ignores SIGINT: a terminal's Ctrl-C reaches the whole
+    process group, and the parent decides when its workers stop (``stop_ev``, or its exit)."""
+    import signal
+
     import torch
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     from .kinematics import KinematicsConfig, TorchKinematics
     from .morph import MorphConfig, Morpher

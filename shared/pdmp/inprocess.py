@@ -409,10 +409,12 @@ def load_map_for(scene, progress: bool = False):
 def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: str = "uniform",
               budget_s: float = 5.0, seed: int = 0, simplify: bool = False, net=None,
               warmup_s: float = 0.0, defensive: DefensiveMixture = DEFAULT, margin: float = 0.0,
-              **overrides: Any) -> PlanResult:
+              stop: StopSignal | None = None, on_search: Any = None, **overrides: Any) -> PlanResult:
     """Plan one query on a built-in robot and scene (or a scene YAML path): the ``pdmp plan`` core.
     ``defensive``: the PDMP query's :class:`pdmp.mixture.DefensiveMixture`; ``margin``: the clearance
-    (metres) kept from the obstacles (:class:`pdmp.collision.CheckerConfig`).
+    (metres) kept from the obstacles (:class:`pdmp.collision.CheckerConfig`); ``stop``: a signal that
+    ends the search early (:class:`~pdmp.types.Planner`); ``on_search``: called with no argument
+    just before the search starts (after the map, the checker and the producer are ready).
 
     ``planner='stomp'`` runs the STOMP baseline on the map's cost; the other planners go through
     :class:`InProcessPDMP` (``sampler='pdmp'`` learns or loads the scene's map when ``net`` is None).
@@ -437,14 +439,19 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
 
         s, g = resolve_query(scene, robot, checker, seed=seed)
         cost = OccupancyCost(robot, net)
-        r = Stomp(checker, cost, StompConfig(seed=seed, simplify=simplify, **overrides)).plan(s, g, budget_s)
+        stomp = Stomp(checker, cost, StompConfig(seed=seed, simplify=simplify, **overrides))
+        if on_search is not None:
+            on_search()
+        r = stomp.plan(s, g, budget_s, stop=stop)
         r.sampler = "none"
         return r
     cfg = InProcessConfig(planner=planner, sampler=sampler, seed=seed, warmup_s=warmup_s,
                           planner_overrides=dict(simplify=simplify, **overrides), defensive=defensive)
     with InProcessPDMP(robot, scene, net if sampler == "pdmp" else None, cfg, checker=checker) as pd:
         warm = pd.warm_up()  # a spawned producer's start-up (seconds) is charged to no query
-        r = pd.plan(budget_s=budget_s)
+        if on_search is not None:
+            on_search()
+        r = pd.plan(budget_s=budget_s, stop=stop)
     r.extra["producer_warm"] = warm
     r.extra.setdefault("scene", scene.name)
     r.extra["robot"] = robot.name

@@ -74,3 +74,34 @@ def test_plan_margin_keeps_clearance_and_names_it(tmp_path):
     assert p.returncode == 1 and "invalid_goal" in p.stdout and "0.01 m margin" in p.stdout
     p = _run(["plan", "--sampler", "uniform", "--margin", "-1"], tmp_path)
     assert p.returncode == 2 and "--margin" in p.stderr and "Traceback" not in p.stderr
+
+
+@pytest.mark.integration
+def test_ctrl_c_stops_the_search_and_prints_what_it_has(tmp_path):
+    """The first Ctrl-C (SIGINT to the whole process group, as a terminal sends it) ends the search:
+    anytime RRT* prints its best path so far (exit 0), a search without one prints cancelled (130);
+    no traceback, and the 600 s budget is not waited out."""
+    import os
+    import signal
+    import time
+
+    planner = "rrtstar"  # anytime: without the stop it would search for the whole budget
+    p = subprocess.Popen(PDMP + ["plan", "--robot", "jaco", "--scene", "lab", "--planner", planner, "--sampler",
+                                 "uniform", "--budget", "600", "--seed", "1"], cwd=tmp_path, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        seen = ""
+        t_end = time.monotonic() + 120
+        while "Ctrl-C stops the search" not in seen and time.monotonic() < t_end and p.poll() is None:
+            seen += p.stderr.readline()
+        assert "Ctrl-C stops the search" in seen, seen
+        time.sleep(3.0)  # RRT* solves jaco/lab within ~1 s here: most likely a path to print
+        os.killpg(p.pid, signal.SIGINT)
+        out, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    err = seen + err
+    assert p.returncode in (0, 130), (p.returncode, out, err[-2000:])
+    assert "Traceback" not in err and f"{planner} [uniform] on jaco/lab:" in out, (out, err[-2000:])
+    assert ("solved" in out) if p.returncode == 0 else ("cancelled" in out and "stop signal" in out)

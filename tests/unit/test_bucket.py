@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import signal
 import threading
 import time
 
@@ -319,6 +321,12 @@ def test_process_producer_spawn_roundtrip(delivery):
         prod.resume()
         assert _filled(small, 400, timeout=30)
         assert [p.pid for p in prod._procs] == pids and small.stats().dropped == 0
+        # a terminal's Ctrl-C reaches the whole process group: the workers ignore it, the parent decides
+        for pid in pids:
+            os.kill(pid, signal.SIGINT)
+        small.wait_for(0.5)
+        small.pop_many(len(small))
+        assert _filled(small, 400, timeout=30) and all(p.is_alive() for p in prod._procs)
         # a new bucket takes the feeder with it
         other = Bucket(500, robot.space, np.random.default_rng(1))
         prod.set_bucket(other)
