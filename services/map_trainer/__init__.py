@@ -104,7 +104,12 @@ class MapTrainerService(Service):
             except Exception as exc:  # a corrupt state file must not stop the service
                 log.warning("ignoring persisted state %s: %s", meta_path, exc)
                 continue
-            self.maps[map_id] = _MapData(version=msg.version, epoch=msg.epoch, net=net, blob=blob)
+            # state of a trainer of before epochs (0): a fresh epoch from here on; receivers holding
+            # (0, v) compare the next version by version, so it still counts as newer
+            md = _MapData(version=msg.version, net=net, blob=blob)
+            if msg.epoch:
+                md.epoch = msg.epoch
+            self.maps[map_id] = md
             log.warning("map-trainer: resumed map %s at version %d", map_id, msg.version)
 
     def _persist(self, map_id: str, md: _MapData) -> None:

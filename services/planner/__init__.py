@@ -56,7 +56,9 @@ DEFAULT_SCENES = ("divider", "cupboard", "lab")
 # planners a remote request may ask for (stomp needs a cost object, not expressible on the wire)
 SERVED_PLANNERS = ("rrtc", "rrtstar", "lazyprmstar", "prmstar", "ompl-rrtc", "ompl-rrtstar", "ompl-prmstar")
 MAX_STREAMS = 64  # bound on (robot, map) buckets a peer can make us create
-CHECKERS_CACHED = 32  # (robot, scene, margin) checkers kept, shared and per worker: requests pick margins
+# (robot, scene, margin) checkers kept beyond one per served (robot, scene), in the shared cache and
+# in each worker's: requests pick margins
+CHECKERS_CACHED = 32
 
 
 def effective_margin(floor: float, requested: float | None) -> float:
@@ -129,6 +131,8 @@ class StreamState:
             order = compare_maps(map_epoch, map_version, self.epoch, self.version)
             if order < 0 and now - self.version_t <= hold_s:
                 return FeedOutcome.STALE, 0
+            if order == 0 and self.epoch == 0 < map_epoch:
+                self.epoch = map_epoch  # the same map, now said with its epoch: later ones compare by it
             if order != 0:
                 flushed = self.bucket.clear()
                 self.version, self.epoch = map_version, map_epoch
@@ -216,7 +220,7 @@ class PlannerService(Service):
         self._get_scene = get_scene
         self.streams: dict[tuple[str, str], StreamState] = {}
         self.streams_lock = threading.Lock()
-        self.checkers: dict[tuple[str, str], Any] = {}
+        self.checkers: dict[tuple[str, str, float], Any] = {}
         self.checkers_lock = threading.Lock()
         self.jobs: queue.Queue[_Job] = queue.Queue(maxsize=max(1, a.queue))
         self.in_flight = 0
@@ -378,7 +382,7 @@ class PlannerService(Service):
                                                    "planner stopped before running the request", instance=self.instance))
 
     def _worker(self) -> None:
-        local_checkers: dict[tuple[str, str, float], Any] = {}  # LRU, CHECKERS_CACHED
+        local_checkers: dict[tuple[str, str, float], Any] = {}  # LRU of checkers_cap
         while not self.stop.is_set():
             try:
                 job = self.jobs.get(timeout=0.1)
@@ -416,8 +420,14 @@ class PlannerService(Service):
             c = _lru_get(self.checkers, key)
             if c is None:
                 scene = self._get_scene(self.scene_sources[scene_id], robot)
-                c = _lru_put(self.checkers, key, CollisionChecker(self.robots[robot], scene, CheckerConfig(margin=margin)))
+                c = _lru_put(self.checkers, key, CollisionChecker(self.robots[robot], scene, CheckerConfig(margin=margin)),
+                             self.checkers_cap)
             return c
+
+    @property
+    def checkers_cap(self) -> int:
+        """Checkers a cache keeps: every served (robot, scene) at one margin, plus ``CHECKERS_CACHED``."""
+        return len(self.robots) * len(self.scene_sources) + CHECKERS_CACHED
 
     def handle(self, req: PlanRequest, local_checkers: dict, queue_s: float = 0.0) -> PlanReply:
         """Run one request (worker thread) and build its reply; typed errors for bad requests."""
@@ -462,7 +472,7 @@ class PlannerService(Service):
             checker = _lru_get(local_checkers, key)
             if checker is None:
                 try:
-                    checker = _lru_put(local_checkers, key, self._shared_checker(*key).clone())
+                    checker = _lru_put(local_checkers, key, self._shared_checker(*key).clone(), self.checkers_cap)
                 except SceneError as exc:  # e.g. a margin with a mesh obstacle in the scene
                     return err(ErrorKind.UNKNOWN_SCENE, f"scene {req.scene!r} cannot be checked here with a "
                                                         f"{margin:g} m margin: {exc}")
@@ -495,11 +505,15 @@ class PlannerService(Service):
         kind = {PlanStatus.ERROR: ErrorKind.INTERNAL,  # e.g. a failed dense re-check
                 PlanStatus.CANCELLED: ErrorKind.SHUTTING_DOWN,  # stopped mid-search: safe to resend elsewhere
                 }.get(result.status, ErrorKind.NONE)
-        if result.status is PlanStatus.CANCELLED:
+        cancelled = result.status is PlanStatus.CANCELLED
+        if cancelled:
             result.message = f"planner {self.instance} is stopping: {result.message}; safe to resend"
-        return PlanReply.from_result(req.request_id, result, instance=self.instance, map_id=map_id,
-                                     map_version=version if result.samples_morphed else -1, queue_s=queue_s,
-                                     error_kind=kind, margin=margin)
+        reply = PlanReply.from_result(req.request_id, result, instance=self.instance, map_id=map_id,
+                                      map_version=version if result.samples_morphed else -1, queue_s=queue_s,
+                                      error_kind=kind, margin=margin)
+        if cancelled:
+            reply.status = PlanStatus.ERROR  # a typed error on the wire, as every client of schema 1 reads it
+        return reply
 
     def update_gauges(self) -> None:
         now = time.monotonic()

@@ -163,6 +163,12 @@ class SamplerService(Service):
             return False
         cur = self.maps.get(msg.map_id)
         order = compare_maps(msg.epoch, msg.version, cur.epoch, cur.version) if cur is not None else 1
+        if order == 0 and cur.epoch == 0 < msg.epoch:
+            # the installed map again, now with its epoch (a trainer upgraded): later maps compare by it
+            cur.epoch = msg.epoch
+            for s in self.streams:
+                if s.map_id == msg.map_id:
+                    s.epoch = msg.epoch
         if order <= 0:
             self.counters.inc("weights_stale")  # mostly the same version again (a late joiner's query)
             if order < 0:

@@ -599,12 +599,16 @@ def _process_worker(
     :class:`pdmp.protocol.MapWeights` bytes (an empty message: no map). Rows that are not finite
     are dropped before sending (the decoder would refuse the whole batch) and counted in the shared
     ``nonfinite`` array ``[rows, batches]``. It ignores SIGINT: a terminal's Ctrl-C reaches the whole
-    process group, and the parent decides when its workers stop (``stop_ev``, or its exit)."""
+    process group, and the parent decides when its workers stop (``stop_ev``, or its exit: a worker
+    whose parent is gone, even killed, stops by itself)."""
+    import os
     import signal
 
-    import torch
+    if threading.current_thread() is threading.main_thread():  # a worker process (tests also run it in a thread)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # first, before the (slow) imports
+    parent = os.getppid()
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    import torch
 
     from .kinematics import KinematicsConfig, TorchKinematics
     from .morph import MorphConfig, Morpher
@@ -635,6 +639,8 @@ def _process_worker(
                     map_version = w.version
                 else:  # no map: nothing is morphed until the next map, which carries its version
                     morpher.set_net(None)
+            if os.getppid() != parent:
+                return  # orphaned: nobody reads the pipe
             if not morpher.has_net:
                 stop_ev.wait(0.01)
                 continue
@@ -649,7 +655,7 @@ def _process_worker(
                 if not rows.any():
                     continue
                 while not slots.acquire(timeout=0.05):
-                    if stop_ev.is_set():
+                    if stop_ev.is_set() or os.getppid() != parent:
                         return
                 seq += 1
                 out_conn.send_bytes(encode(SampleBatch(robot=robot_name, map_id=_INPROC_MAP_ID,

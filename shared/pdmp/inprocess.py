@@ -235,7 +235,7 @@ class InProcessPDMP:
             self.producer.start()
         try:
             if self.config.warmup_s > 0:  # the bucket fills (a pulling producer delivers on request)
-                self.bucket.wait_for(self.config.warmup_s)
+                self.bucket.wait_for(self.config.warmup_s, until=lambda b: stop is not None and stop.is_set())
             self.sampler.reset()  # the defensive mixture's clock starts with the planner's
             r = self.planner.plan(start, goal, budget_s, stop=stop)
         finally:

@@ -125,3 +125,25 @@ def test_a_restart_resumes_its_epoch_with_the_state_and_starts_a_later_one_witho
     (_, blob), = published
     again = decode(blob, MapWeights)
     assert again.version == 1 and compare_maps(again.epoch, again.version, first[1].epoch, first[1].version) == 1
+
+
+def test_state_of_a_trainer_of_before_epochs_resumes_under_a_fresh_epoch(rng, tmp_path):
+    """Persisted state without an epoch (0) resumes with one, so the deployment gets the restart rule."""
+    from pdmp.protocol import encode as enc
+
+    state = tmp_path / "state"
+    xyz, lab = _scene_points(rng)
+    t, published = _trainer("--state-dir", str(state))
+    t.on_points(_points("cell", xyz, lab))
+    t.train("cell", t.maps["cell"])
+    old = decode(published[0][1], MapWeights)
+    old.epoch = 0  # as a trainer of before epochs wrote it
+    (state / "cell.map").write_bytes(enc(old))
+    resumed, published = _trainer("--state-dir", str(state))
+    assert resumed.maps["cell"].version == 1 and resumed.maps["cell"].epoch > 0
+    resumed.on_points(_points("cell", xyz, lab))
+    resumed.train("cell", resumed.maps["cell"])
+    (_, blob), = published
+    nxt = decode(blob, MapWeights)
+    assert nxt.version == 2 and nxt.epoch == resumed.maps["cell"].epoch
+    assert compare_maps(nxt.epoch, nxt.version, 0, 1) == 1  # newer for receivers holding the old (0, 1)

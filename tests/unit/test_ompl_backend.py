@@ -96,6 +96,17 @@ def test_a_stop_signal_ends_an_ompl_search_between_slices(name):
     assert r.status is PlanStatus.SOLVED and _dense_ok(world, r.path)
 
 
+def test_sliced_ompl_rrtconnect_still_returns_at_its_first_solution():
+    """RRTConnect is not anytime: with ``anytime`` and a stop signal its slices end at the first
+    solution, as the unsliced solve does, instead of re-solving for the whole budget."""
+    import threading
+
+    world, s, g = wall_world(2)
+    r = OMPLPlanner("rrtc", world, config=OMPLConfig(seed=0, anytime=True)).plan(s, g, 600.0,
+                                                                                 stop=threading.Event())
+    assert r.status is PlanStatus.SOLVED and r.planning_time < 60  # not the 600 s budget
+
+
 @pytest.mark.parametrize("name", ["rrtc", "ompl-rrtc"])
 def test_simplify_option_shortens_and_stays_valid(name):
     world, s, g = wall_world(2)

@@ -304,12 +304,24 @@ def test_a_request_its_client_gave_up_on_is_not_planned(monkeypatch):
     assert svc.counters.counts["requests_expired"] == 1
 
 
-@pytest.mark.parametrize("planner", ["rrtc", "ompl-rrtc"])
-def test_a_request_planning_when_the_service_stops_is_answered_resendable(planner):
+class _StopAfter:
+    """The service's stop event, set from its ``n``-th look on (mid-search, deterministically)."""
+
+    def __init__(self, n: int) -> None:
+        self.n, self.looks = n, 0
+
+    def is_set(self) -> bool:
+        self.looks += 1
+        return self.looks > self.n
+
+
+@pytest.mark.parametrize("planner, looks", [("rrtc", 20), ("ompl-rrtc", 0)])
+def test_a_request_planning_when_the_service_stops_is_answered_resendable(planner, looks):
     """The planners poll the service's stop event: a shutdown ends a running search at once with a typed
-    ``shutting_down`` reply (the client resends it elsewhere) instead of no reply at all."""
+    ``shutting_down`` reply (the client resends it elsewhere) instead of no reply at all. On the wire
+    it is a typed error (status ``error``), as every client of schema 1 reads it."""
     from pdmp.inprocess import resolve_query
-    from pdmp.protocol import ErrorKind, PlanRequest
+    from pdmp.protocol import ErrorKind, PlanReply, PlanRequest, decode, encode
     from pdmp.scenes import get_scene
     from pdmp.types import PlanStatus
 
@@ -318,12 +330,15 @@ def test_a_request_planning_when_the_service_stops_is_answered_resendable(planne
     checker = svc._shared_checker("panda", "divider", 0.0).clone()
     s, g = resolve_query(checker.scene, svc.robots["panda"], checker)
     assert not checker.motion_valid(s, g)  # no direct edge: the search itself must notice the stop
-    svc.stop.set()
+    svc.stop = stop = _StopAfter(looks)  # rrtc: a few iterations in; OMPL's first look is before its first slice
     req = PlanRequest(request_id="r", robot="panda", start=s, goal=g, scene="divider", budget_s=600.0, seed=1,
                       planner=planner)
     rep = svc.handle(req, {("panda", "divider", 0.0): checker})
-    assert rep.status is PlanStatus.CANCELLED and rep.error_kind is ErrorKind.SHUTTING_DOWN
-    assert "is stopping" in rep.error_message and "safe to resend" in rep.error_message
+    assert rep.status is PlanStatus.ERROR and rep.error_kind is ErrorKind.SHUTTING_DOWN and len(rep.path) == 0
+    assert "is stopping" in rep.error_message and "cancelled" in rep.error_message
+    assert "safe to resend" in rep.error_message and stop.looks > looks
+    assert decode(encode(rep), PlanReply).status is PlanStatus.ERROR
+    assert rep.iterations >= (10 if planner == "rrtc" else 0)
     assert rep.planning_time < 60  # not the 600 s budget (a hang guard, not a speed goal)
 
 
@@ -342,13 +357,24 @@ def test_margin_per_request_is_at_least_the_services_and_checkers_stay_bounded()
     svc._get_scene = get_scene
     q = np.asarray(get_scene("divider", "panda").start, dtype=float)  # free at contact, 5 mm from the divider
     local: dict = {}
-    for i in range(CHECKERS_CACHED + 3):
+    for i in range(CHECKERS_CACHED + 4):
         req = PlanRequest(request_id=f"r{i}", robot="panda", start=q, goal=q, scene="divider", budget_s=1.0,
                           seed=1, margin=0.1 + i / 1000)
         rep = svc.handle(req, local)
         assert rep.ok and rep.margin == pytest.approx(0.1 + i / 1000), rep
-    assert len(local) == CHECKERS_CACHED and len(svc.checkers) == CHECKERS_CACHED
+    cap = 1 + CHECKERS_CACHED  # one served (robot, scene) at one margin, plus the extra margins
+    assert svc.checkers_cap == cap and len(local) == cap and len(svc.checkers) == cap
     req = PlanRequest(request_id="big", robot="panda", start=q, goal=q, scene="divider", budget_s=1.0, seed=1,
                       margin=1.0)
     rep = svc.handle(req, local)
     assert rep.ok and rep.status is PlanStatus.INVALID_START and "1 m margin" in rep.error_message, rep
+
+
+def test_a_feed_first_heard_without_an_epoch_takes_it_up_at_the_same_version(st):
+    """A planner fed by a sampler of before epochs holds (0, v); the same version with its epoch
+    (an upgraded sampler) is no change, but later versions then compare by epoch."""
+    st.accept(_q(0.5), M, 5, now=1.0)
+    assert st.accept(_q(0.5), M, 5, now=1.5, map_epoch=100) == (FeedOutcome.PUSHED, 0)
+    assert st.epoch == 100
+    # the trainer restarted without its state: version 1 of a later epoch replaces version 5
+    assert st.accept(_q(0.1), M, 1, now=2.0, hold_s=5.0, map_epoch=200) == (FeedOutcome.NEW_VERSION, 8)

@@ -198,6 +198,18 @@ def test_a_stop_signal_ends_a_search_without_a_path_as_cancelled(name):
         _plan(name, world, s, g, stop=True)
 
 
+@pytest.mark.parametrize("name", OURS)
+def test_a_stop_set_after_the_search_ended_on_its_own_is_not_called_cancelled(name):
+    """Only a search the stop ended is CANCELLED: a shutdown just after the iteration cap (or budget)
+    ran out leaves it TIMEOUT (a cancelled reply would be resent for nothing)."""
+    world = BoxWorld(2, [("left", [0.7, 0.7], [0.8, 1.1]), ("bottom", [0.7, 0.7], [1.1, 0.8])])
+    s, g = np.array([0.1, 0.1]), np.array([0.9, 0.9])
+    probe = StopAfter(10**9)
+    _plan(name, world, s, g, max_iterations=200, stop=probe)
+    r = _plan(name, world, s, g, max_iterations=200, stop=StopAfter(probe.looks))  # set from the next look on
+    assert r.status is PlanStatus.TIMEOUT and "iteration cap" in r.message, r.message
+
+
 @pytest.mark.parametrize("name, extra", [("rrtstar", {}), ("lazyprmstar", {"anytime": True})])
 def test_a_stop_signal_ends_an_anytime_search_with_its_best_path(name, extra):
     world, s, g = wall_world(2)

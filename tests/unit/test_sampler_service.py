@@ -62,3 +62,17 @@ def test_maps_are_ordered_by_epoch_then_version():
     svc._publish(s, np.zeros((4, 7), np.float32), SampleTag.MORPHED)
     batch = decode(session.pubs[-1].sent[-1], SampleBatch)
     assert (batch.map_version, batch.map_epoch) == (1, 200)  # planners order the samples the same way
+
+
+def test_the_installed_map_said_again_with_its_epoch_takes_it_up():
+    """An upgraded trainer re-announces its resumed map (same version) with an epoch: later maps then
+    compare by epoch, so its next restart without state still replaces the map."""
+    p = argparse.ArgumentParser()
+    register_args(p)
+    svc = SamplerService(p.parse_args(["--instance", "s1", "--robots", "panda", "--scenes", "divider",
+                                       "--device", "cpu"]), session=_Session())
+    svc.setup()
+    assert svc.on_weights(_weights(5, epoch=0))  # a trainer of before epochs
+    assert not svc.on_weights(_weights(5, epoch=100))  # the same map, now with its epoch
+    assert svc.maps["divider"].epoch == 100 and svc.streams[0].epoch == 100
+    assert svc.on_weights(_weights(1, epoch=200))

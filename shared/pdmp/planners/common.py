@@ -301,22 +301,26 @@ STOP_POLL_S = 0.25
 
 class Deadline:
     """When one ``plan()`` call must end: ``budget`` seconds after ``t0`` (``time.perf_counter()``),
-    or as soon as ``stop`` (a :class:`~pdmp.types.StopSignal`; None: never) is set."""
+    or as soon as ``stop`` (a :class:`~pdmp.types.StopSignal`; None: never) is set. ``cancelled``:
+    the search ended because the stop signal was seen (not a budget that ran out first)."""
 
-    __slots__ = ("t0", "budget", "stop")
+    __slots__ = ("t0", "budget", "stop", "cancelled")
 
     def __init__(self, t0: float, budget: float, stop: StopSignal | None = None) -> None:
         if stop is not None and not callable(getattr(stop, "is_set", None)):
             raise PlanningError(f"stop must have is_set() (e.g. a threading.Event), got {type(stop).__name__}")
         self.t0, self.budget, self.stop = t0, budget, stop
+        self.cancelled = False
 
     def over(self) -> bool:
         """The budget is spent or the stop signal is set."""
-        return time.perf_counter() - self.t0 >= self.budget or (self.stop is not None and self.stop.is_set())
+        return time.perf_counter() - self.t0 >= self.budget or self.stopped()
 
-    @property
-    def cancelled(self) -> bool:
-        return self.stop is not None and bool(self.stop.is_set())
+    def stopped(self) -> bool:
+        """The stop signal is set (remembered in ``cancelled``)."""
+        if not self.cancelled and self.stop is not None and self.stop.is_set():
+            self.cancelled = True
+        return self.cancelled
 
     def remaining(self) -> float:
         return self.budget - (time.perf_counter() - self.t0)

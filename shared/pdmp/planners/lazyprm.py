@@ -125,6 +125,7 @@ class LazyPRMStar:
         cfg = self.config
         sp, val = self.space, self.validator
         t0 = time.perf_counter()
+        dl = Deadline(t0, budget, stop)
         checks0 = checks_of(val)
         q = check_query(sp, val, start, goal, planner=self.name)
         if isinstance(q, PlanResult):
@@ -147,7 +148,6 @@ class LazyPRMStar:
         out_of_time = False
         expand: np.ndarray | None = None  # vertices of the smaller query component, when apart
 
-        dl = Deadline(t0, budget, stop)
         timeout = dl.over
 
         fine = cfg.verify_resolution or validator_resolution(val) / 5.0

@@ -330,6 +330,7 @@ class OMPLPlanner:
             ss.setOptimizationObjective(obj)
         ss.setup()
         fine = cfg.verify_resolution or validator_resolution(self.validator) / 5.0
+        improving = cfg.anytime and self.algorithm != "rrtc"  # RRTConnect returns at its first solution
         t_solve = time.perf_counter()
         repairs = 0
         path = None
@@ -338,15 +339,19 @@ class OMPLPlanner:
             # Termination in C++ only: OMPL's PRM checks the condition from a second thread, and a Python
             # condition there would wait forever for the GIL that solve() holds.
             remaining = dl.remaining()
-            if remaining > 1e-3 and not dl.cancelled:
+            if remaining > 1e-3 and not dl.stopped():
                 sliced = stop is not None and remaining > STOP_POLL_S
                 ptc = ob.timedPlannerTerminationCondition(STOP_POLL_S if sliced else remaining)
                 if not cfg.anytime:
                     ptc = ob.plannerOrTerminationCondition(
                         ptc, ob.exactSolnPlannerTerminationCondition(ss.getProblemDefinition()))
                 status = ss.solve(ptc)
-                if sliced and not dl.cancelled and (cfg.anytime or not ss.haveExactSolutionPath()):
-                    continue  # one slice over and no stop: search on from where it was
+                # search on from where it was after a slice that only ran out of time: not after an
+                # invalid start or a crash, nor after RRTConnect's solution (it is not anytime)
+                more = (improving if ss.haveExactSolutionPath()
+                        else str(status) in ("Timeout", "Approximate solution"))
+                if sliced and more and not dl.stopped():
+                    continue
             # out of time or stopped: an (anytime) solution found so far is still checked and returned
             if not ss.haveExactSolutionPath():
                 break
