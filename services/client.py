@@ -20,6 +20,7 @@ import numbers
 import threading
 import time
 import uuid
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -42,6 +43,7 @@ from .common import open_session, payload_bytes, stats_from_sample
 log = logging.getLogger("pdmp_services.client")
 
 RETRYABLE = (ErrorKind.BUSY, ErrorKind.SHUTTING_DOWN)
+MIN_RESEND_BUDGET_S = 0.05  # a resend with less planning time left than this is not sent
 
 
 class ClientError(PdmpError):
@@ -226,18 +228,35 @@ class PlannerClient:
         if not self._alive:
             self.planners(refresh=True, timeout=min(1.0, total))
         last_busy: PlanReply | None = None
+        attempts = 0
+
+        def give_up(err: ClientError) -> PlanReply:
+            # a busy or stopping planner's typed answer says more than the client's own error
+            if last_busy is None:
+                raise err
+            if raise_errors:
+                raise PlanRequestError(last_busy)
+            return last_busy
+
         while True:
             inst = instance if instance is not None and not tried else self._choose(tried)
             if inst is None or (instance is not None and tried):
-                if last_busy is not None:
-                    if raise_errors:
-                        raise PlanRequestError(last_busy)
-                    return last_busy
-                raise NoPlannerError(f"no live planner accepted request {req.request_id} (tried {sorted(tried) or 'none'})")
+                return give_up(NoPlannerError(f"no live planner accepted request {req.request_id} "
+                                              f"(tried {sorted(tried) or 'none'})"))
             tried.add(inst)
+            attempts += 1
             left = t_end - time.monotonic()
             if left <= 0:
-                raise PlannerTimeoutError(f"request {req.request_id}: no time left after trying {sorted(tried)}")
+                return give_up(PlannerTimeoutError(f"request {req.request_id}: no time left after trying "
+                                                   f"{sorted(tried)}"))
+            # a resend after a busy or stopping planner gets what is left of our wait, less the same
+            # slack for transport and queueing: else it plans past the moment we give up on it
+            fits = min(float(budget), left - max(0.0, total - float(budget))) if attempts > 1 else float(budget)
+            if fits < float(budget) - 1e-3:
+                if fits < MIN_RESEND_BUDGET_S:
+                    return give_up(PlannerTimeoutError(f"request {req.request_id}: {left:.2f} s left after "
+                                                       f"trying {sorted(tried)}, too little to plan"))
+                payload = encode(replace(req, budget_s=fits, wait_s=left))
             reply, elapsed = self._query(inst, payload, left)
             if reply is None:
                 if elapsed < self.accept_window:  # no queryable took it: safe to send elsewhere

@@ -43,15 +43,23 @@ def test_plan_ompl_and_simplify(tmp_path):
 
 
 @pytest.mark.integration
-def test_plan_bad_arguments_fail_cleanly(tmp_path):
-    p = _run(["plan", "--robot", "jaco", "--scene", "nowhere", "--sampler", "uniform"], tmp_path)
-    assert p.returncode == 2 and "nowhere" in p.stderr
-    p = _run(["plan", "--planner", "ompl-lazyprmstar", "--sampler", "uniform"], tmp_path)
-    assert p.returncode == 2 and "LazyPRMstar" in p.stderr
-    p = _run(["plan", "--planner", "bogus"], tmp_path)
+def test_plan_bad_arguments_fail_cleanly(tmp_path, capsys):
+    from pdmp_services.cli import main  # in-process: each case would cost a torch import as a process
+
+    assert main(["plan", "--robot", "jaco", "--scene", "nowhere", "--sampler", "uniform"]) == 2
+    assert "nowhere" in capsys.readouterr().err
+    assert main(["plan", "--planner", "ompl-lazyprmstar", "--sampler", "uniform"]) == 2
+    assert "LazyPRMstar" in capsys.readouterr().err
+    for argv, text in ((["plan", "--planner", "bogus"], "invalid choice"),
+                       (["plan", "--sampler", "uniform", "--defensive", "1,2"], "START_S,RAMP_S,MAX_SHARE")):
+        try:
+            code = main(argv)
+        except SystemExit as exc:  # argparse's own errors
+            code = exc.code
+        err = capsys.readouterr().err
+        assert code == 2 and text in err and "Traceback" not in err, err
+    p = _run(["plan", "--planner", "bogus"], tmp_path)  # and as a process: the exit code a shell sees
     assert p.returncode == 2 and "invalid choice" in p.stderr
-    p = _run(["plan", "--sampler", "uniform", "--defensive", "1,2"], tmp_path)
-    assert p.returncode == 2 and "START_S,RAMP_S,MAX_SHARE" in p.stderr and "Traceback" not in p.stderr
 
 
 @pytest.mark.integration

@@ -342,6 +342,44 @@ def test_busy_overflow_is_answered_not_dropped(system, query):
     assert sorted(r.request_id for r in replies) == [f"busy-{i}" for i in range(4)]
 
 
+def test_a_resent_request_gets_the_time_left_not_its_whole_budget(system, query, monkeypatch):
+    """After a ``shutting_down`` (or busy) reply the client resends with what is left of its wait, so the
+    second planner does not plan past the moment the client gives up."""
+    with PlannerClient(system["router"], namespace=NS, grace=2.0) as client:
+        assert "pA" in client.wait_for_planners(1, timeout=10)
+        sent: list[PlanRequest] = []
+        real = client._query
+
+        def first_one_stopping(inst, payload, timeout):
+            req = decode(payload, PlanRequest)
+            sent.append(req)
+            if len(sent) == 1:
+                time.sleep(1.5)  # it ran a while before its planner stopped
+                return PlanReply.error(req.request_id, ErrorKind.SHUTTING_DOWN, "stopping", instance=inst), 1.5
+            return real(inst, payload, timeout)
+
+        monkeypatch.setattr(client, "_query", first_one_stopping)
+        monkeypatch.setattr(client, "_choose", lambda tried: "pA" if len(tried) < 2 else None)
+        rep = client.plan(ROBOT, SCENE, *query, budget=4.0, seed=3)
+        assert rep.ok and rep.instance == "pA", rep
+        first, again = sent
+        assert first.budget_s == 4.0 and first.wait_s == 6.0 and again.request_id == first.request_id
+        assert again.budget_s <= 4.0 + 2.0 - 1.5 - 2.0 + 1e-6 and again.wait_s <= 6.0 - 1.5 + 1e-6, again
+        # too little left to plan (0.5 s of wait, less the 2 s slack): the stopping planner's reply is the answer
+        sent.clear()
+
+        def always_stopping(inst, payload, timeout):
+            req = decode(payload, PlanRequest)
+            sent.append(req)
+            time.sleep(2.0)
+            return PlanReply.error(req.request_id, ErrorKind.SHUTTING_DOWN, "stopping", instance=inst), 2.0
+
+        monkeypatch.setattr(client, "_query", always_stopping)
+        with pytest.raises(PlanRequestError, match="stopping"):
+            client.plan(ROBOT, SCENE, *query, budget=0.5, seed=3)
+        assert len(sent) == 1
+
+
 def test_namespaces_isolate_deployments(system, query):
     """A client in another namespace on the same router sees no planner and reaches none."""
     from pdmp_services.client import NoPlannerError
