@@ -89,3 +89,15 @@ class UniformToySampler:
         q = self.space.sample_uniform(self.rng, 1)[0]
         src = SampleSource.MORPHED if self.morphed_every and self.n % self.morphed_every == 0 else SampleSource.PRIOR
         return q, src
+
+
+class StopAfter:
+    """A stop signal (``is_set``) that reads set from its ``n``-th look on: a stop mid-search,
+    deterministic, unlike a timer. ``looks`` counts the calls."""
+
+    def __init__(self, n: int) -> None:
+        self.n, self.looks = n, 0
+
+    def is_set(self) -> bool:
+        self.looks += 1
+        return self.looks > self.n

@@ -304,17 +304,6 @@ def test_a_request_its_client_gave_up_on_is_not_planned(monkeypatch):
     assert svc.counters.counts["requests_expired"] == 1
 
 
-class _StopAfter:
-    """The service's stop event, set from its ``n``-th look on (mid-search, deterministically)."""
-
-    def __init__(self, n: int) -> None:
-        self.n, self.looks = n, 0
-
-    def is_set(self) -> bool:
-        self.looks += 1
-        return self.looks > self.n
-
-
 @pytest.mark.parametrize("planner, looks", [("rrtc", 20), ("ompl-rrtc", 0)])
 def test_a_request_planning_when_the_service_stops_is_answered_resendable(planner, looks):
     """The planners poll the service's stop event: a shutdown ends a running search at once with a typed
@@ -330,7 +319,9 @@ def test_a_request_planning_when_the_service_stops_is_answered_resendable(planne
     checker = svc._shared_checker("panda", "divider", 0.0).clone()
     s, g = resolve_query(checker.scene, svc.robots["panda"], checker)
     assert not checker.motion_valid(s, g)  # no direct edge: the search itself must notice the stop
-    svc.stop = stop = _StopAfter(looks)  # rrtc: a few iterations in; OMPL's first look is before its first slice
+    from planner_toys import StopAfter
+
+    svc.stop = stop = StopAfter(looks)  # rrtc: a few iterations in; OMPL's first look is before its first slice
     req = PlanRequest(request_id="r", robot="panda", start=s, goal=g, scene="divider", budget_s=600.0, seed=1,
                       planner=planner)
     rep = svc.handle(req, {("panda", "divider", 0.0): checker})

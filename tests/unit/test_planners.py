@@ -9,7 +9,7 @@ from pdmp.planners import PLANNER_NAMES, default_config, make_planner
 from pdmp.planners.common import NearestNeighbors, max_extent, verify_path
 from pdmp.space import JointSpace
 from pdmp.types import PlanStatus
-from planner_toys import BoxWorld, UniformToySampler, wall_world
+from planner_toys import BoxWorld, StopAfter, UniformToySampler, wall_world
 
 OURS = ("rrtc", "rrtstar", "lazyprmstar")
 CAPS = {"rrtc": 5000, "rrtstar": 600, "lazyprmstar": 3000}
@@ -40,17 +40,6 @@ def _plan(name, world, start, goal, seed=0, budget=600.0, stop=None, **cfg):
     cfg.setdefault("max_iterations", CAPS.get(name))
     config = default_config(name, seed=seed, **cfg)
     return make_planner(name, world, sampler, config).plan(start, goal, budget, stop=stop)
-
-
-class StopAfter:
-    """A stop signal that reads set from its ``n``-th look on: deterministic, unlike a timer."""
-
-    def __init__(self, n: int) -> None:
-        self.n, self.looks = n, 0
-
-    def is_set(self) -> bool:
-        self.looks += 1
-        return self.looks > self.n
 
 
 def test_nearest_neighbours_match_brute_force_with_wrapping():
