@@ -17,6 +17,23 @@ def _run(args, tmp_path, timeout=240):
     return subprocess.run(PDMP + args, cwd=tmp_path, capture_output=True, text=True, timeout=timeout)
 
 
+def _main(argv, capsys) -> tuple[int, str, str]:
+    """``pdmp ARGV`` in this process (a process per case would cost a torch import each): exit code,
+    stdout, stderr. ``pdmp plan`` sets torch to one thread; restored, so later tests keep theirs."""
+    import torch
+    from pdmp_services.cli import main
+
+    threads = torch.get_num_threads()
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse's own errors
+        code = exc.code
+    finally:
+        torch.set_num_threads(threads)
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
 @pytest.mark.integration
 def test_plan_uniform_rrtc_writes_json(tmp_path):
     out = tmp_path / "r.json"
@@ -44,26 +61,18 @@ def test_plan_ompl_and_simplify(tmp_path):
 
 @pytest.mark.integration
 def test_plan_bad_arguments_fail_cleanly(tmp_path, capsys):
-    from pdmp_services.cli import main  # in-process: each case would cost a torch import as a process
-
-    assert main(["plan", "--robot", "jaco", "--scene", "nowhere", "--sampler", "uniform"]) == 2
-    assert "nowhere" in capsys.readouterr().err
-    assert main(["plan", "--planner", "ompl-lazyprmstar", "--sampler", "uniform"]) == 2
-    assert "LazyPRMstar" in capsys.readouterr().err
-    for argv, text in ((["plan", "--planner", "bogus"], "invalid choice"),
+    for argv, text in ((["plan", "--robot", "jaco", "--scene", "nowhere", "--sampler", "uniform"], "nowhere"),
+                       (["plan", "--planner", "ompl-lazyprmstar", "--sampler", "uniform"], "LazyPRMstar"),
+                       (["plan", "--planner", "bogus"], "invalid choice"),
                        (["plan", "--sampler", "uniform", "--defensive", "1,2"], "START_S,RAMP_S,MAX_SHARE")):
-        try:
-            code = main(argv)
-        except SystemExit as exc:  # argparse's own errors
-            code = exc.code
-        err = capsys.readouterr().err
+        code, _, err = _main(argv, capsys)
         assert code == 2 and text in err and "Traceback" not in err, err
     p = _run(["plan", "--planner", "bogus"], tmp_path)  # and as a process: the exit code a shell sees
     assert p.returncode == 2 and "invalid choice" in p.stderr
 
 
 @pytest.mark.integration
-def test_plan_margin_keeps_clearance_and_names_it(tmp_path):
+def test_plan_margin_keeps_clearance_and_names_it(tmp_path, capsys):
     out = tmp_path / "m.json"
     p = _run(["plan", "--robot", "jaco", "--scene", "divider", "--planner", "rrtc", "--sampler", "uniform",
               "--budget", "30", "--seed", "1", "--margin", "0.005", "--json", str(out)], tmp_path)
@@ -78,10 +87,11 @@ def test_plan_margin_keeps_clearance_and_names_it(tmp_path):
     padded = CollisionChecker(robot, get_scene("divider", "jaco"), CheckerConfig(margin=0.005))
     assert all(padded.motion_valid(a, b, resolution=0.01) for a, b in zip(np.array(path[:-1]), np.array(path[1:]), strict=True))
     # the Jaco's divider goal sits within 1 cm of a bottle: refused, naming the pair and the margin
-    p = _run(["plan", "--robot", "jaco", "--scene", "divider", "--sampler", "uniform", "--margin", "0.01"], tmp_path)
-    assert p.returncode == 1 and "invalid_goal" in p.stdout and "0.01 m margin" in p.stdout
-    p = _run(["plan", "--sampler", "uniform", "--margin", "-1"], tmp_path)
-    assert p.returncode == 2 and "--margin" in p.stderr and "Traceback" not in p.stderr
+    code, out, _ = _main(["plan", "--robot", "jaco", "--scene", "divider", "--sampler", "uniform", "--margin", "0.01"],
+                         capsys)
+    assert code == 1 and "invalid_goal" in out and "0.01 m margin" in out
+    code, _, err = _main(["plan", "--sampler", "uniform", "--margin", "-1"], capsys)
+    assert code == 2 and "--margin" in err and "Traceback" not in err
 
 
 @pytest.mark.integration
