@@ -554,7 +554,8 @@ def test_demo_exits_cleanly_without_orphans(tmp_path):
 
     import psutil
 
-    out = subprocess.run([sys.executable, "-m", "pdmp_services.cli", "demo", "--work-dir", str(tmp_path)],
+    # --epochs 6 (default 12): maps good enough to plan with, in half the training time of the suite
+    out = subprocess.run([sys.executable, "-m", "pdmp_services.cli", "demo", "--work-dir", str(tmp_path), "--epochs", "6"],
                          capture_output=True, text=True, timeout=300, start_new_session=True)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     rows = [ln.split() for ln in out.stdout.splitlines() if ln.split()[:1] in (["divider"], ["cupboard"], ["lab"])]
