@@ -215,12 +215,13 @@ class PlannerClient:
         if margin is not None and not (isinstance(margin, numbers.Real) and not isinstance(margin, bool)
                                        and 0.0 <= float(margin) <= MAX_MARGIN_M):
             raise ConfigurationError(f"margin must be a clearance of 0 to {MAX_MARGIN_M:g} m, got {margin!r}")
-        total = float(timeout) if timeout is not None else float(budget) + self.grace
+        budget = float(budget)
+        total = float(timeout) if timeout is not None else budget + self.grace
         req = PlanRequest(
             request_id=uuid.uuid4().hex, robot=robot, start=np.asarray(start, dtype=float),
             goal=np.asarray(goal, dtype=float), scene=scene if isinstance(scene, str) else "",
             scene_inline=None if isinstance(scene, str) else dict(scene), map_id=map_id, planner=planner,
-            budget_s=float(budget), seed=seed, sampler=SamplerMode(sampler), simplify=simplify,
+            budget_s=budget, seed=seed, sampler=SamplerMode(sampler), simplify=simplify,
             wait_s=total, margin=margin)  # the planner skips it once we have given up
         payload = encode(req)
         t_end = time.monotonic() + total
@@ -251,8 +252,8 @@ class PlannerClient:
                                                    f"{sorted(tried)}"))
             # a resend after a busy or stopping planner gets what is left of our wait, less the same
             # slack for transport and queueing: else it plans past the moment we give up on it
-            fits = min(float(budget), left - max(0.0, total - float(budget))) if attempts > 1 else float(budget)
-            if fits < float(budget) - 1e-3:
+            fits = min(budget, left - max(0.0, total - budget)) if attempts > 1 else budget
+            if fits < budget - 1e-3:
                 if fits < MIN_RESEND_BUDGET_S:
                     return give_up(PlannerTimeoutError(f"request {req.request_id}: {left:.2f} s left after "
                                                        f"trying {sorted(tried)}, too little to plan"))

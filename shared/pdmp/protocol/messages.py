@@ -50,6 +50,7 @@ class Limits:
 
 DEFAULT_LIMITS = Limits()
 
+
 def compare_maps(epoch_a: int, version_a: int, epoch_b: int, version_b: int) -> int:
     """-1, 0 or 1: map version ``version_a`` of trainer epoch ``epoch_a`` is older than, the same as or
     newer than ``version_b`` of ``epoch_b``. Two epochs that are both said (> 0) and differ decide
