@@ -37,6 +37,7 @@ from pdmp.protocol import (
     decode,
     encode,
 )
+from pdmp.types import PoseGoal
 
 from .common import open_session, payload_bytes, stats_from_sample
 
@@ -205,12 +206,16 @@ class PlannerClient:
         reply came within ``timeout`` (default ``budget + grace``), :class:`NoPlannerError` when no
         planner accepted it. ``margin``: clearance (m) from the obstacles, at least the planner's own
         ``--margin`` (None: that); a reply planned with less (a planner too old to know the field)
-        raises :class:`MarginIgnoredError`."""
+        raises :class:`MarginIgnoredError`. ``goal`` may be a :class:`~pdmp.types.PoseGoal`: the planner
+        plans to the collision-free IK solution nearest ``start`` (or replies ``invalid_goal`` saying why)."""
         if self._session is None or not self._entities:
             self.connect()
+        goal_pose = goal if isinstance(goal, PoseGoal) else None
+        if goal_pose is not None:
+            goal = np.zeros(0)
         for name, q in (("start", start), ("goal", goal)):
             a = np.asarray(q if q is not None else np.nan, dtype=float)
-            if a.ndim != 1 or not np.isfinite(a).all():
+            if a.ndim != 1 or not np.isfinite(a).all() or (a.size == 0 and (name == "start" or goal_pose is None)):
                 raise ConfigurationError(f"{name} must be a finite (dof,) vector, got {q!r}")
         if margin is not None and not (isinstance(margin, numbers.Real) and not isinstance(margin, bool)
                                        and 0.0 <= float(margin) <= MAX_MARGIN_M):
@@ -222,7 +227,7 @@ class PlannerClient:
             goal=np.asarray(goal, dtype=float), scene=scene if isinstance(scene, str) else "",
             scene_inline=None if isinstance(scene, str) else dict(scene), map_id=map_id, planner=planner,
             budget_s=budget, seed=seed, sampler=SamplerMode(sampler), simplify=simplify,
-            wait_s=total, margin=margin)  # the planner skips it once we have given up
+            wait_s=total, margin=margin, goal_pose=goal_pose)  # the planner skips it once we have given up
         payload = encode(req)
         t_end = time.monotonic() + total
         tried: set[str] = set()

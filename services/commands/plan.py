@@ -28,6 +28,10 @@ def register(subparsers) -> None:
                    help="clearance in metres kept from the scene's obstacles (primitives only; 0: contact)")
     from pdmp.mixture import add_defensive_argument
 
+    from .query_args import add_query_arguments
+
+    add_query_arguments(p)
+
     add_defensive_argument(p)
     p.add_argument("--json", type=Path, default=None, help="write the PlanResult fields to FILE")
     p.set_defaults(func=run)
@@ -62,13 +66,21 @@ def run(args) -> int:
     import torch
     from pdmp.bench.planners import defensive_from_args
     from pdmp.collision import CheckerConfig
+    from pdmp.errors import ConfigurationError
     from pdmp.inprocess import plan_once
     from pdmp.types import PlanStatus
+
+    from .query_args import pose_goal_from_args
 
     try:
         CheckerConfig(margin=args.margin)
     except ValueError as exc:
         print(f"pdmp: error: --margin: {exc}", file=sys.stderr)
+        return 2
+    try:
+        goal_pose = pose_goal_from_args(args)
+    except ConfigurationError as exc:
+        print(f"pdmp: error: {exc}", file=sys.stderr)
         return 2
     torch.set_num_threads(1)
     interrupt = _InterruptStops()
@@ -76,7 +88,7 @@ def run(args) -> int:
         r = plan_once(args.robot, args.scene, planner=args.planner, sampler=args.sampler, budget_s=args.budget,
                       seed=args.seed, simplify=args.simplify, warmup_s=args.warmup,
                       defensive=defensive_from_args(args), margin=args.margin, stop=interrupt.stop,
-                      on_search=interrupt.arm)
+                      on_search=interrupt.arm, start=args.start, goal=args.goal, goal_pose=goal_pose)
     finally:
         interrupt.disarm()
     d = r.to_dict()
@@ -86,6 +98,10 @@ def run(args) -> int:
     print(f"{r.planner} [{r.sampler}] on {args.robot}/{args.scene}: {r.status.value} -- {r.message}")
     print(f"  time to solution {tts}, cost {cost}, waypoints {len(r.path)}, iterations {r.iterations}, "
           f"checks {r.checks}")
+    if "ik" in r.extra:
+        ik = r.extra["ik"]
+        print(f"  goal pose: IK {ik['status']}, {ik['solutions']} valid solution(s) in {ik['restarts']} restart(s), "
+              f"{ik['seconds']:.2f} s, error {ik['position_error'] * 1e3:.2f} mm / {ik['orientation_error']:.4f} rad")
     print(f"  samples morphed {r.samples_morphed} (valid {r.samples_morphed_valid}), prior {r.samples_prior} "
           f"(valid {r.samples_prior_valid}), morphed share {r.morphed_share:.2f}")
     if args.json:

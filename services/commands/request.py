@@ -19,16 +19,20 @@ import numpy as np
 from pdmp.types import PlanStatus
 from pdmp_services.common import add_zenoh_args
 
-
-def _vec(s: str) -> list[float]:
-    return [float(x) for x in s.replace(",", " ").split()]
+from .query_args import add_query_arguments, pose_goal_from_args
 
 
 def _plan(args: argparse.Namespace) -> int:
+    from pdmp.errors import ConfigurationError
     from pdmp_services.client import ClientError, PlannerClient
 
+    try:
+        goal_pose = pose_goal_from_args(args)
+    except ConfigurationError as exc:
+        print(f"pdmp: error: {exc}", file=sys.stderr)
+        return 2
     start, goal = args.start, args.goal
-    if start is None or goal is None:
+    if start is None or (goal is None and goal_pose is None):
         from pdmp.scenes.builtin import get_scene
 
         scene = get_scene(args.scene, args.robot)
@@ -36,12 +40,13 @@ def _plan(args: argparse.Namespace) -> int:
             print(f"pdmp: error: scene {args.scene!r} has no default query for {args.robot}; give --start/--goal",
                   file=sys.stderr)
             return 2
-        start = start or list(scene.start)
-        goal = goal or list(scene.goal)
+        start = list(scene.start) if start is None else start
+        goal = list(scene.goal) if goal is None else goal
     with PlannerClient(args=args, grace=args.grace) as client:
         try:
             client.wait_for_planners(1, timeout=args.discover_timeout)
-            reply = client.plan(args.robot, args.scene, np.asarray(start), np.asarray(goal), planner=args.planner,
+            target = goal_pose if goal_pose is not None else np.asarray(goal)
+            reply = client.plan(args.robot, args.scene, np.asarray(start), target, planner=args.planner,
                                 budget=args.budget, seed=args.seed, sampler=args.sampler,
                                 simplify=not args.no_simplify, instance=args.instance, raise_errors=False,
                                 margin=args.margin)
@@ -128,8 +133,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                      "invalid start/goal, 1 an error)")
     pp.add_argument("--robot", default="panda")
     pp.add_argument("--scene", default="divider", help="scene id served by the planners")
-    pp.add_argument("--start", type=_vec, default=None, help="start configuration, e.g. --start=0,-0.5,... (use '=' when it begins with '-'; default: the scene's)")
-    pp.add_argument("--goal", type=_vec, default=None, help="goal configuration (default: the scene's)")
+    add_query_arguments(pp)
     pp.add_argument("--planner", default="rrtc")
     pp.add_argument("--budget", type=float, default=5.0, help="planning budget in seconds")
     pp.add_argument("--seed", type=int, default=None)

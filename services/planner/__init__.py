@@ -448,7 +448,8 @@ class PlannerService(Service):
             return err(ErrorKind.BAD_CONFIGURATION, f"start/goal have {req.start.shape[0]} values, {robot.name} has {robot.dof} dof")
         try:
             robot.space.check(req.start)
-            robot.space.check(req.goal)
+            if req.goal_pose is None:
+                robot.space.check(req.goal)
         except ConfigurationError as exc:
             return err(ErrorKind.BAD_CONFIGURATION, str(exc))
         map_id = req.stream_map_id
@@ -488,9 +489,25 @@ class PlannerService(Service):
             planner = make_planner(req.planner, checker, sampler, cfg)
         except (PlanningError, TypeError) as exc:
             return err(ErrorKind.UNKNOWN_PLANNER, str(exc))
+        goal, budget, ik, failure = req.goal, req.budget_s, None, None
+        if req.goal_pose is not None:
+            from pdmp.ik import resolve_pose_goal
+
+            try:
+                ik, failure = resolve_pose_goal(robot, req.goal_pose, checker, req.start, budget,
+                                                np.random.default_rng(seed), planner=req.planner)
+            except ConfigurationError as exc:  # e.g. a frame the robot does not have
+                return err(ErrorKind.BAD_CONFIGURATION, str(exc))
+            if failure is None:
+                goal, budget = ik.q, max(1e-3, budget - ik.seconds)
         version, changes = (st.version, st.changes) if use_bucket else (-1, 0)
         # the service's stop event: a shutdown ends the search within an iteration (OMPL: a slice)
-        result = planner.plan(req.start, req.goal, req.budget_s, stop=self.stop)
+        result = failure or planner.plan(req.start, goal, budget, stop=self.stop)
+        if ik is not None:
+            self.counters.inc(f"ik_{ik.status.value}")
+            if failure is None:
+                result.message = f"{result.message}; {ik.message}" if result.message else ik.message
+            result.planning_time += ik.seconds  # the reply accounts for the whole request
         if not result.sampler:
             result.sampler = "pdmp" if use_bucket else "uniform"
         if use_bucket and st.changes != changes:

@@ -32,9 +32,9 @@ from .bucket import DELIVERIES
 from .errors import PlanningError
 from .mixture import DEFAULT, DefensiveMixture, coin_rng
 from .planners import PLANNER_NAMES, default_config, make_planner
-from .planners.common import max_extent
+from .planners.common import check_budget, max_extent
 from .robots import BUILTIN_ROBOTS
-from .types import PlanResult, StopSignal
+from .types import PlanResult, PoseGoal, StopSignal
 
 log = logging.getLogger(__name__)
 
@@ -409,8 +409,13 @@ def load_map_for(scene, progress: bool = False):
 def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: str = "uniform",
               budget_s: float = 5.0, seed: int = 0, simplify: bool = False, net=None,
               warmup_s: float = 0.0, defensive: DefensiveMixture = DEFAULT, margin: float = 0.0,
-              stop: StopSignal | None = None, on_search: Any = None, **overrides: Any) -> PlanResult:
+              stop: StopSignal | None = None, on_search: Any = None, start=None, goal=None,
+              goal_pose: PoseGoal | None = None, **overrides: Any) -> PlanResult:
     """Plan one query on a built-in robot and scene (or a scene YAML path): the ``pdmp plan`` core.
+    ``start`` / ``goal`` ``(dof,)``: the query (default: the scene's, or a seeded one); ``goal_pose``
+    instead of ``goal``: a :class:`~pdmp.types.PoseGoal`, turned into the valid IK solution nearest the
+    start (:func:`pdmp.ik.solve_ik`, seeded by ``seed``; its time comes out of ``budget_s``, and no
+    solution is an ``INVALID_GOAL`` result saying why).
     ``defensive``: the PDMP query's :class:`pdmp.mixture.DefensiveMixture`; ``margin``: the clearance
     (metres) kept from the obstacles (:class:`pdmp.collision.CheckerConfig`); ``stop``: a signal that
     ends the search early (:class:`~pdmp.types.Planner`); ``on_search``: called with no argument
@@ -430,6 +435,18 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
     if sampler not in SAMPLERS:
         raise PlanningError(f"unknown sampler {sampler!r}; one of {', '.join(SAMPLERS)}")
     checker = CollisionChecker(robot, scene, CheckerConfig(margin=margin))
+    if goal_pose is not None:
+        if goal is not None:
+            raise PlanningError("give a goal configuration or a goal pose, not both")
+        from .ik import ik_summary, resolve_pose_goal
+
+        if start is None:
+            start = resolve_query(scene, robot, checker, seed=seed)[0]
+        ik, failure = resolve_pose_goal(robot, goal_pose, checker, start, check_budget(budget_s),
+                                        np.random.default_rng(seed), planner=planner)
+        if failure is not None:
+            return failure
+        goal, budget_s = ik.q, max(1e-3, budget_s - ik.seconds)
     if planner.startswith("ompl-"):
         sampler = "uniform"  # OMPL's own sampling: no bucket, no map
     if (sampler == "pdmp" or planner == "stomp") and net is None:
@@ -437,13 +454,16 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
     if planner == "stomp":
         from .planners.stomp import OccupancyCost, Stomp, StompConfig
 
-        s, g = resolve_query(scene, robot, checker, seed=seed)
+        s, g = (start, goal) if start is not None and goal is not None else resolve_query(scene, robot, checker, seed=seed)
+        s, g = (s if start is None else start), (g if goal is None else goal)
         cost = OccupancyCost(robot, net)
         stomp = Stomp(checker, cost, StompConfig(seed=seed, simplify=simplify, **overrides))
         if on_search is not None:
             on_search()
         r = stomp.plan(s, g, budget_s, stop=stop)
         r.sampler = "none"
+        if goal_pose is not None:
+            r.extra["ik"] = ik_summary(ik)
         return r
     cfg = InProcessConfig(planner=planner, sampler=sampler, seed=seed, warmup_s=warmup_s,
                           planner_overrides=dict(simplify=simplify, **overrides), defensive=defensive)
@@ -451,10 +471,12 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
         warm = pd.warm_up()  # a spawned producer's start-up (seconds) is charged to no query
         if on_search is not None:
             on_search()
-        r = pd.plan(budget_s=budget_s, stop=stop)
+        r = pd.plan(start, goal, budget_s=budget_s, stop=stop)
     r.extra["producer_warm"] = warm
     r.extra.setdefault("scene", scene.name)
     r.extra["robot"] = robot.name
+    if goal_pose is not None:
+        r.extra["ik"] = ik_summary(ik)
     return r
 
 

@@ -32,6 +32,63 @@ class PlanStatus(str, enum.Enum):
     CANCELLED = "cancelled"  # the caller's stop signal was set before a path was found
 
 
+MAX_POSITION_TOLERANCE_M = 0.1  # a looser "pose" is a region, not a goal
+DEFAULT_POSITION_TOLERANCE_M = 1e-3
+DEFAULT_ORIENTATION_TOLERANCE_RAD = 1e-2
+
+
+@dataclass(frozen=True)
+class PoseGoal:
+    """A goal given as the pose of one robot frame in the robot's world (base) frame; an inverse-kinematics
+    solution (:func:`pdmp.ik.solve_ik`) turns it into a joint goal.
+
+    ``position`` ``(3,)`` metres; ``orientation`` ``(4,)`` quaternion ``(x, y, z, w)`` (normalised here),
+    or None for a position-only goal (any orientation); ``frame`` a frame of the robot's model, ``""``
+    its end effector (:attr:`pdmp.robots.Robot.ee_frame`). A configuration reaches the pose when the
+    frame's origin lies within ``position_tolerance`` (m) of ``position`` and, with an orientation,
+    the rotation between the frame's and the goal's is at most ``orientation_tolerance`` (rad).
+    Raises :class:`~pdmp.errors.ConfigurationError` naming the bad field.
+    """
+
+    position: np.ndarray
+    orientation: np.ndarray | None = None
+    frame: str = ""
+    position_tolerance: float = DEFAULT_POSITION_TOLERANCE_M
+    orientation_tolerance: float = DEFAULT_ORIENTATION_TOLERANCE_RAD
+
+    def __post_init__(self) -> None:
+        from .errors import ConfigurationError
+
+        p = _finite_vector(self.position, 3, "pose goal position (x, y, z)")
+        object.__setattr__(self, "position", p)
+        if self.orientation is not None:
+            o = _finite_vector(self.orientation, 4, "pose goal orientation (qx, qy, qz, qw)")
+            n = float(np.linalg.norm(o))
+            if not 0.5 <= n <= 2.0:
+                raise ConfigurationError(f"pose goal orientation: quaternion norm {n:.3g} is not near 1")
+            object.__setattr__(self, "orientation", o / n)
+        if not isinstance(self.frame, str):
+            raise ConfigurationError(f"pose goal frame: expected a frame name, got {type(self.frame).__name__}")
+        for name, value, hi in (("position_tolerance", self.position_tolerance, MAX_POSITION_TOLERANCE_M),
+                                ("orientation_tolerance", self.orientation_tolerance, float(np.pi))):
+            v = float(value)
+            if not 0.0 < v <= hi:  # NaN fails too
+                raise ConfigurationError(f"pose goal {name}: {value!r} is not in (0, {hi:g}]")
+            object.__setattr__(self, name, v)
+
+
+def _finite_vector(v: object, n: int, what: str) -> np.ndarray:
+    from .errors import ConfigurationError
+
+    try:
+        arr = np.array(v, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(f"{what}: not a numeric vector ({exc})") from None
+    if arr.shape != (n,) or not np.isfinite(arr).all():
+        raise ConfigurationError(f"{what}: expected {n} finite values, got {np.asarray(v).tolist()!r}")
+    return arr
+
+
 @runtime_checkable
 class StopSignal(Protocol):
     """What a planner polls to stop early: a :class:`threading.Event` fits (a service shutting down,

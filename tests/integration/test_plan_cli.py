@@ -95,6 +95,40 @@ def test_plan_margin_keeps_clearance_and_names_it(tmp_path, capsys):
 
 
 @pytest.mark.integration
+def test_plan_to_a_goal_pose_ends_at_the_pose(tmp_path, capsys):
+    """``--goal-pose`` (with ``--start``): the path starts there and ends where the end effector is at
+    the pose (pinocchio FK); bad pose arguments are refused with exit 2 and a reason."""
+    import numpy as np
+    import pinocchio as pin
+    from pdmp.robots import load_robot
+    from pdmp.scenes.builtin import get_scene
+
+    robot, sc = load_robot("jaco"), get_scene("lab", "jaco")
+    start = np.asarray(sc.goal)  # the other way round from the scene's query
+    xyzq = pin.SE3ToXYZQUAT(robot.frame_placement(np.asarray(sc.start)))
+    out = tmp_path / "p.json"
+    code, text, err = _main(["plan", "--robot", "jaco", "--scene", "lab", "--sampler", "uniform", "--budget", "60",
+                             "--start=" + ",".join(map(str, start)), "--goal-pose=" + ",".join(map(str, xyzq)),
+                             "--json", str(out)], capsys)
+    assert code == 0, err[-2000:]
+    assert "goal pose: IK solved" in text
+    d = json.loads(out.read_text())
+    path = np.array(d["path"])
+    np.testing.assert_allclose(path[0], start)
+    M = robot.frame_placement(robot.space.normalize(path[-1]))
+    assert np.linalg.norm(M.translation - xyzq[:3]) <= 1e-3 and d["extra"]["ik"]["solutions"] >= 1
+    for argv, reason in ((["--goal-pose", "0.5,0.1"], "expected 3 values"),
+                         (["--goal-pose", "0.5,0.1,0.4", "--goal=" + ",".join(map(str, start))], "not both"),
+                         (["--goal-pose", "0.5,0.1,0.4", "--position-tolerance", "0"], "position_tolerance"),
+                         (["--goal-pose", "0.5,0.1,zero"], "not a list of numbers")):
+        code, _, err = _main(["plan", "--robot", "jaco", "--scene", "lab", "--sampler", "uniform", *argv], capsys)
+        assert code == 2 and reason in err and "Traceback" not in err, err
+    code, text, _ = _main(["plan", "--robot", "jaco", "--scene", "lab", "--sampler", "uniform", "--budget", "1",
+                           "--goal-pose", "3,0,0.5"], capsys)
+    assert code == 1 and "invalid_goal" in text and "out of reach" in text
+
+
+@pytest.mark.integration
 def test_ctrl_c_stops_the_search_and_prints_what_it_has(tmp_path):
     """The first Ctrl-C (SIGINT to the whole process group, as a terminal sends it) ends the search:
     anytime RRT* prints its best path so far (exit 0), a search without one prints cancelled (130);

@@ -427,6 +427,30 @@ def test_a_request_gets_the_clearance_it_asks_for_and_the_client_checks_it(syste
             client.plan(ROBOT, SCENE, *roomy, budget=10.0, seed=5, margin=0.02, instance="pA")
 
 
+def test_a_pose_goal_travels_to_the_planner_and_comes_back_planned(system):
+    """``client.plan(..., goal=PoseGoal)``: the request crosses zenoh with its pose, and the path ends
+    where the hand is at that pose (pinocchio FK)."""
+    import pinocchio as pin
+    from pdmp.collision import CollisionChecker
+    from pdmp.errors import ConfigurationError
+    from pdmp.inprocess import resolve_query
+    from pdmp.robots import load_robot
+    from pdmp.scenes import get_scene
+    from pdmp.types import PoseGoal
+
+    robot, scene = load_robot(ROBOT), get_scene(SCENE, ROBOT)
+    q0 = resolve_query(scene, robot, CollisionChecker(robot, scene), seed=2, use_scene=False)[0]
+    xyzq = pin.SE3ToXYZQUAT(robot.frame_placement(q0 + np.r_[0.0, 0.05, np.zeros(robot.dof - 2)]))
+    pose = PoseGoal(xyzq[:3], xyzq[3:])
+    with PlannerClient(system["router"], namespace=NS) as client:
+        rep = client.plan(ROBOT, SCENE, q0, pose, budget=20.0, seed=5, instance="pA")
+        assert rep.ok and rep.status is PlanStatus.SOLVED and "IK: " in rep.error_message, rep
+        M = robot.frame_placement(robot.space.normalize(rep.path[-1]))
+        assert np.linalg.norm(M.translation - pose.position) <= pose.position_tolerance
+        with pytest.raises(ConfigurationError, match="start"):
+            client.plan(ROBOT, SCENE, np.zeros(0), pose, budget=1.0)
+
+
 def test_late_planner_gets_current_map_and_two_planners_share_load(system, query):
     w, procs, ep = system["watcher"], system["procs"], system["ep"]
     system["maps_pub"].put(_weights(3, seed=2))

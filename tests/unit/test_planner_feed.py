@@ -369,3 +369,40 @@ def test_a_feed_first_heard_without_an_epoch_takes_it_up_at_the_same_version(st)
     assert st.epoch == 100
     # the trainer restarted without its state: version 1 of a later epoch replaces version 5
     assert st.accept(_q(0.1), M, 1, now=2.0, hold_s=5.0, map_epoch=200) == (FeedOutcome.NEW_VERSION, 8)
+
+
+def test_a_pose_goal_is_planned_to_a_valid_ik_solution_or_answered_why_not():
+    """A request with ``goal_pose`` (and no goal) is planned to the collision-free IK solution nearest
+    its start; an unreachable pose is an ``invalid_goal`` reply saying so, an unknown frame a typed
+    ``bad_configuration`` error; both are counted."""
+    import pinocchio as pin
+    from pdmp.protocol import ErrorKind, PlanRequest, decode, encode
+    from pdmp.scenes import get_scene
+    from pdmp.types import PlanStatus, PoseGoal
+
+    svc = _service()
+    svc._get_scene = get_scene
+    robot, sc = svc.robots["panda"], get_scene("divider", "panda")
+    start = np.asarray(sc.start, dtype=float)
+    xyzq = pin.SE3ToXYZQUAT(robot.frame_placement(np.asarray(sc.goal)))
+    pose = PoseGoal(xyzq[:3], xyzq[3:])
+    local: dict = {}
+
+    def ask(rid, goal_pose, budget=60.0):
+        req = PlanRequest(request_id=rid, robot="panda", start=start, goal=np.zeros(0), scene="divider",
+                          budget_s=budget, seed=3, planner="rrtc", sampler="uniform", goal_pose=goal_pose)
+        return svc.handle(decode(encode(req), PlanRequest), local)  # as it comes off the wire
+
+    rep = ask("ok", pose)
+    assert rep.ok and rep.status is PlanStatus.SOLVED, rep
+    np.testing.assert_allclose(rep.path[0], start)
+    M = robot.frame_placement(robot.space.normalize(rep.path[-1]))  # the path ends at the pose
+    assert np.linalg.norm(M.translation - pose.position) <= pose.position_tolerance
+    assert np.linalg.norm(pin.log3(pin.Quaternion(pose.orientation).toRotationMatrix().T @ M.rotation)) <= 1e-2
+    assert "IK: " in rep.error_message and "valid solution" in rep.error_message  # the IK account, in the message
+    far = ask("far", PoseGoal([3.0, 0.0, 0.5]), budget=0.5)
+    assert far.ok and far.status is PlanStatus.INVALID_GOAL and "out of reach" in far.error_message, far
+    assert len(far.path) == 0 and far.planning_time > 0  # the IK's time is the request's
+    bad = ask("frame", PoseGoal([0.5, 0.0, 0.5], frame="no_such_link"))
+    assert bad.error_kind is ErrorKind.BAD_CONFIGURATION and "no_such_link" in bad.error_message
+    assert svc.counters.counts["ik_solved"] == 1 and svc.counters.counts["ik_unreachable"] == 1

@@ -130,6 +130,39 @@ def test_plan_request_and_reply_margin_round_trip_and_are_optional():
     assert decode(_pack(wire), PlanReply).margin == 0.0
 
 
+def test_plan_request_goal_pose_round_trips_and_is_optional():
+    from pdmp.types import PoseGoal
+
+    pose = PoseGoal([0.5, -0.1, 0.4], [0.0, 0.0, 0.0, 2.0], frame="panda_hand", position_tolerance=0.002,
+                    orientation_tolerance=0.05)
+    got = decode(encode(_request(goal=np.zeros(0), goal_pose=pose)), PlanRequest)
+    assert got.goal.shape == (0,) and got.goal_pose.frame == "panda_hand"
+    np.testing.assert_array_equal(got.goal_pose.position, [0.5, -0.1, 0.4])
+    np.testing.assert_array_equal(got.goal_pose.orientation, [0.0, 0.0, 0.0, 1.0])  # normalised
+    assert (got.goal_pose.position_tolerance, got.goal_pose.orientation_tolerance) == (0.002, 0.05)
+    free = decode(encode(_request(goal=np.zeros(0), goal_pose=PoseGoal([0.5, 0.0, 0.4]))), PlanRequest)
+    assert free.goal_pose.orientation is None and free.goal_pose.frame == ""  # position only, the end effector
+    wire = _raw(_request())
+    del wire["goal_pose"]  # a client of before the field
+    assert decode(_pack(wire), PlanRequest).goal_pose is None
+    posed = _raw(_request(goal=np.zeros(0), goal_pose=pose))
+    bad_poses = [
+        ({"goal": _raw(_request())["goal"]}, "empty goal"),  # a goal and a pose: which one?
+        ({"goal_pose": "0.5,0,0.4"}, "goal_pose"),
+        ({"goal_pose": {**posed["goal_pose"], "position": [0.5, 0.0]}}, "position"),
+        ({"goal_pose": {**posed["goal_pose"], "position": [0.5, 0.0, float("nan")]}}, "not finite"),
+        ({"goal_pose": {**posed["goal_pose"], "orientation": [0.0, 0.0, 0.0, 0.0]}}, "quaternion"),
+        ({"goal_pose": {**posed["goal_pose"], "position_tolerance": 0.0}}, "position_tolerance"),
+        ({"goal_pose": {**posed["goal_pose"], "orientation_tolerance": 4.0}}, "orientation_tolerance"),
+        ({"goal_pose": {**posed["goal_pose"], "frame": "hand; rm"}}, "frame"),
+    ]
+    for change, match in bad_poses:
+        with pytest.raises(ProtocolError, match=match):
+            decode(_pack({**posed, **change}), PlanRequest)
+    with pytest.raises(ProtocolError, match="must both be"):  # no pose: the goal must still match the start
+        decode(_pack({**posed, "goal_pose": None}), PlanRequest)
+
+
 def test_plan_reply_round_trip_and_result():
     res = PlanResult(status=PlanStatus.SOLVED, path=np.linspace(0, 1, 21).reshape(3, 7), planner="rrtc",
                      sampler="pdmp", time_to_solution=0.25, planning_time=0.3, cost=1.5, iterations=10,

@@ -17,8 +17,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..errors import PdmpError
-from ..types import PlanResult, PlanStatus
+from ..errors import ConfigurationError, PdmpError
+from ..types import MAX_POSITION_TOLERANCE_M, PlanResult, PlanStatus, PoseGoal
 
 SCHEMA_VERSION = 1
 
@@ -163,6 +163,40 @@ def _bool(d: dict, name: str, required: bool = True, default: bool = False) -> b
     if not isinstance(v, bool):
         raise _fail(f"field {name!r} must be a boolean, got {type(v).__name__}")
     return v
+
+
+def _floats(d: dict, name: str, n: int, nullable: bool = False) -> list[float] | None:
+    v = _get(d, name, not nullable, None)
+    if v is None and nullable:
+        return None
+    if not isinstance(v, (list, tuple)) or len(v) != n:
+        raise _fail(f"field {name!r} must be a list of {n} numbers")
+    return [_float({name: x}, name) for x in v]
+
+
+def pose_goal_to_wire(g: PoseGoal) -> dict[str, Any]:
+    """A :class:`~pdmp.types.PoseGoal` as the ``goal_pose`` map of a :class:`PlanRequest`."""
+    return {"frame": g.frame, "position": [float(x) for x in g.position],
+            "orientation": None if g.orientation is None else [float(x) for x in g.orientation],
+            "position_tolerance": float(g.position_tolerance), "orientation_tolerance": float(g.orientation_tolerance)}
+
+
+def pose_goal_from_wire(d: Any, lim: Limits = DEFAULT_LIMITS) -> PoseGoal:
+    if not isinstance(d, dict):
+        raise _fail("field 'goal_pose' must be a map (frame, position, orientation, tolerances) or nil")
+    frame = _str(d, "frame", lim, False, "")
+    if frame and not all(c.isalnum() or c in "-_.:/" for c in frame):
+        raise _fail(f"goal_pose frame {frame[:64]!r} must be [A-Za-z0-9-_.:/]")
+    try:
+        return PoseGoal(
+            _floats(d, "position", 3), _floats(d, "orientation", 4, nullable=True), frame=frame,
+            position_tolerance=_float(d, "position_tolerance", False, PoseGoal.position_tolerance, lo=0.0,
+                                      hi=MAX_POSITION_TOLERANCE_M),
+            orientation_tolerance=_float(d, "orientation_tolerance", False, PoseGoal.orientation_tolerance, lo=0.0,
+                                         hi=math.pi),
+        )
+    except ConfigurationError as exc:  # a zero tolerance, a quaternion far from unit length
+        raise _fail(f"goal_pose: {exc}") from None
 
 
 def _enum(d: dict, name: str, cls: type[enum.Enum], required: bool = True, default: Any = None) -> Any:
@@ -330,7 +364,10 @@ class PlanRequest(Message):
     ``margin``: clearance in metres (0..1) the path must keep from the scene's obstacles; None: the
     planner's own ``--margin``, which is also the least it plans with. The reply's ``margin`` says
     what was used (a planner of before this field ignores it and replies 0: check). Both optional
-    on the wire, so planners and clients of before them still understand each other."""
+    on the wire, so planners and clients of before them still understand each other.
+    ``goal_pose``: a :class:`~pdmp.types.PoseGoal` instead of ``goal`` (which is then empty,
+    ``(0,)``): the planner plans to the collision-free IK solution nearest ``start``. A planner of
+    before this field refuses such a request as malformed (its goal has no values)."""
 
     TYPE: ClassVar[str] = "PlanRequest"
     request_id: str
@@ -347,10 +384,12 @@ class PlanRequest(Message):
     simplify: bool = True
     wait_s: float = 0.0
     margin: float | None = None
+    goal_pose: PoseGoal | None = None
 
     def to_wire(self) -> dict[str, Any]:
         return {
             "wait_s": float(self.wait_s), "margin": None if self.margin is None else float(self.margin),
+            "goal_pose": None if self.goal_pose is None else pose_goal_to_wire(self.goal_pose),
             "request_id": self.request_id, "robot": self.robot, "scene": self.scene,
             "scene_inline": self.scene_inline, "map_id": self.map_id,
             "start": array_to_wire(np.asarray(self.start, dtype=float).reshape(-1), "float64"),
@@ -371,7 +410,12 @@ class PlanRequest(Message):
             raise _fail(f"field 'request_id' {rid[:64]!r} must be non-empty [A-Za-z0-9-_.:]")
         start = array_from_wire(d.get("start"), "start", lim, ("float64", "float32"), 1).astype(float)
         goal = array_from_wire(d.get("goal"), "goal", lim, ("float64", "float32"), 1).astype(float)
-        if not 1 <= start.shape[0] <= lim.max_dof or start.shape != goal.shape:
+        goal_pose = d.get("goal_pose")
+        if goal_pose is not None:
+            goal_pose = pose_goal_from_wire(goal_pose, lim)
+            if goal.shape != (0,):
+                raise _fail(f"a request with 'goal_pose' must send an empty goal, got {goal.shape}", "bad_shape")
+        if not 1 <= start.shape[0] <= lim.max_dof or (goal_pose is None and start.shape != goal.shape):
             raise _fail(f"start {start.shape} and goal {goal.shape} must both be (dof,) with dof 1..{lim.max_dof}", "bad_shape")
         scene = _str(d, "scene", lim, False, "")
         inline = d.get("scene_inline")
@@ -400,7 +444,7 @@ class PlanRequest(Message):
             sampler=_enum(d, "sampler", SamplerMode, False, SamplerMode.PDMP),
             simplify=_bool(d, "simplify", False, True),
             wait_s=_float(d, "wait_s", False, 0.0, lo=0.0, hi=1e6),
-            margin=_float(d, "margin", False, None, lo=0.0, hi=MAX_MARGIN_M, nullable=True),
+            margin=_float(d, "margin", False, None, lo=0.0, hi=MAX_MARGIN_M, nullable=True), goal_pose=goal_pose,
         )
 
 

@@ -1,0 +1,51 @@
+"""Command-line arguments of a planning query, shared by ``pdmp plan`` and ``pdmp request plan``:
+``--start`` / ``--goal`` joint vectors, or ``--goal-pose`` (a frame pose, solved by IK on the
+planning side) with ``--frame`` and its tolerances."""
+
+from __future__ import annotations
+
+import argparse
+
+from pdmp.types import DEFAULT_ORIENTATION_TOLERANCE_RAD, DEFAULT_POSITION_TOLERANCE_M
+
+
+def vector(s: str) -> list[float]:
+    """``"0,-0.5,1"`` or ``"0 -0.5 1"`` -> floats (argparse type)."""
+    try:
+        return [float(x) for x in s.replace(",", " ").split()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{s!r} is not a list of numbers") from None
+
+
+def add_query_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--start", type=vector, default=None,
+                   help="start configuration, e.g. --start=0,-0.5,... (use '=' when it begins with '-'; "
+                        "default: the scene's)")
+    p.add_argument("--goal", type=vector, default=None, help="goal configuration (default: the scene's)")
+    p.add_argument("--goal-pose", type=vector, default=None, metavar="X,Y,Z[,QX,QY,QZ,QW]",
+                   help="goal as a pose of --frame in the robot's base frame (metres; quaternion x,y,z,w, "
+                        "or none for any orientation) instead of --goal: the planner takes the collision-free "
+                        "IK solution nearest the start")
+    p.add_argument("--frame", default="", help="frame of --goal-pose (default: the robot's end effector)")
+    p.add_argument("--position-tolerance", type=float, default=DEFAULT_POSITION_TOLERANCE_M,
+                   help="metres, for --goal-pose")
+    p.add_argument("--orientation-tolerance", type=float, default=DEFAULT_ORIENTATION_TOLERANCE_RAD,
+                   help="radians, for --goal-pose")
+
+
+def pose_goal_from_args(args: argparse.Namespace):
+    """The :class:`~pdmp.types.PoseGoal` of ``--goal-pose`` (None without it). Raises
+    :class:`~pdmp.errors.ConfigurationError` with the reason (a bad length or tolerance, also
+    ``--goal`` given as well)."""
+    from pdmp.errors import ConfigurationError
+    from pdmp.types import PoseGoal
+
+    v = args.goal_pose
+    if v is None:
+        return None
+    if args.goal is not None:
+        raise ConfigurationError("--goal-pose: give --goal or --goal-pose, not both")
+    if len(v) not in (3, 7):
+        raise ConfigurationError(f"--goal-pose: expected 3 values (x, y, z) or 7 (and qx, qy, qz, qw), got {len(v)}")
+    return PoseGoal(v[:3], v[3:] if len(v) == 7 else None, frame=args.frame,
+                    position_tolerance=args.position_tolerance, orientation_tolerance=args.orientation_tolerance)
