@@ -233,16 +233,17 @@ class PlannerClient:
         tried: set[str] = set()
         if not self._alive:
             self.planners(refresh=True, timeout=min(1.0, total))
-        last_busy: PlanReply | None = None
+        last_refusal: PlanReply | None = None
         attempts = 0
 
         def give_up(err: ClientError) -> PlanReply:
-            # a busy or stopping planner's typed answer says more than the client's own error
-            if last_busy is None:
+            # a busy or stopping planner's typed answer (or an old one's refusal of a pose) says more than
+            # the client's own error
+            if last_refusal is None:
                 raise err
             if raise_errors:
-                raise PlanRequestError(last_busy)
-            return last_busy
+                raise PlanRequestError(last_refusal)
+            return last_refusal
 
         while True:
             inst = instance if instance is not None and not tried else self._choose(tried)
@@ -274,7 +275,12 @@ class PlannerClient:
                 raise PlannerTimeoutError(f"planner {inst} gave no reply to request {req.request_id} within "
                                           f"{total:.1f} s (budget {budget} + grace {self.grace})")
             if reply.error_kind in RETRYABLE:
-                last_busy = reply
+                last_refusal = reply
+                continue
+            if goal_pose is not None and reply.error_kind is ErrorKind.MALFORMED:
+                # a planner of before pose goals reads the empty goal as malformed: another may know them
+                last_refusal = replace(reply, error_message=f"{reply.error_message} (planner {inst} predates "
+                                                            "pose goals?)")
                 continue
             if not reply.ok and raise_errors:
                 raise PlanRequestError(reply)

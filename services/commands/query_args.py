@@ -26,11 +26,11 @@ def add_query_arguments(p: argparse.ArgumentParser) -> None:
                    help="goal as a pose of --frame in the robot's base frame (metres; quaternion x,y,z,w, "
                         "or none for any orientation) instead of --goal: the planner takes the collision-free "
                         "IK solution nearest the start")
-    p.add_argument("--frame", default="", help="frame of --goal-pose (default: the robot's end effector)")
-    p.add_argument("--position-tolerance", type=float, default=DEFAULT_POSITION_TOLERANCE_M,
-                   help="metres, for --goal-pose")
-    p.add_argument("--orientation-tolerance", type=float, default=DEFAULT_ORIENTATION_TOLERANCE_RAD,
-                   help="radians, for --goal-pose")
+    p.add_argument("--frame", default=None, help="frame of --goal-pose (default: the robot's end effector)")
+    p.add_argument("--position-tolerance", type=float, default=None,
+                   help=f"metres, for --goal-pose (default {DEFAULT_POSITION_TOLERANCE_M:g})")
+    p.add_argument("--orientation-tolerance", type=float, default=None,
+                   help=f"radians, for --goal-pose (default {DEFAULT_ORIENTATION_TOLERANCE_RAD:g})")
 
 
 def pose_goal_from_args(args: argparse.Namespace):
@@ -41,11 +41,19 @@ def pose_goal_from_args(args: argparse.Namespace):
     from pdmp.types import PoseGoal
 
     v = args.goal_pose
+    pose_only = [f"--{n.replace('_', '-')}" for n in ("frame", "position_tolerance", "orientation_tolerance")
+                 if getattr(args, n) is not None]
     if v is None:
+        if pose_only:
+            raise ConfigurationError(f"{', '.join(pose_only)}: only with --goal-pose")
         return None
     if args.goal is not None:
         raise ConfigurationError("--goal-pose: give --goal or --goal-pose, not both")
     if len(v) not in (3, 7):
         raise ConfigurationError(f"--goal-pose: expected 3 values (x, y, z) or 7 (and qx, qy, qz, qw), got {len(v)}")
-    return PoseGoal(v[:3], v[3:] if len(v) == 7 else None, frame=args.frame,
-                    position_tolerance=args.position_tolerance, orientation_tolerance=args.orientation_tolerance)
+    def given(value, default):
+        return default if value is None else value
+
+    return PoseGoal(v[:3], v[3:] if len(v) == 7 else None, frame=args.frame or "",
+                    position_tolerance=given(args.position_tolerance, DEFAULT_POSITION_TOLERANCE_M),
+                    orientation_tolerance=given(args.orientation_tolerance, DEFAULT_ORIENTATION_TOLERANCE_RAD))

@@ -36,12 +36,12 @@ def _plan(args: argparse.Namespace) -> int:
         from pdmp.scenes.builtin import get_scene
 
         scene = get_scene(args.scene, args.robot)
-        if scene.start is None or scene.goal is None:
+        if (start is None and scene.start is None) or (goal is None and goal_pose is None and scene.goal is None):
             print(f"pdmp: error: scene {args.scene!r} has no default query for {args.robot}; give --start/--goal",
                   file=sys.stderr)
             return 2
         start = list(scene.start) if start is None else start
-        goal = list(scene.goal) if goal is None else goal
+        goal = list(scene.goal) if goal is None and goal_pose is None else goal
     with PlannerClient(args=args, grace=args.grace) as client:
         try:
             client.wait_for_planners(1, timeout=args.discover_timeout)

@@ -495,9 +495,11 @@ class PlannerService(Service):
 
             try:
                 ik, failure = resolve_pose_goal(robot, req.goal_pose, checker, req.start, budget,
-                                                np.random.default_rng(seed), planner=req.planner)
+                                                np.random.default_rng(seed), planner=req.planner, stop=self.stop)
             except ConfigurationError as exc:  # e.g. a frame the robot does not have
                 return err(ErrorKind.BAD_CONFIGURATION, str(exc))
+            if failure is not None and self.stop.is_set():  # IK cut short by the shutdown, not unreachable
+                return err(ErrorKind.SHUTTING_DOWN, f"planner {self.instance} is stopping; safe to resend")
             if failure is None:
                 goal, budget = ik.q, max(1e-3, budget - ik.seconds)
         version, changes = (st.version, st.changes) if use_bucket else (-1, 0)

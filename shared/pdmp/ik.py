@@ -35,7 +35,7 @@ import pinocchio as pin
 
 from .errors import ConfigurationError, PlanningError
 from .robots import Robot
-from .types import PlanResult, PlanStatus, PoseGoal, StateValidator
+from .types import PlanResult, PlanStatus, PoseGoal, StateValidator, StopSignal
 
 log = logging.getLogger(__name__)
 
@@ -146,16 +146,17 @@ class _PoseResidual:
 
 
 def _damped_least_squares(res: _PoseResidual, q: np.ndarray, lo: np.ndarray, hi: np.ndarray, goal: PoseGoal,
-                          cfg: IKConfig) -> np.ndarray:
+                          cfg: IKConfig, t_end: float) -> np.ndarray:
     """One optimisation from ``q`` (module docstring); ``lo``/``hi`` the box (``-inf``/``inf`` on
-    continuous joints). Returns the last accepted configuration, unwrapped."""
+    continuous joints); it stops early at ``t_end`` (``time.perf_counter``). Returns the last accepted
+    configuration, unwrapped."""
     r = res.residual(q)
     cost = float(r @ r)
     lam = 1e-3
     tol_p, tol_r = cfg.converged * goal.position_tolerance, cfg.converged * goal.orientation_tolerance
-    for _ in range(cfg.iterations - 1):
+    for i in range(cfg.iterations - 1):
         pos, rot = res.errors(q)
-        if pos <= tol_p and rot <= tol_r:
+        if (pos <= tol_p and rot <= tol_r) or (i % 16 == 15 and time.perf_counter() > t_end):
             break
         J = res.jacobian(q)
         dq = -J.T @ np.linalg.solve(J @ J.T + lam * np.eye(J.shape[0]), r)
@@ -172,11 +173,15 @@ def _damped_least_squares(res: _PoseResidual, q: np.ndarray, lo: np.ndarray, hi:
 
 
 def solve_ik(robot: Robot, goal: PoseGoal, validator: StateValidator | None, rng: np.random.Generator,
-             reference: np.ndarray | None = None, config: IKConfig | None = None) -> IKResult:
+             reference: np.ndarray | None = None, config: IKConfig | None = None,
+             stop: StopSignal | None = None) -> IKResult:
     """Collision-free configurations of ``robot`` that reach ``goal`` (module docstring).
 
     ``validator``: the exact checker the plan will use (None: joint limits only); ``reference``
-    ``(dof,)``: the first restart and what "nearest" is measured from (typically the start).
+    ``(dof,)``: the first restart and what "nearest" is measured from (typically the start);
+    ``stop``: polled between restarts (a service shutting down). The restarts are seeded by ``rng``,
+    but how many run depends on the wall-time cap: when the reference does not reach the pose, a
+    loaded machine may return a different (fewer-restart) solution for the same seed.
     Raises :class:`ConfigurationError` for an unknown frame or a bad ``reference``; an unreachable or
     colliding pose is an :class:`IKResult` status, not an exception.
     """
@@ -194,12 +199,13 @@ def solve_ik(robot: Robot, goal: PoseGoal, validator: StateValidator | None, rng
     reached = restarts = 0
     best_err = (np.inf, np.inf)
     colliding: tuple[str, str] | None = None
+    t_end = t0 + cfg.budget_s
     while restarts < cfg.restarts and len(found) < cfg.solutions:
-        if restarts and time.perf_counter() - t0 > cfg.budget_s:
+        if restarts and (time.perf_counter() > t_end or (stop is not None and stop.is_set())):
             break
         x0 = reference if (restarts == 0 and reference is not None) else space.sample_uniform(rng, 1)[0]
         restarts += 1
-        q = space.normalize(_damped_least_squares(res, x0, lo, hi, goal, cfg))
+        q = space.normalize(_damped_least_squares(res, x0, lo, hi, goal, cfg, t_end))
         err = res.errors(q)
         if err[0] + err[1] < best_err[0] + best_err[1]:
             best_err = err
@@ -248,7 +254,8 @@ def ik_config_for(budget_s: float, config: IKConfig | None = None) -> IKConfig:
 
 def resolve_pose_goal(robot: Robot, goal: PoseGoal, validator: StateValidator, start: np.ndarray,
                       budget_s: float, rng: np.random.Generator, planner: str = "",
-                      config: IKConfig | None = None) -> tuple[IKResult | None, PlanResult | None]:
+                      config: IKConfig | None = None,
+                      stop: StopSignal | None = None) -> tuple[IKResult | None, PlanResult | None]:
     """A query's pose goal as a joint goal: ``(ik, None)`` with ``ik.q`` the valid solution nearest
     ``start``, or ``(ik or None, failure)`` with the typed result to return instead: ``INVALID_START``
     for a start of the wrong length or outside the limits (the planners' own check, which IK needs
@@ -258,7 +265,7 @@ def resolve_pose_goal(robot: Robot, goal: PoseGoal, validator: StateValidator, s
         start = robot.space.check(start, "start")
     except ConfigurationError as exc:
         return None, PlanResult.failure(PlanStatus.INVALID_START, robot.dof, str(exc), planner=planner)
-    ik = solve_ik(robot, goal, validator, rng, reference=start, config=ik_config_for(budget_s, config))
+    ik = solve_ik(robot, goal, validator, rng, reference=start, config=ik_config_for(budget_s, config), stop=stop)
     if not ik.solved:
         return ik, pose_goal_failure(ik, robot.dof, planner=planner)
     log.info("%s", ik.message)

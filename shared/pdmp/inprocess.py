@@ -414,8 +414,8 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
     """Plan one query on a built-in robot and scene (or a scene YAML path): the ``pdmp plan`` core.
     ``start`` / ``goal`` ``(dof,)``: the query (default: the scene's, or a seeded one); ``goal_pose``
     instead of ``goal``: a :class:`~pdmp.types.PoseGoal`, turned into the valid IK solution nearest the
-    start (:func:`pdmp.ik.solve_ik`, seeded by ``seed``; its time comes out of ``budget_s``, and no
-    solution is an ``INVALID_GOAL`` result saying why).
+    start (:func:`pdmp.ik.solve_ik`, seeded by ``seed``; its time comes out of ``budget_s`` and is
+    counted in ``planning_time``, and no solution is an ``INVALID_GOAL`` result saying why).
     ``defensive``: the PDMP query's :class:`pdmp.mixture.DefensiveMixture`; ``margin``: the clearance
     (metres) kept from the obstacles (:class:`pdmp.collision.CheckerConfig`); ``stop``: a signal that
     ends the search early (:class:`~pdmp.types.Planner`); ``on_search``: called with no argument
@@ -443,7 +443,7 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
         if start is None:
             start = resolve_query(scene, robot, checker, seed=seed)[0]
         ik, failure = resolve_pose_goal(robot, goal_pose, checker, start, check_budget(budget_s),
-                                        np.random.default_rng(seed), planner=planner)
+                                        np.random.default_rng(seed), planner=planner, stop=stop)
         if failure is not None:
             return failure
         goal, budget_s = ik.q, max(1e-3, budget_s - ik.seconds)
@@ -464,6 +464,7 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
         r.sampler = "none"
         if goal_pose is not None:
             r.extra["ik"] = ik_summary(ik)
+            r.planning_time += ik.seconds  # the whole query, as the planner service reports it
         return r
     cfg = InProcessConfig(planner=planner, sampler=sampler, seed=seed, warmup_s=warmup_s,
                           planner_overrides=dict(simplify=simplify, **overrides), defensive=defensive)
@@ -477,6 +478,7 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
     r.extra["robot"] = robot.name
     if goal_pose is not None:
         r.extra["ik"] = ik_summary(ik)
+        r.planning_time += ik.seconds  # the whole query, as the planner service reports it
     return r
 
 

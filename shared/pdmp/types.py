@@ -8,6 +8,7 @@ continuous joints (see :class:`PlanResult`).
 from __future__ import annotations
 
 import enum
+import numbers
 from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
@@ -33,6 +34,8 @@ class PlanStatus(str, enum.Enum):
 
 
 MAX_POSITION_TOLERANCE_M = 0.1  # a looser "pose" is a region, not a goal
+MAX_POSE_DISTANCE_M = 100.0  # no arm reaches further; bounds what a peer can ask IK to chase
+FRAME_NAME_CHARS = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789-_.:/")
 DEFAULT_POSITION_TOLERANCE_M = 1e-3
 DEFAULT_ORIENTATION_TOLERANCE_RAD = 1e-2
 
@@ -60,6 +63,8 @@ class PoseGoal:
         from .errors import ConfigurationError
 
         p = _finite_vector(self.position, 3, "pose goal position (x, y, z)")
+        if np.abs(p).max() > MAX_POSE_DISTANCE_M:
+            raise ConfigurationError(f"pose goal position {p.tolist()} is over {MAX_POSE_DISTANCE_M:g} m from the base")
         object.__setattr__(self, "position", p)
         if self.orientation is not None:
             o = _finite_vector(self.orientation, 4, "pose goal orientation (qx, qy, qz, qw)")
@@ -67,14 +72,14 @@ class PoseGoal:
             if not 0.5 <= n <= 2.0:
                 raise ConfigurationError(f"pose goal orientation: quaternion norm {n:.3g} is not near 1")
             object.__setattr__(self, "orientation", o / n)
-        if not isinstance(self.frame, str):
-            raise ConfigurationError(f"pose goal frame: expected a frame name, got {type(self.frame).__name__}")
+        if not isinstance(self.frame, str) or len(self.frame) > 256 or not set(self.frame) <= FRAME_NAME_CHARS:
+            raise ConfigurationError(f"pose goal frame: {str(self.frame)[:64]!r} is not a frame name "
+                                     "([A-Za-z0-9-_.:/], at most 256)")
         for name, value, hi in (("position_tolerance", self.position_tolerance, MAX_POSITION_TOLERANCE_M),
                                 ("orientation_tolerance", self.orientation_tolerance, float(np.pi))):
-            v = float(value)
-            if not 0.0 < v <= hi:  # NaN fails too
-                raise ConfigurationError(f"pose goal {name}: {value!r} is not in (0, {hi:g}]")
-            object.__setattr__(self, name, v)
+            if isinstance(value, bool) or not isinstance(value, numbers.Real) or not 0.0 < float(value) <= hi:
+                raise ConfigurationError(f"pose goal {name}: {value!r} is not a number in (0, {hi:g}]")  # NaN too
+            object.__setattr__(self, name, float(value))
 
 
 def _finite_vector(v: object, n: int, what: str) -> np.ndarray:

@@ -117,10 +117,14 @@ def test_plan_to_a_goal_pose_ends_at_the_pose(tmp_path, capsys):
     np.testing.assert_allclose(path[0], start)
     M = robot.frame_placement(robot.space.normalize(path[-1]))
     assert np.linalg.norm(M.translation - xyzq[:3]) <= 1e-3 and d["extra"]["ik"]["solutions"] >= 1
+    R = pin.Quaternion(np.asarray(xyzq[3:])).toRotationMatrix()  # (x, y, z, w), as --goal-pose takes it
+    assert np.linalg.norm(pin.log3(R.T @ M.rotation)) <= 1e-2
+    assert d["planning_time"] >= d["extra"]["ik"]["seconds"] > 0  # the IK is part of the query
     for argv, reason in ((["--goal-pose", "0.5,0.1"], "expected 3 values"),
                          (["--goal-pose", "0.5,0.1,0.4", "--goal=" + ",".join(map(str, start))], "not both"),
                          (["--goal-pose", "0.5,0.1,0.4", "--position-tolerance", "0"], "position_tolerance"),
-                         (["--goal-pose", "0.5,0.1,zero"], "not a list of numbers")):
+                         (["--goal-pose", "0.5,0.1,zero"], "not a list of numbers"),
+                         (["--frame", "j2s6s200_link_6"], "only with --goal-pose")):
         code, _, err = _main(["plan", "--robot", "jaco", "--scene", "lab", "--sampler", "uniform", *argv], capsys)
         assert code == 2 and reason in err and "Traceback" not in err, err
     code, text, _ = _main(["plan", "--robot", "jaco", "--scene", "lab", "--sampler", "uniform", "--budget", "1",

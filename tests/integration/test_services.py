@@ -427,9 +427,10 @@ def test_a_request_gets_the_clearance_it_asks_for_and_the_client_checks_it(syste
             client.plan(ROBOT, SCENE, *roomy, budget=10.0, seed=5, margin=0.02, instance="pA")
 
 
-def test_a_pose_goal_travels_to_the_planner_and_comes_back_planned(system):
+def test_a_pose_goal_travels_to_the_planner_and_comes_back_planned(system, monkeypatch):
     """``client.plan(..., goal=PoseGoal)``: the request crosses zenoh with its pose, and the path ends
-    where the hand is at that pose (pinocchio FK)."""
+    where the hand is at that pose (pinocchio FK); a planner of before pose goals (it refuses the empty
+    goal as malformed) is passed over, and its refusal, said as such, is the answer when none is left."""
     import pinocchio as pin
     from pdmp.collision import CollisionChecker
     from pdmp.errors import ConfigurationError
@@ -447,8 +448,19 @@ def test_a_pose_goal_travels_to_the_planner_and_comes_back_planned(system):
         assert rep.ok and rep.status is PlanStatus.SOLVED and "IK: " in rep.error_message, rep
         M = robot.frame_placement(robot.space.normalize(rep.path[-1]))
         assert np.linalg.norm(M.translation - pose.position) <= pose.position_tolerance
+        R = pin.Quaternion(pose.orientation).toRotationMatrix()
+        assert np.linalg.norm(pin.log3(R.T @ M.rotation)) <= pose.orientation_tolerance
         with pytest.raises(ConfigurationError, match="start"):
             client.plan(ROBOT, SCENE, np.zeros(0), pose, budget=1.0)
+        from pdmp.protocol import ErrorKind, PlanReply
+
+        def old_planner(inst, payload, timeout):  # one of before pose goals: the empty goal is malformed
+            return PlanReply.error("x", ErrorKind.MALFORMED, "start (7,) and goal (0,) must both be (dof,)",
+                                   instance=inst), 0.01
+
+        monkeypatch.setattr(client, "_query", old_planner)
+        rep = client.plan(ROBOT, SCENE, q0, pose, budget=5.0, raise_errors=False)
+        assert rep.error_kind is ErrorKind.MALFORMED and "predates pose goals" in rep.error_message
 
 
 def test_late_planner_gets_current_map_and_two_planners_share_load(system, query):

@@ -116,8 +116,24 @@ def test_bad_goals_and_settings_raise_typed_errors(jaco):
                       (dict(position=[0.5, 0, 0.4], orientation_tolerance=float("nan")), "orientation_tolerance")]:
         with pytest.raises(ConfigurationError, match=match):
             PoseGoal(**kw)
+    for kw, match in [(dict(position=[150.0, 0, 0]), "over 100 m"), (dict(position=[0.5, 0, 0.4], frame="a b"), "frame"),
+                      (dict(position=[0.5, 0, 0.4], frame="hand\u00e9"), "frame"),
+                      (dict(position=[0.5, 0, 0.4], position_tolerance="0.01"), "position_tolerance"),
+                      (dict(position=[0.5, 0, 0.4], orientation_tolerance=True), "orientation_tolerance"),
+                      (dict(position=[0.5, 0, 0.4], position_tolerance=None), "position_tolerance")]:
+        with pytest.raises(ConfigurationError, match=match):
+            PoseGoal(**kw)
     with pytest.raises(PlanningError):
         IKConfig(restarts=0)
+
+
+def test_ik_stops_when_asked_between_restarts(jaco):
+    import threading
+
+    stop = threading.Event()
+    stop.set()
+    r = solve_ik(jaco, PoseGoal([2.5, 0.0, 0.5]), None, np.random.default_rng(0), stop=stop)
+    assert r.restarts == 1 and r.status is IKStatus.UNREACHABLE  # the first runs; then the stop is seen
 
 
 def test_a_query_with_a_pose_goal_fails_typed_before_planning(jaco):
@@ -129,4 +145,4 @@ def test_a_query_with_a_pose_goal_fails_typed_before_planning(jaco):
     ik, failure = resolve_pose_goal(jaco, PoseGoal([2.5, 0, 0.4]), checker, start, 0.2, rng, planner="rrtc")
     assert failure.status is PlanStatus.INVALID_GOAL and failure.planner == "rrtc" and failure.path.shape == (0, 6)
     assert "out of reach" in failure.message and failure.extra["ik"]["status"] == "unreachable"
-    assert ik.seconds < 5.0  # IK gets at most half the query's 0.2 s, past one restart (a hang guard)
+    assert ik.seconds < 1.0  # capped at half the query's 0.2 s (with slack), not IKConfig's 2 s

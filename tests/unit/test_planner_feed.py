@@ -406,3 +406,31 @@ def test_a_pose_goal_is_planned_to_a_valid_ik_solution_or_answered_why_not():
     bad = ask("frame", PoseGoal([0.5, 0.0, 0.5], frame="no_such_link"))
     assert bad.error_kind is ErrorKind.BAD_CONFIGURATION and "no_such_link" in bad.error_message
     assert svc.counters.counts["ik_solved"] == 1 and svc.counters.counts["ik_unreachable"] == 1
+
+
+def test_a_pose_goals_ik_time_comes_out_of_the_planners_budget_and_into_planning_time(monkeypatch):
+    import pdmp.planners
+    import pinocchio as pin
+    from pdmp.protocol import PlanRequest
+    from pdmp.scenes import get_scene
+    from pdmp.types import PlanResult, PlanStatus, PoseGoal
+
+    seen = {}
+
+    class Capture:
+        def plan(self, start, goal, budget_s, stop=None):
+            seen.update(goal=goal, budget=budget_s)
+            return PlanResult(status=PlanStatus.TIMEOUT, path=np.zeros((0, len(start))), planner="fake",
+                              planning_time=0.5)
+
+    monkeypatch.setattr(pdmp.planners, "make_planner", lambda name, checker, sampler, cfg: Capture())
+    svc = _service()
+    svc._get_scene = get_scene
+    robot, sc = svc.robots["panda"], get_scene("divider", "panda")
+    xyzq = pin.SE3ToXYZQUAT(robot.frame_placement(np.asarray(sc.goal)))
+    req = PlanRequest(request_id="r", robot="panda", start=np.asarray(sc.start), goal=np.zeros(0), scene="divider",
+                      budget_s=4.0, seed=1, goal_pose=PoseGoal(xyzq[:3], xyzq[3:]))
+    rep = svc.handle(req, {})
+    assert rep.ok and seen["goal"].shape == (robot.dof,)
+    ik_s = rep.planning_time - 0.5  # the reply's planning time is the planner's plus the IK's
+    assert ik_s > 0 and seen["budget"] == pytest.approx(4.0 - ik_s, abs=1e-6)

@@ -185,9 +185,7 @@ def pose_goal_from_wire(d: Any, lim: Limits = DEFAULT_LIMITS) -> PoseGoal:
     if not isinstance(d, dict):
         raise _fail("field 'goal_pose' must be a map (frame, position, orientation, tolerances) or nil")
     frame = _str(d, "frame", lim, False, "")
-    if frame and not all(c.isalnum() or c in "-_.:/" for c in frame):
-        raise _fail(f"goal_pose frame {frame[:64]!r} must be [A-Za-z0-9-_.:/]")
-    try:
+    try:  # PoseGoal checks the frame name's characters and the position's distance too
         return PoseGoal(
             _floats(d, "position", 3), _floats(d, "orientation", 4, nullable=True), frame=frame,
             position_tolerance=_float(d, "position_tolerance", False, PoseGoal.position_tolerance, lo=0.0,
