@@ -33,6 +33,12 @@ def register(subparsers) -> None:
     add_query_arguments(p)
 
     add_defensive_argument(p)
+    p.add_argument("--timing", choices=("stop", "blend"), default=None,
+                   help="time the path and add 'trajectory' to the JSON (pdmp.trajectory): stop = jerk-limited, at "
+                        "rest at each waypoint, on the checked segments; blend = through the waypoints (TOPP-RA on a "
+                        "spline, re-checked; falls back to stop)")
+    p.add_argument("--velocity-scale", type=float, default=1.0, help="with --timing: fraction of the URDF's velocity limits")
+    p.add_argument("--acceleration-scale", type=float, default=1.0, help="with --timing: fraction of the acceleration limits")
     p.add_argument("--json", type=Path, default=None, help="write the PlanResult fields to FILE")
     p.set_defaults(func=run)
 
@@ -63,11 +69,13 @@ class _InterruptStops:
 
 
 def run(args) -> int:
+    import numpy as np
     import torch
     from pdmp.bench.planners import defensive_from_args
     from pdmp.collision import CheckerConfig
     from pdmp.errors import ConfigurationError
     from pdmp.inprocess import plan_once
+    from pdmp.trajectory import TimingConfig
     from pdmp.types import PlanStatus
 
     from .query_args import pose_goal_from_args
@@ -79,6 +87,8 @@ def run(args) -> int:
         return 2
     try:
         goal_pose = pose_goal_from_args(args)
+        timing = None if args.timing is None else TimingConfig(
+            mode=args.timing, velocity_scale=args.velocity_scale, acceleration_scale=args.acceleration_scale)
     except ConfigurationError as exc:
         print(f"pdmp: error: {exc}", file=sys.stderr)
         return 2
@@ -88,7 +98,8 @@ def run(args) -> int:
         r = plan_once(args.robot, args.scene, planner=args.planner, sampler=args.sampler, budget_s=args.budget,
                       seed=args.seed, simplify=args.simplify, warmup_s=args.warmup,
                       defensive=defensive_from_args(args), margin=args.margin, stop=interrupt.stop,
-                      on_search=interrupt.arm, start=args.start, goal=args.goal, goal_pose=goal_pose)
+                      on_search=interrupt.arm, start=args.start, goal=args.goal, goal_pose=goal_pose,
+                      timing=timing)
     finally:
         interrupt.disarm()
     d = r.to_dict()
@@ -104,6 +115,12 @@ def run(args) -> int:
               f"{ik['seconds']:.2f} s, error {ik['position_error'] * 1e3:.2f} mm / {ik['orientation_error']:.4f} rad")
     print(f"  samples morphed {r.samples_morphed} (valid {r.samples_morphed_valid}), prior {r.samples_prior} "
           f"(valid {r.samples_prior_valid}), morphed share {r.morphed_share:.2f}")
+    if "trajectory" in d["extra"]:
+        tr = d["extra"]["trajectory"]
+        peak = float(np.max(np.abs(np.asarray(tr["qd"])) / np.asarray(tr["limits"]["velocity"])))
+        how = "at rest at each" if tr["mode"] == "stop" else "through them"
+        print(f"  trajectory ({tr['mode']}) {tr['duration']:.2f} s over {len(tr['waypoint_times'])} waypoints ({how}), "
+              f"peak speed {peak:.0%} of the limit" + (f"; {tr['note']}" if tr["note"] else ""))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(d, indent=1, default=_jsonable))

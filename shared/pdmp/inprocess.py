@@ -410,12 +410,14 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
               budget_s: float = 5.0, seed: int = 0, simplify: bool = False, net=None,
               warmup_s: float = 0.0, defensive: DefensiveMixture = DEFAULT, margin: float = 0.0,
               stop: StopSignal | None = None, on_search: Any = None, start=None, goal=None,
-              goal_pose: PoseGoal | None = None, **overrides: Any) -> PlanResult:
+              goal_pose: PoseGoal | None = None, timing: Any = None, **overrides: Any) -> PlanResult:
     """Plan one query on a built-in robot and scene (or a scene YAML path): the ``pdmp plan`` core.
     ``start`` / ``goal`` ``(dof,)``: the query (default: the scene's, or a seeded one); ``goal_pose``
     instead of ``goal``: a :class:`~pdmp.types.PoseGoal`, turned into the valid IK solution nearest the
     start (:func:`pdmp.ik.solve_ik`, seeded by ``seed``; its time comes out of ``budget_s`` and is
-    counted in ``planning_time``, and no solution is an ``INVALID_GOAL`` result saying why).
+    counted in ``planning_time``, and no solution is an ``INVALID_GOAL`` result saying why); ``timing``: a
+    :class:`pdmp.trajectory.TimingConfig`: a solved path is also timed (``extra["trajectory"]``,
+    :meth:`pdmp.trajectory.Trajectory.to_dict`; a blend is re-checked by this query's checker).
     ``defensive``: the PDMP query's :class:`pdmp.mixture.DefensiveMixture`; ``margin``: the clearance
     (metres) kept from the obstacles (:class:`pdmp.collision.CheckerConfig`); ``stop``: a signal that
     ends the search early (:class:`~pdmp.types.Planner`); ``on_search``: called with no argument
@@ -465,7 +467,7 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
         if goal_pose is not None:
             r.extra["ik"] = ik_summary(ik)
             r.planning_time += ik.seconds  # the whole query, as the planner service reports it
-        return r
+        return _timed(r, robot, checker, timing)
     cfg = InProcessConfig(planner=planner, sampler=sampler, seed=seed, warmup_s=warmup_s,
                           planner_overrides=dict(simplify=simplify, **overrides), defensive=defensive)
     with InProcessPDMP(robot, scene, net if sampler == "pdmp" else None, cfg, checker=checker) as pd:
@@ -479,6 +481,14 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
     if goal_pose is not None:
         r.extra["ik"] = ik_summary(ik)
         r.planning_time += ik.seconds  # the whole query, as the planner service reports it
+    return _timed(r, robot, checker, timing)
+
+
+def _timed(r: PlanResult, robot, checker, timing) -> PlanResult:
+    if timing is not None and r.solved:
+        from .trajectory import time_parameterize
+
+        r.extra["trajectory"] = time_parameterize(robot, r.path, timing, validator=checker).to_dict()
     return r
 
 

@@ -133,6 +133,33 @@ def test_plan_to_a_goal_pose_ends_at_the_pose(tmp_path, capsys):
 
 
 @pytest.mark.integration
+@pytest.mark.parametrize("mode", ["stop", "blend"])
+def test_plan_with_timing_writes_a_trajectory_the_checker_accepts(tmp_path, capsys, mode):
+    import numpy as np
+    from pdmp.collision import CollisionChecker
+    from pdmp.robots import load_robot
+    from pdmp.scenes.builtin import get_scene
+
+    out = tmp_path / "t.json"
+    code, text, err = _main(["plan", "--robot", "jaco", "--scene", "lab", "--sampler", "uniform", "--budget", "60",
+                             "--seed", "0", "--timing", mode, "--velocity-scale", "0.5", "--json", str(out)], capsys)
+    assert code == 0, err[-2000:]
+    assert f"trajectory ({mode})" in text or (mode == "blend" and "trajectory (stop)" in text), text
+    tr = json.loads(out.read_text())["extra"]["trajectory"]
+    q, qd, t = np.array(tr["q"]), np.array(tr["qd"]), np.array(tr["t"])
+    assert t[0] == 0.0 and t[-1] == pytest.approx(tr["duration"]) and np.all(np.diff(t) > 0)
+    robot = load_robot("jaco")
+    checker = CollisionChecker(robot, get_scene("lab", "jaco"))
+    assert checker.is_valid_batch(q).all()
+    assert np.all(np.abs(qd) <= np.asarray(tr["limits"]["velocity"]) * (1 + 1e-6))
+    m = robot.model  # half the model's velocity limits, as asked
+    full = np.array([m.velocityLimit[m.idx_vs[m.getJointId(n)]] for n in robot.joint_names])
+    np.testing.assert_allclose(tr["limits"]["velocity"], 0.5 * full)
+    code, _, err = _main(["plan", "--sampler", "uniform", "--timing", "stop", "--velocity-scale", "2"], capsys)
+    assert code == 2 and "velocity_scale" in err
+
+
+@pytest.mark.integration
 def test_ctrl_c_stops_the_search_and_prints_what_it_has(tmp_path):
     """The first Ctrl-C (SIGINT to the whole process group, as a terminal sends it) ends the search:
     anytime RRT* prints its best path so far (exit 0), a search without one prints cancelled (130);

@@ -1,0 +1,117 @@
+"""Time parameterisation: stop mode follows the checked segments exactly, at rest at every waypoint,
+inside the limits; blend mode passes the waypoints without stopping, is re-checked, and falls back."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pdmp.collision import CollisionChecker
+from pdmp.errors import ConfigurationError
+from pdmp.robots import load_robot
+from pdmp.scenes.model import Scene
+from pdmp.trajectory import TimingConfig, joint_limits, time_parameterize
+
+
+@pytest.fixture(scope="module")
+def panda():
+    return load_robot("panda")
+
+
+def _path(robot, n=6, seed=0):
+    rng = np.random.default_rng(seed)
+    mid = 0.5 * (robot.space.lower + robot.space.upper)
+    return mid + 0.25 * robot.space.extent * rng.uniform(-1, 1, size=(n, robot.dof))
+
+
+def _on_segments(traj, path, s) -> float:
+    worst = 0.0
+    for t, q in zip(s["t"], s["q"], strict=True):
+        i = min(int(np.searchsorted(traj.waypoint_times, t, side="right")) - 1, len(path) - 2)
+        a, d = path[i], path[i + 1] - path[i]
+        u = np.clip(np.dot(q - a, d) / np.dot(d, d), 0.0, 1.0)
+        worst = max(worst, float(np.linalg.norm(q - (a + u * d))))
+    return worst
+
+
+def test_stop_mode_follows_each_segment_at_rest_at_every_waypoint_inside_the_limits(panda):
+    path = _path(panda)
+    traj = time_parameterize(panda, path)
+    s = traj.sample()
+    assert traj.mode == "stop" and traj.duration > 0 and np.all(np.diff(traj.waypoint_times) > 0)
+    assert _on_segments(traj, path, s) < 1e-9  # exactly the checked straight segments
+    for i, t in enumerate(traj.waypoint_times):
+        q, qd, qdd = traj.at(t)
+        np.testing.assert_allclose(q, path[i], atol=1e-9)
+        np.testing.assert_allclose(qd, 0.0, atol=1e-9)
+    lim = joint_limits(panda)
+    assert np.all(np.abs(s["qd"]) <= lim.velocity * (1 + 1e-6)) and np.all(np.abs(s["qdd"]) <= lim.acceleration * (1 + 1e-6))
+    assert np.isclose(np.max(np.abs(s["qd"]) / lim.velocity), 1.0, atol=1e-3)  # time-optimal: some joint at full speed
+    m = panda.model
+    np.testing.assert_allclose(lim.velocity, [m.velocityLimit[m.idx_vs[m.getJointId(n)]] for n in panda.joint_names])
+    slow = time_parameterize(panda, path, TimingConfig(velocity_scale=0.25, acceleration_scale=0.25))
+    assert slow.duration > 2.0 * traj.duration  # a quarter of the speed and acceleration: a slower motion
+    d = traj.to_dict(dt=0.05)
+    assert d["mode"] == "stop" and len(d["t"]) == len(d["q"]) and d["t"][-1] == pytest.approx(traj.duration)
+
+
+def test_degenerate_paths_are_timed_not_refused(panda):
+    q = _path(panda, 1)[0]
+    one = time_parameterize(panda, q[None])
+    assert one.duration == 0.0 and np.array_equal(one.at(5.0)[0], q)
+    two = time_parameterize(panda, np.stack([q, q, q + 0.1]))  # a repeated waypoint: a segment of no length
+    assert two.waypoint_times[1] == 0.0 and np.allclose(two.at(two.duration)[0], q + 0.1)
+
+
+def test_blend_passes_the_waypoints_without_stopping_faster_and_checked(panda):
+    free = CollisionChecker(panda, Scene("empty", ()))
+    path = _path(panda, 6, seed=3)
+    assert all(free.motion_valid(a, b) for a, b in zip(path[:-1], path[1:], strict=True))
+    stop = time_parameterize(panda, path)
+    traj = time_parameterize(panda, path, TimingConfig(mode="blend"), validator=free)
+    assert traj.mode == "blend" and traj.duration < stop.duration, traj.note
+    s = traj.sample()
+    lim = joint_limits(panda)
+    assert np.all(np.abs(s["qd"]) <= lim.velocity * (1 + 1e-6)) and np.all(np.abs(s["qdd"]) <= lim.acceleration * (1 + 1e-6))
+    for i in (1, 2, 3, 4):
+        q, qd, _ = traj.at(traj.waypoint_times[i])
+        assert np.linalg.norm(q - path[i]) < 1e-2  # passes by the waypoint (the grid's time resolution)...
+        assert np.linalg.norm(qd) > 1e-2  # ...still moving
+    for t in (0.0, traj.duration):
+        np.testing.assert_allclose(traj.at(t)[1], 0.0, atol=1e-6)  # at rest at both ends
+    assert free.is_valid_batch(s["q"]).all()
+
+
+class _OnlyTheSegments:
+    """A validator for which only the polyline itself is free: every blend collides."""
+
+    def __init__(self, robot, path):
+        self.dof, self.path, self.resolution = robot.dof, path, 0.05
+
+    def is_valid_batch(self, Q):
+        d = [min(np.linalg.norm(q - (a + np.clip(np.dot(q - a, b - a) / np.dot(b - a, b - a), 0, 1) * (b - a)))
+                 for a, b in zip(self.path[:-1], self.path[1:], strict=True)) for q in Q]
+        return np.asarray(d) < 1e-9
+
+
+def test_a_blend_that_collides_falls_back_to_stopping_and_says_why(panda):
+    path = _path(panda, 4, seed=1)
+    traj = time_parameterize(panda, path, TimingConfig(mode="blend", blend_attempts=2), _OnlyTheSegments(panda, path))
+    assert traj.mode == "stop" and "collides" in traj.note and "attempt 2" in traj.note
+    assert _on_segments(traj, path, traj.sample()) < 1e-9
+
+
+def test_bad_paths_and_settings_raise_typed_errors(panda):
+    for bad, match in ((np.zeros((3, 6)), "shape"), (np.zeros((0, 7)), "shape"),
+                       (np.full((2, 7), np.nan), "finite")):
+        with pytest.raises(ConfigurationError, match=match):
+            time_parameterize(panda, bad)
+    with pytest.raises(ConfigurationError, match="validator"):
+        time_parameterize(panda, _path(panda), TimingConfig(mode="blend"))
+    for kw in (dict(velocity_scale=0.0), dict(acceleration_scale=1.5), dict(mode="spline"), dict(dt=0),
+               dict(max_acceleration=-1.0), dict(max_jerk=(1.0, float("nan")))):
+        with pytest.raises(ConfigurationError):
+            TimingConfig(**kw)
+    with pytest.raises(ConfigurationError, match="1 or 7 values"):
+        joint_limits(panda, TimingConfig(max_acceleration=(1.0, 2.0)))
+    lim = joint_limits(panda, TimingConfig(max_acceleration=3.0, max_jerk=30.0))
+    assert np.all(lim.acceleration == 3.0) and np.all(lim.jerk == 30.0)
