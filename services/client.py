@@ -198,7 +198,7 @@ class PlannerClient:
     def plan(self, robot: str, scene: str | dict, start: Any, goal: Any, *, planner: str = "rrtc",
              budget: float = 5.0, seed: int | None = None, sampler: str | SamplerMode = "pdmp",
              simplify: bool = True, map_id: str = "", timeout: float | None = None, instance: str | None = None,
-             raise_errors: bool = True, margin: float | None = None) -> PlanReply:
+             raise_errors: bool = True, margin: float | None = None, timing: Any = None) -> PlanReply:
         """Plan ``start`` -> ``goal`` (``(dof,)``) for ``robot`` in ``scene`` (an id, or an inline scene
         dict in the pdmp YAML format). Returns the :class:`PlanReply` (``.to_result()`` gives the
         PlanResult). Raises :class:`PlanRequestError` for typed error replies (unless
@@ -207,7 +207,9 @@ class PlannerClient:
         planner accepted it. ``margin``: clearance (m) from the obstacles, at least the planner's own
         ``--margin`` (None: that); a reply planned with less (a planner too old to know the field)
         raises :class:`MarginIgnoredError`. ``goal`` may be a :class:`~pdmp.types.PoseGoal`: the planner
-        plans to the collision-free IK solution nearest ``start`` (or replies ``invalid_goal`` saying why)."""
+        plans to the collision-free IK solution nearest ``start`` (or replies ``invalid_goal`` saying why).
+        ``timing``: a :class:`~pdmp.trajectory.TimingConfig`: a solved reply also carries the timed path
+        (``reply.trajectory``; None from a planner of before timing, or when timing failed: the message says)."""
         if self._session is None or not self._entities:
             self.connect()
         goal_pose = goal if isinstance(goal, PoseGoal) else None
@@ -227,7 +229,7 @@ class PlannerClient:
             goal=np.asarray(goal, dtype=float), scene=scene if isinstance(scene, str) else "",
             scene_inline=None if isinstance(scene, str) else dict(scene), map_id=map_id, planner=planner,
             budget_s=budget, seed=seed, sampler=SamplerMode(sampler), simplify=simplify,
-            wait_s=total, margin=margin, goal_pose=goal_pose)  # the planner skips it once we have given up
+            wait_s=total, margin=margin, goal_pose=goal_pose, timing=timing)  # skipped once we have given up
         payload = encode(req)
         t_end = time.monotonic() + total
         tried: set[str] = set()

@@ -28,17 +28,12 @@ def register(subparsers) -> None:
                    help="clearance in metres kept from the scene's obstacles (primitives only; 0: contact)")
     from pdmp.mixture import add_defensive_argument
 
-    from .query_args import add_query_arguments
+    from .query_args import add_query_arguments, add_timing_arguments
 
     add_query_arguments(p)
+    add_timing_arguments(p)  # the JSON's extra.trajectory
 
     add_defensive_argument(p)
-    p.add_argument("--timing", choices=("stop", "blend"), default=None,
-                   help="time the path and add 'trajectory' to the JSON (pdmp.trajectory): stop = jerk-limited, at "
-                        "rest at each waypoint, on the checked segments; blend = through the waypoints (TOPP-RA on a "
-                        "spline, re-checked; falls back to stop)")
-    p.add_argument("--velocity-scale", type=float, default=1.0, help="with --timing: fraction of the URDF's velocity limits")
-    p.add_argument("--acceleration-scale", type=float, default=1.0, help="with --timing: fraction of the acceleration limits")
     p.add_argument("--json", type=Path, default=None, help="write the PlanResult fields to FILE")
     p.set_defaults(func=run)
 
@@ -75,10 +70,9 @@ def run(args) -> int:
     from pdmp.collision import CheckerConfig
     from pdmp.errors import ConfigurationError
     from pdmp.inprocess import plan_once
-    from pdmp.trajectory import TimingConfig
     from pdmp.types import PlanStatus
 
-    from .query_args import pose_goal_from_args
+    from .query_args import describe_trajectory, pose_goal_from_args, timing_from_args
 
     try:
         CheckerConfig(margin=args.margin)
@@ -87,8 +81,7 @@ def run(args) -> int:
         return 2
     try:
         goal_pose = pose_goal_from_args(args)
-        timing = None if args.timing is None else TimingConfig(
-            mode=args.timing, velocity_scale=args.velocity_scale, acceleration_scale=args.acceleration_scale)
+        timing = timing_from_args(args)
     except ConfigurationError as exc:
         print(f"pdmp: error: {exc}", file=sys.stderr)
         return 2
@@ -118,9 +111,8 @@ def run(args) -> int:
     if "trajectory" in d["extra"]:
         tr = d["extra"]["trajectory"]
         peak = float(np.max(np.abs(np.asarray(tr["qd"])) / np.asarray(tr["limits"]["velocity"])))
-        how = "at rest at each" if tr["mode"] == "stop" else "through them"
-        print(f"  trajectory ({tr['mode']}) {tr['duration']:.2f} s over {len(tr['waypoint_times'])} waypoints ({how}), "
-              f"peak speed {peak:.0%} of the limit" + (f"; {tr['note']}" if tr["note"] else ""))
+        print("  " + describe_trajectory(tr["mode"], tr["duration"], len(tr["waypoint_times"]),
+                                         f"peak speed {peak:.0%} of the limit", tr["note"]))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(d, indent=1, default=_jsonable))

@@ -57,3 +57,29 @@ def pose_goal_from_args(args: argparse.Namespace):
     return PoseGoal(v[:3], v[3:] if len(v) == 7 else None, frame=args.frame or "",
                     position_tolerance=given(args.position_tolerance, DEFAULT_POSITION_TOLERANCE_M),
                     orientation_tolerance=given(args.orientation_tolerance, DEFAULT_ORIENTATION_TOLERANCE_RAD))
+
+
+def add_timing_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--timing", choices=("stop", "blend"), default=None,
+                   help="also time the path (pdmp.trajectory): stop = jerk-limited, at rest at each waypoint, on the "
+                        "checked segments; blend = through the waypoints (TOPP-RA on a spline, re-checked; falls back "
+                        "to stop)")
+    p.add_argument("--velocity-scale", type=float, default=1.0, help="with --timing: fraction of the URDF's velocity limits")
+    p.add_argument("--acceleration-scale", type=float, default=1.0,
+                   help="with --timing: fraction of the acceleration limits")
+
+
+def timing_from_args(args: argparse.Namespace):
+    """The :class:`~pdmp.trajectory.TimingConfig` of ``--timing`` (None without it); raises
+    :class:`~pdmp.errors.ConfigurationError` for a bad scale."""
+    from pdmp.trajectory import TimingConfig
+
+    if args.timing is None:
+        return None
+    return TimingConfig(mode=args.timing, velocity_scale=args.velocity_scale, acceleration_scale=args.acceleration_scale)
+
+
+def describe_trajectory(mode: str, duration: float, waypoints: int, peak: str, note: str) -> str:
+    """One line on a timed path; ``peak`` says its top speed."""
+    how = "at rest at each" if mode == "stop" else "through them"
+    return f"trajectory ({mode}) {duration:.2f} s over {waypoints} waypoints ({how}), {peak}" + (f"; {note}" if note else "")

@@ -19,7 +19,13 @@ import numpy as np
 from pdmp.types import PlanStatus
 from pdmp_services.common import add_zenoh_args
 
-from .query_args import add_query_arguments, pose_goal_from_args
+from .query_args import (
+    add_query_arguments,
+    add_timing_arguments,
+    describe_trajectory,
+    pose_goal_from_args,
+    timing_from_args,
+)
 
 
 def _plan(args: argparse.Namespace) -> int:
@@ -28,6 +34,7 @@ def _plan(args: argparse.Namespace) -> int:
 
     try:
         goal_pose = pose_goal_from_args(args)
+        timing = timing_from_args(args)
     except ConfigurationError as exc:
         print(f"pdmp: error: {exc}", file=sys.stderr)
         return 2
@@ -49,7 +56,7 @@ def _plan(args: argparse.Namespace) -> int:
             reply = client.plan(args.robot, args.scene, np.asarray(start), target, planner=args.planner,
                                 budget=args.budget, seed=args.seed, sampler=args.sampler,
                                 simplify=not args.no_simplify, instance=args.instance, raise_errors=False,
-                                margin=args.margin)
+                                margin=args.margin, timing=timing)
         except ClientError as exc:
             print(f"pdmp: error: {exc}", file=sys.stderr)
             return 1
@@ -57,12 +64,23 @@ def _plan(args: argparse.Namespace) -> int:
         d = reply.to_wire()
         d["path"] = np.asarray(reply.path).tolist()
         d["morphed_share"] = reply.morphed_share
+        if reply.trajectory is not None:
+            tr = reply.trajectory
+            d["trajectory"] = {"mode": tr.mode, "note": tr.note, "duration": tr.duration,
+                               **{k: np.asarray(getattr(tr, k)).tolist() for k in ("waypoint_times", "t", "q", "qd", "qdd")}}
         print(json.dumps(d, indent=2))
     else:
         tts = "-" if reply.time_to_solution is None else f"{reply.time_to_solution:.3f} s"
         print(f"{reply.status.value} by {reply.instance} ({reply.planner}, sampler {reply.sampler}): "
               f"time to solution {tts}, {len(reply.path)} waypoints, morphed share {reply.morphed_share:.2f}, "
               f"map {reply.map_id or '-'} v{reply.map_version}" + (f", margin {reply.margin:g} m" if reply.margin else ""))
+        if reply.trajectory is not None:
+            tr = reply.trajectory
+            peak = float(np.max(np.abs(tr.qd))) if len(tr.qd) else 0.0
+            print(describe_trajectory(tr.mode, tr.duration, len(tr.waypoint_times), f"peak joint speed {peak:.2f} rad/s",
+                                      tr.note))
+        elif timing is not None and reply.status is PlanStatus.SOLVED:
+            print("no trajectory in the reply (a planner of before timing?): time the path with pdmp.trajectory")
         if not reply.ok:
             print(f"error {reply.error_kind.value}: {reply.error_message}")
     return plan_exit_code(reply)
@@ -134,6 +152,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     pp.add_argument("--robot", default="panda")
     pp.add_argument("--scene", default="divider", help="scene id served by the planners")
     add_query_arguments(pp)
+    add_timing_arguments(pp)
     pp.add_argument("--planner", default="rrtc")
     pp.add_argument("--budget", type=float, default=5.0, help="planning budget in seconds")
     pp.add_argument("--seed", type=int, default=None)

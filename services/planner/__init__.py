@@ -35,6 +35,7 @@ import numpy as np
 from pdmp.errors import ConfigurationError, PdmpError, PlanningError, SceneError
 from pdmp.mixture import add_defensive_argument
 from pdmp.protocol import (
+    DEFAULT_LIMITS,
     ErrorKind,
     PlanReply,
     PlanRequest,
@@ -42,6 +43,7 @@ from pdmp.protocol import (
     SampleBatch,
     SamplerMode,
     SampleTag,
+    TimedTrajectory,
     compare_maps,
     encode,
 )
@@ -519,6 +521,7 @@ class PlannerService(Service):
             note = f"map {map_id} changed from version {version} to {st.version} while planning; samples of both"
             result.message = f"{result.message}; {note}" if result.message else note
             version = st.version
+        timed = self._timed(req, robot, checker, result)
         self.recent_share.append(result.morphed_share)
         self.counters.inc(f"status_{result.status.value}")
         kind = {PlanStatus.ERROR: ErrorKind.INTERNAL,  # e.g. a failed dense re-check
@@ -529,10 +532,31 @@ class PlannerService(Service):
             result.message = f"planner {self.instance} is stopping: {result.message}; safe to resend"
         reply = PlanReply.from_result(req.request_id, result, instance=self.instance, map_id=map_id,
                                       map_version=version if result.samples_morphed else -1, queue_s=queue_s,
-                                      error_kind=kind, margin=margin)
+                                      error_kind=kind, margin=margin, trajectory=timed)
         if cancelled:
             reply.status = PlanStatus.ERROR  # a typed error on the wire, as every client of schema 1 reads it
         return reply
+
+    def _timed(self, req: PlanRequest, robot: Any, checker: Any, result: Any) -> TimedTrajectory | None:
+        """The solved path timed as the request asked (``timing``), sampled within the reply's row cap;
+        None without timing, unsolved, or when timing fails (the path still goes back, the message says
+        why). Its time is counted in ``planning_time``."""
+        if req.timing is None or not result.solved:
+            return None
+        from pdmp.trajectory import time_parameterize
+
+        t0 = time.perf_counter()
+        try:
+            traj = time_parameterize(robot, result.path, req.timing, validator=checker)
+            rows = DEFAULT_LIMITS.max_trajectory_samples - len(result.path) - 2
+            timed = TimedTrajectory.of(traj, max(req.timing.dt, traj.duration / max(rows, 1)))
+            self.counters.inc(f"timed_{traj.mode}")
+        except PdmpError as exc:
+            self.counters.inc("timing_failures")
+            result.message = f"{result.message}; timing failed: {exc}" if result.message else f"timing failed: {exc}"
+            timed = None
+        result.planning_time += time.perf_counter() - t0
+        return timed
 
     def update_gauges(self) -> None:
         now = time.monotonic()

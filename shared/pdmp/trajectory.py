@@ -29,12 +29,15 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .errors import ConfigurationError
-from .robots import Robot
 from .types import StateValidator
+
+if TYPE_CHECKING:  # the wire protocol imports TimingConfig: no pinocchio import at module level
+    from .robots import Robot
 
 log = logging.getLogger(__name__)
 

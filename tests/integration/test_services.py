@@ -428,8 +428,8 @@ def test_a_request_gets_the_clearance_it_asks_for_and_the_client_checks_it(syste
 
 
 def test_a_pose_goal_travels_to_the_planner_and_comes_back_planned(system, monkeypatch):
-    """``client.plan(..., goal=PoseGoal)``: the request crosses zenoh with its pose, and the path ends
-    where the hand is at that pose (pinocchio FK); a planner of before pose goals (it refuses the empty
+    """``client.plan(..., goal=PoseGoal, timing=...)``: the request crosses zenoh with its pose, the path
+    ends where the hand is at that pose (pinocchio FK) and comes back timed; a planner of before pose goals (it refuses the empty
     goal as malformed) is passed over, and its refusal, said as such, is the answer when none is left."""
     import pinocchio as pin
     from pdmp.collision import CollisionChecker
@@ -437,6 +437,7 @@ def test_a_pose_goal_travels_to_the_planner_and_comes_back_planned(system, monke
     from pdmp.inprocess import resolve_query
     from pdmp.robots import load_robot
     from pdmp.scenes import get_scene
+    from pdmp.trajectory import TimingConfig
     from pdmp.types import PoseGoal
 
     robot, scene = load_robot(ROBOT), get_scene(SCENE, ROBOT)
@@ -444,8 +445,12 @@ def test_a_pose_goal_travels_to_the_planner_and_comes_back_planned(system, monke
     xyzq = pin.SE3ToXYZQUAT(robot.frame_placement(q0 + np.r_[0.0, 0.05, np.zeros(robot.dof - 2)]))
     pose = PoseGoal(xyzq[:3], xyzq[3:])
     with PlannerClient(system["router"], namespace=NS) as client:
-        rep = client.plan(ROBOT, SCENE, q0, pose, budget=20.0, seed=5, instance="pA")
+        rep = client.plan(ROBOT, SCENE, q0, pose, budget=20.0, seed=5, instance="pA",
+                          timing=TimingConfig(mode="blend", velocity_scale=0.5))
         assert rep.ok and rep.status is PlanStatus.SOLVED and "IK: " in rep.error_message, rep
+        tr = rep.trajectory  # asked for: timed on the planner, sampled, over the wire
+        assert tr is not None and tr.duration > 0 and len(tr.t) == len(tr.q) > 2
+        np.testing.assert_allclose(tr.q[-1], rep.path[-1], atol=1e-6)
         M = robot.frame_placement(robot.space.normalize(rep.path[-1]))
         assert np.linalg.norm(M.translation - pose.position) <= pose.position_tolerance
         R = pin.Quaternion(pose.orientation).toRotationMatrix()
@@ -461,6 +466,32 @@ def test_a_pose_goal_travels_to_the_planner_and_comes_back_planned(system, monke
         monkeypatch.setattr(client, "_query", old_planner)
         rep = client.plan(ROBOT, SCENE, q0, pose, budget=5.0, raise_errors=False)
         assert rep.error_kind is ErrorKind.MALFORMED and "predates pose goals" in rep.error_message
+
+
+def test_request_plan_cli_sends_a_pose_and_prints_the_timed_reply(system, capsys):
+    """``pdmp request plan --goal-pose ... --timing stop --json``: exit 0, the JSON reply with its
+    trajectory; a pose out of reach is exit 4 (no path), bad pose arguments exit 2."""
+    import json
+
+    import pinocchio as pin
+    from pdmp.robots import load_robot
+    from pdmp.scenes import get_scene
+    from pdmp_services.cli import main
+
+    robot, scene = load_robot(ROBOT), get_scene(SCENE, ROBOT)
+    start = np.asarray(scene.start, dtype=float)
+    xyzq = pin.SE3ToXYZQUAT(robot.frame_placement(start + np.r_[0.05, np.zeros(robot.dof - 1)]))
+    zf = ["--mode", "client", "--connect", system["ep"], "--no-multicast-scouting", "--namespace", NS,
+          "--robot", ROBOT, "--scene", SCENE, "--instance", "pA"]
+    pose = "--goal-pose=" + ",".join(map(str, xyzq))
+    rc = main(["request", "plan", *zf, pose, "--timing", "stop", "--budget", "10", "--json"])
+    d = json.loads(capsys.readouterr().out)
+    assert rc == 0 and d["status"] == "solved" and d["trajectory"]["mode"] == "stop"
+    np.testing.assert_allclose(d["trajectory"]["q"][0], start)  # the scene's start, as no --start was given
+    rc = main(["request", "plan", *zf, "--goal-pose", "3,0,0.5", "--budget", "1"])
+    assert rc == 4 and "invalid_goal" in capsys.readouterr().out
+    rc = main(["request", "plan", *zf, "--goal-pose", "0.5,0"])
+    assert rc == 2 and "expected 3 values" in capsys.readouterr().err
 
 
 def test_late_planner_gets_current_map_and_two_planners_share_load(system, query):

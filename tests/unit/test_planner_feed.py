@@ -434,3 +434,37 @@ def test_a_pose_goals_ik_time_comes_out_of_the_planners_budget_and_into_planning
     assert rep.ok and seen["goal"].shape == (robot.dof,)
     ik_s = rep.planning_time - 0.5  # the reply's planning time is the planner's plus the IK's
     assert ik_s > 0 and seen["budget"] == pytest.approx(4.0 - ik_s, abs=1e-6)
+
+
+def test_a_request_asking_for_timing_gets_its_path_timed_or_told_why_not(monkeypatch):
+    """``timing`` on a request: the solved path comes back with its trajectory (on the checked segments,
+    every sample valid); a failed timing still returns the path, saying why, and is counted."""
+    from pdmp.errors import ConfigurationError
+    from pdmp.protocol import PlanReply, PlanRequest, decode, encode
+    from pdmp.scenes import get_scene
+    from pdmp.trajectory import TimingConfig
+
+    svc = _service()
+    svc._get_scene = get_scene
+    checker = svc._shared_checker("panda", "divider", 0.0).clone()
+    q = np.asarray(get_scene("divider", "panda").start, dtype=float)
+    goal = q + np.r_[0.05, np.zeros(6)]  # a free straight move: the path is that edge
+    assert checker.motion_valid(q, goal)
+    local = {("panda", "divider", 0.0): checker}
+    req = PlanRequest(request_id="t", robot="panda", start=q, goal=goal, scene="divider", budget_s=10.0, seed=1,
+                      sampler="uniform", timing=TimingConfig(mode="stop", dt=0.005))
+    rep = decode(encode(svc.handle(decode(encode(req), PlanRequest), local)), PlanReply)
+    tr = rep.trajectory
+    assert rep.ok and tr is not None and tr.mode == "stop" and tr.duration > 0
+    np.testing.assert_allclose(tr.q[0], q)
+    np.testing.assert_allclose(tr.q[-1], rep.path[-1])
+    assert checker.is_valid_batch(tr.q).all() and tr.t[1] - tr.t[0] == pytest.approx(0.005)
+    assert svc.counters.counts["timed_stop"] == 1
+
+    def refuse(*a, **k):
+        raise ConfigurationError("Ruckig says no")
+
+    monkeypatch.setattr("pdmp.trajectory.time_parameterize", refuse)
+    rep = svc.handle(req, local)
+    assert rep.ok and len(rep.path) and rep.trajectory is None and "timing failed: Ruckig says no" in rep.error_message
+    assert svc.counters.counts["timing_failures"] == 1

@@ -163,6 +163,47 @@ def test_plan_request_goal_pose_round_trips_and_is_optional():
         decode(_pack({**posed, "goal_pose": None}), PlanRequest)
 
 
+def test_plan_request_timing_and_reply_trajectory_round_trip_and_are_optional():
+    from pdmp.protocol import TimedTrajectory
+    from pdmp.trajectory import TimingConfig
+
+    t = TimingConfig(mode="blend", velocity_scale=0.5, acceleration_scale=0.25, dt=0.02, max_acceleration=(2.0,) * 7)
+    got = decode(encode(_request(timing=t)), PlanRequest).timing
+    assert (got.mode, got.velocity_scale, got.acceleration_scale, got.dt) == ("blend", 0.5, 0.25, 0.02)
+    assert got.max_acceleration == (2.0,) * 7 and got.max_jerk is None
+    wire = _raw(_request(timing=t))
+    assert decode(_pack({**wire, "timing": None}), PlanRequest).timing is None
+    del wire["timing"]  # a client of before the field
+    assert decode(_pack(wire), PlanRequest).timing is None
+    timed = _raw(_request(timing=t))
+    for change, match in (({"mode": "spline"}, "mode"), ({"velocity_scale": 0.0}, "velocity_scale"),
+                          ({"dt": 5.0}, "dt"), ({"max_jerk": [1.0, -2.0]}, "max_jerk"), ({"max_jerk": "fast"}, "max_jerk")):
+        with pytest.raises(ProtocolError, match=match):
+            decode(_pack({**timed, "timing": {**timed["timing"], **change}}), PlanRequest)
+    n = 5
+    tr = TimedTrajectory("stop", 2.0, np.array([0.0, 1.0, 2.0]), np.linspace(0, 2, n), _rng().normal(size=(n, 7)),
+                         np.zeros((n, 7)), np.ones((n, 7)), note="why")
+    rep = PlanReply(request_id="r", status=PlanStatus.SOLVED, path=np.zeros((3, 7)), trajectory=tr)
+    back = decode(encode(rep), PlanReply).trajectory
+    assert back.mode == "stop" and back.note == "why" and back.duration == 2.0
+    for k in ("waypoint_times", "t", "q", "qd", "qdd"):
+        np.testing.assert_array_equal(getattr(back, k), getattr(tr, k))
+    wire = _raw(rep)
+    del wire["trajectory"]  # a planner of before the field
+    assert decode(_pack(wire), PlanReply).trajectory is None
+    good = _raw(rep)
+    bad_q = _raw(PlanReply(request_id="r", status=PlanStatus.SOLVED, path=np.zeros((3, 7)),
+                           trajectory=TimedTrajectory("stop", 2.0, tr.waypoint_times, tr.t, np.zeros((n, 6)), tr.qd, tr.qdd)))
+    for d, match in (({**good, "trajectory": {**good["trajectory"], "mode": "warp"}}, "mode"),
+                     ({**good, "trajectory": {**good["trajectory"], "t": _raw(PlanReply(
+                         request_id="r", status=PlanStatus.SOLVED, path=np.zeros((0, 7)), trajectory=TimedTrajectory(
+                             "stop", 1.0, tr.waypoint_times, tr.t[::-1].copy(), tr.q, tr.qd, tr.qdd)))["trajectory"]["t"]}},
+                      "non-decreasing"),
+                     (bad_q, "q")):  # the path has 7 joints, the samples 6
+        with pytest.raises(ProtocolError, match=match):
+            decode(_pack(d), PlanReply)
+
+
 def test_plan_reply_round_trip_and_result():
     res = PlanResult(status=PlanStatus.SOLVED, path=np.linspace(0, 1, 21).reshape(3, 7), planner="rrtc",
                      sampler="pdmp", time_to_solution=0.25, planning_time=0.3, cost=1.5, iterations=10,

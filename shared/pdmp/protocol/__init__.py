@@ -20,11 +20,12 @@ from .messages import (
     SamplerMode,
     SampleTag,
     Stats,
+    TimedTrajectory,
     compare_maps,
 )
 
 __all__ = [
     "DEFAULT_LIMITS", "DEFAULT_NAMESPACE", "MAX_MARGIN_M", "MESSAGE_TYPES", "SCHEMA_VERSION", "ErrorKind", "Keys", "Limits",
     "MapWeights", "Message", "PlanReply", "PlanRequest", "PointBatch", "ProtocolError", "SampleBatch",
-    "SampleTag", "SamplerMode", "Stats", "compare_maps", "decode", "encode", "sanitize_id", "validate_id",
+    "SampleTag", "SamplerMode", "Stats", "TimedTrajectory", "compare_maps", "decode", "encode", "sanitize_id", "validate_id",
 ]

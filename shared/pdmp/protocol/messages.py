@@ -18,6 +18,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ..errors import ConfigurationError, PdmpError
+from ..trajectory import TimingConfig
 from ..types import MAX_POSITION_TOLERANCE_M, PlanResult, PlanStatus, PoseGoal
 
 SCHEMA_VERSION = 1
@@ -46,6 +47,7 @@ class Limits:
     max_scene_items: int = 20000  # nodes of an inline scene dict
     max_scene_depth: int = 8
     max_budget_s: float = 600.0
+    max_trajectory_samples: int = 100_000  # rows of a reply's timed trajectory (t, q, qd, qdd)
 
 
 DEFAULT_LIMITS = Limits()
@@ -352,6 +354,78 @@ class SampleBatch(Message):
         )
 
 
+def timing_to_wire(t: TimingConfig) -> dict[str, Any]:
+    """The ``timing`` map of a :class:`PlanRequest` (the :class:`~pdmp.trajectory.TimingConfig` fields a
+    client sets; the blend's internals stay the planner's defaults)."""
+    def limits(v):
+        return None if v is None else [float(x) for x in np.atleast_1d(v)]
+
+    return {"mode": t.mode, "velocity_scale": float(t.velocity_scale), "acceleration_scale": float(t.acceleration_scale),
+            "dt": float(t.dt), "max_acceleration": limits(t.max_acceleration), "max_jerk": limits(t.max_jerk)}
+
+
+def timing_from_wire(d: Any, lim: Limits = DEFAULT_LIMITS) -> TimingConfig:
+    if not isinstance(d, dict):
+        raise _fail("field 'timing' must be a map (mode, velocity_scale, acceleration_scale, dt, ...) or nil")
+    out: dict[str, Any] = {"mode": _str(d, "mode", lim, False, "stop")}
+    for name in ("velocity_scale", "acceleration_scale"):
+        out[name] = _float(d, name, False, 1.0, lo=0.0, hi=1.0)
+    out["dt"] = _float(d, "dt", False, 0.01, lo=1e-3, hi=1.0)
+    for name in ("max_acceleration", "max_jerk"):
+        v = _get(d, name, False, None)
+        if v is not None:
+            if not isinstance(v, list) or not 1 <= len(v) <= lim.max_dof:
+                raise _fail(f"field 'timing.{name}' must be a list of 1..{lim.max_dof} numbers or nil")
+            v = tuple(_float({name: x}, name, lo=0.0) for x in v)
+        out[name] = v
+    try:
+        return TimingConfig(**out)
+    except ConfigurationError as exc:  # an unknown mode, a zero scale or limit
+        raise _fail(f"timing: {exc}") from None
+
+
+@dataclass
+class TimedTrajectory:
+    """A reply's timed path (:mod:`pdmp.trajectory`), sampled: ``t`` ``(T,)`` seconds from 0 to
+    ``duration``; ``q``, ``qd``, ``qdd`` ``(T, dof)``; ``waypoint_times`` ``(N,)`` when each path
+    waypoint is passed; ``mode`` ``stop`` or ``blend`` (what was used), ``note`` why."""
+
+    mode: str
+    duration: float
+    waypoint_times: np.ndarray
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    note: str = ""
+
+    @classmethod
+    def of(cls, traj: Any, dt: float | None = None) -> TimedTrajectory:
+        """From a :class:`pdmp.trajectory.Trajectory`, sampled every ``dt`` (default its own)."""
+        s = traj.sample(dt)
+        return cls(traj.mode, traj.duration, traj.waypoint_times, s["t"], s["q"], s["qd"], s["qdd"], traj.note)
+
+    def to_wire(self) -> dict[str, Any]:
+        return {"mode": self.mode, "note": self.note[:DEFAULT_LIMITS.max_text], "duration": float(self.duration),
+                **{k: array_to_wire(getattr(self, k), "float64") for k in ("waypoint_times", "t", "q", "qd", "qdd")}}
+
+    @classmethod
+    def from_wire(cls, d: Any, dof: int, lim: Limits = DEFAULT_LIMITS) -> TimedTrajectory:
+        if not isinstance(d, dict):
+            raise _fail("field 'trajectory' must be a map or nil")
+        mode = _str(d, "mode", lim)
+        if mode not in ("stop", "blend"):
+            raise _fail(f"trajectory mode {mode[:32]!r} is not stop or blend")
+        wt = array_from_wire(d.get("waypoint_times"), "waypoint_times", lim, ("float64",), 1).astype(float)
+        t = array_from_wire(d.get("t"), "t", lim, ("float64",), 1).astype(float)
+        if not 1 <= len(t) <= lim.max_trajectory_samples or np.any(np.diff(t) < 0) or t[0] < 0:
+            raise _fail(f"trajectory 't' must be 1..{lim.max_trajectory_samples} non-decreasing times >= 0", "bad_shape")
+        arrays = [array_from_wire(d.get(k), k, lim, ("float64",), 2, dims=(len(t), dof)).astype(float)
+                  for k in ("q", "qd", "qdd")]
+        return cls(mode, _float(d, "duration", lo=0.0), wt, t, *arrays,
+                   note=_str(d, "note", lim, False, "", max_len=lim.max_text))
+
+
 @dataclass
 class PlanRequest(Message):
     """One planning query. ``scene`` is a scene id (built-in name; also the map id) unless
@@ -365,7 +439,9 @@ class PlanRequest(Message):
     on the wire, so planners and clients of before them still understand each other.
     ``goal_pose``: a :class:`~pdmp.types.PoseGoal` instead of ``goal`` (which is then empty,
     ``(0,)``): the planner plans to the collision-free IK solution nearest ``start``. A planner of
-    before this field refuses such a request as malformed (its goal has no values)."""
+    before this field refuses such a request as malformed (its goal has no values).
+    ``timing``: a :class:`~pdmp.trajectory.TimingConfig`: a solved path also comes back timed
+    (``PlanReply.trajectory``); a planner of before the field ignores it (the reply has none)."""
 
     TYPE: ClassVar[str] = "PlanRequest"
     request_id: str
@@ -383,9 +459,11 @@ class PlanRequest(Message):
     wait_s: float = 0.0
     margin: float | None = None
     goal_pose: PoseGoal | None = None
+    timing: TimingConfig | None = None
 
     def to_wire(self) -> dict[str, Any]:
         return {
+            "timing": None if self.timing is None else timing_to_wire(self.timing),
             "wait_s": float(self.wait_s), "margin": None if self.margin is None else float(self.margin),
             "goal_pose": None if self.goal_pose is None else pose_goal_to_wire(self.goal_pose),
             "request_id": self.request_id, "robot": self.robot, "scene": self.scene,
@@ -443,6 +521,7 @@ class PlanRequest(Message):
             simplify=_bool(d, "simplify", False, True),
             wait_s=_float(d, "wait_s", False, 0.0, lo=0.0, hi=1e6),
             margin=_float(d, "margin", False, None, lo=0.0, hi=MAX_MARGIN_M, nullable=True), goal_pose=goal_pose,
+            timing=None if d.get("timing") is None else timing_from_wire(d["timing"], lim),
         )
 
 
@@ -473,6 +552,7 @@ class PlanReply(Message):
     error_message: str = ""
     queue_s: float = 0.0  # time the request waited in the planner's queue
     margin: float = 0.0  # clearance (m) from the obstacles the path was planned and checked with
+    trajectory: TimedTrajectory | None = None  # the timed path, when the request asked for timing
 
     @property
     def ok(self) -> bool:
@@ -492,6 +572,7 @@ class PlanReply(Message):
             "morphed_share": float(self.morphed_share), "map_id": self.map_id, "map_version": int(self.map_version),
             "error_kind": ErrorKind(self.error_kind).value, "error_message": self.error_message[:DEFAULT_LIMITS.max_text],
             "queue_s": float(self.queue_s), "margin": float(self.margin),
+            "trajectory": None if self.trajectory is None else self.trajectory.to_wire(),
         }
 
     @classmethod
@@ -516,6 +597,7 @@ class PlanReply(Message):
             error_message=_str(d, "error_message", lim, False, "", max_len=lim.max_text),
             queue_s=_float(d, "queue_s", False, 0.0, lo=0.0),
             margin=_float(d, "margin", False, 0.0, lo=0.0, hi=MAX_MARGIN_M),
+            trajectory=None if d.get("trajectory") is None else TimedTrajectory.from_wire(d["trajectory"], path.shape[1], lim),
         )
 
     @classmethod
