@@ -551,7 +551,9 @@ class PlannerService(Service):
             rows = DEFAULT_LIMITS.max_trajectory_samples - len(result.path) - 2
             timed = TimedTrajectory.of(traj, max(req.timing.dt, traj.duration / max(rows, 1)))
             self.counters.inc(f"timed_{traj.mode}")
-        except PdmpError as exc:
+        except Exception as exc:  # noqa: BLE001 -- whatever the timing libraries raise, the path still goes back
+            if not isinstance(exc, PdmpError):
+                log.exception("planner %s: timing request %s failed", self.instance, req.request_id)
             self.counters.inc("timing_failures")
             result.message = f"{result.message}; timing failed: {exc}" if result.message else f"timing failed: {exc}"
             timed = None

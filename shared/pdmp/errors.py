@@ -24,3 +24,7 @@ class MapError(PdmpError, ValueError):
 
 class PlanningError(PdmpError):
     """A planner was misconfigured (unknown planner name, bad budget)."""
+
+
+class TimingError(PdmpError, ValueError):
+    """A path could not be timed (a time-parameterisation library refused it); the path itself stands."""

@@ -46,7 +46,9 @@ class IKConfig:
     stop after this many distinct valid ones; ``iterations``: residual evaluations per optimisation;
     ``budget_s``: wall-time cap over all restarts; ``orientation_weight``: ``w`` above (rad -> m);
     ``distinct``: joint-space distance (rad) under which two solutions are the same; ``converged``:
-    an optimisation stops once both errors are this fraction of the goal's tolerances."""
+    an optimisation stops once both errors are this fraction of the goal's tolerances; ``local_share``:
+    once some solution collided, this share of the restarts starts near one of those (Gaussian,
+    ``local_sigma`` rad per joint) instead of anywhere in the joint box."""
 
     restarts: int = 200
     solutions: int = 4
@@ -55,12 +57,14 @@ class IKConfig:
     orientation_weight: float = 0.5
     distinct: float = 1e-2
     converged: float = 0.01
+    local_share: float = 0.5
+    local_sigma: float = 0.3
 
     def __post_init__(self) -> None:
         if self.restarts < 1 or self.solutions < 1 or self.iterations < 1:
             raise PlanningError("IKConfig: restarts, solutions and iterations must be >= 1")
-        if not 0 < self.converged <= 1:
-            raise PlanningError("IKConfig: converged must be in (0, 1]")
+        if not 0 < self.converged <= 1 or not 0 <= self.local_share <= 1 or not self.local_sigma > 0:
+            raise PlanningError("IKConfig: converged must be in (0, 1], local_share in [0, 1], local_sigma > 0")
         if not self.budget_s > 0 or not self.orientation_weight > 0 or not self.distinct > 0:
             raise PlanningError("IKConfig: budget_s, orientation_weight and distinct must be > 0")
 
@@ -199,11 +203,21 @@ def solve_ik(robot: Robot, goal: PoseGoal, validator: StateValidator | None, rng
     reached = restarts = 0
     best_err = (np.inf, np.inf)
     colliding: tuple[str, str] | None = None
+    in_collision: list[np.ndarray] = []  # solutions that reached the pose and collide: local restarts start there
     t_end = t0 + cfg.budget_s
     while restarts < cfg.restarts and len(found) < cfg.solutions:
         if restarts and (time.perf_counter() > t_end or (stop is not None and stop.is_set())):
             break
-        x0 = reference if (restarts == 0 and reference is not None) else space.sample_uniform(rng, 1)[0]
+        if restarts == 0 and reference is not None:
+            x0 = reference
+        elif in_collision and rng.random() < cfg.local_share:
+            # near a solution that collides: a redundant arm's other solutions along its self-motion lie
+            # close by, and the obstacle that blocks one posture spares a neighbouring one
+            x0 = space.normalize(in_collision[rng.integers(len(in_collision))]
+                                 + rng.normal(0.0, cfg.local_sigma, space.dof))
+            x0 = np.where(cont, x0, np.clip(x0, space.lower, space.upper))
+        else:
+            x0 = space.sample_uniform(rng, 1)[0]
         restarts += 1
         q = space.normalize(_damped_least_squares(res, x0, lo, hi, goal, cfg, t_end))
         err = res.errors(q)
@@ -215,6 +229,7 @@ def solve_ik(robot: Robot, goal: PoseGoal, validator: StateValidator | None, rng
         if validator is not None and not validator.is_valid(q):
             if colliding is None and hasattr(validator, "first_collision"):
                 colliding = validator.first_collision(q)
+            in_collision.append(q)
             continue
         if any(float(space.distance(q, f)) < cfg.distinct for f in found):
             continue

@@ -485,10 +485,16 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
 
 
 def _timed(r: PlanResult, robot, checker, timing) -> PlanResult:
+    """``r`` with its solved path timed into ``extra["trajectory"]``; a timing failure keeps the path and
+    says why in the message."""
     if timing is not None and r.solved:
+        from .errors import PdmpError
         from .trajectory import time_parameterize
 
-        r.extra["trajectory"] = time_parameterize(robot, r.path, timing, validator=checker).to_dict()
+        try:
+            r.extra["trajectory"] = time_parameterize(robot, r.path, timing, validator=checker).to_dict()
+        except PdmpError as exc:
+            r.message = f"{r.message}; timing failed: {exc}" if r.message else f"timing failed: {exc}"
     return r
 
 

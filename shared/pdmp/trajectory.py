@@ -13,7 +13,8 @@ checker validated. Two modes (:class:`TimingConfig.mode`):
   velocity and acceleration limits, acceleration piecewise constant, jerk not limited). The spline
   leaves the checked segments, so before it is used it is re-checked with the exact checker at
   ``resolution / 5`` (the planners' own re-validation step). Where it collides, midpoints are inserted
-  in every segment (the spline then hugs the polyline) and it is tried again, ``blend_attempts`` times;
+  in the segments there and next to them (the spline then hugs the polyline there) and it is tried
+  again, ``blend_attempts`` times in all;
   a blend that still collides, or whose sampled velocity or acceleration exceeds a limit (TOPP-RA keeps
   them at its grid points only), falls back to ``"stop"``. :attr:`Trajectory.mode` and ``note`` say
   which was used and why.
@@ -33,7 +34,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .errors import ConfigurationError
+from .errors import ConfigurationError, TimingError
 from .types import StateValidator
 
 if TYPE_CHECKING:  # the wire protocol imports TimingConfig: no pinocchio import at module level
@@ -43,12 +44,15 @@ log = logging.getLogger(__name__)
 
 DEFAULT_VELOCITY_RAD_S = 1.0  # for a joint whose model says 0 or nothing
 MODES = ("stop", "blend")
+MIN_SCALE = 0.01  # a slower "trajectory" is a stand-still that would take hours to time and sample
+MIN_LIMIT = 1e-3  # rad/s^2, rad/s^3
+BLEND_CHECK_SAMPLES, BLEND_CHECK_DT = 20_000, 0.005  # the blend's limit check: every 5 ms, 20,000 at most
 
 
 @dataclass(frozen=True)
 class TimingConfig:
-    """``velocity_scale``, ``acceleration_scale`` in (0, 1]: fractions of the limits (a cautious first run
-    at 0.1). ``max_acceleration`` / ``max_jerk``: per-joint limits (rad/s^2, rad/s^3; one value for every
+    """``velocity_scale``, ``acceleration_scale`` in [0.01, 1]: fractions of the limits (a cautious first run
+    at 0.1; the default jerk follows the scaled acceleration). ``max_acceleration`` / ``max_jerk``: per-joint limits (rad/s^2, rad/s^3; one value for every
     joint or one per joint); None: ``acceleration_per_velocity`` x the velocity limit and
     ``jerk_per_acceleration`` x the acceleration limit. ``dt``: period (s) of the samples of
     :meth:`Trajectory.sample` and of :func:`time_parameterize`'s ``samples``."""
@@ -61,7 +65,7 @@ class TimingConfig:
     jerk_per_acceleration: float = 10.0  # full acceleration within 0.1 s
     dt: float = 0.01
     mode: str = "stop"
-    blend_attempts: int = 3
+    blend_attempts: int = 6
     # TOPP-RA keeps the limits at its grid points; between them it overshoots by up to ~2 % (measured):
     # it is given limits this much lower
     blend_limit_margin: float = 0.03
@@ -74,18 +78,20 @@ class TimingConfig:
             raise ConfigurationError("TimingConfig: blend_attempts must be >= 1 and blend_limit_margin in [0, 0.5)")
         for name in ("velocity_scale", "acceleration_scale"):
             v = getattr(self, name)
-            if not 0.0 < float(v) <= 1.0:
-                raise ConfigurationError(f"TimingConfig.{name} must be in (0, 1], got {v!r}")
-        for name in ("acceleration_per_velocity", "jerk_per_acceleration", "dt"):
+            if not MIN_SCALE <= float(v) <= 1.0:
+                raise ConfigurationError(f"TimingConfig.{name} must be in [{MIN_SCALE:g}, 1], got {v!r}")
+        for name in ("acceleration_per_velocity", "jerk_per_acceleration"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ConfigurationError(f"TimingConfig.{name} must be positive, got {v!r}")
+        if not 1e-3 <= float(self.dt) <= 1.0:
+            raise ConfigurationError(f"TimingConfig.dt must be in [0.001, 1] s, got {self.dt!r}")
         for name in ("max_acceleration", "max_jerk"):
             v = getattr(self, name)
             if v is not None:
                 a = np.atleast_1d(np.asarray(v, dtype=float))
-                if a.ndim != 1 or not (np.isfinite(a).all() and (a > 0).all()):
-                    raise ConfigurationError(f"TimingConfig.{name} must be positive limits, got {v!r}")
+                if a.ndim != 1 or not (np.isfinite(a).all() and (a >= MIN_LIMIT).all()):
+                    raise ConfigurationError(f"TimingConfig.{name} must be limits of at least {MIN_LIMIT:g}, got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -108,8 +114,9 @@ def joint_limits(robot: Robot, config: TimingConfig | None = None) -> JointLimit
                     ", ".join(np.asarray(robot.joint_names)[bad]), DEFAULT_VELOCITY_RAD_S)
         vel[bad] = DEFAULT_VELOCITY_RAD_S
     acc = _per_joint(cfg.max_acceleration, robot.dof, "max_acceleration", cfg.acceleration_per_velocity * vel)
-    jerk = _per_joint(cfg.max_jerk, robot.dof, "max_jerk", cfg.jerk_per_acceleration * acc)
-    return JointLimits(vel * cfg.velocity_scale, acc * cfg.acceleration_scale, jerk)
+    acc = acc * cfg.acceleration_scale
+    jerk = _per_joint(cfg.max_jerk, robot.dof, "max_jerk", cfg.jerk_per_acceleration * acc)  # default: of the scaled
+    return JointLimits(vel * cfg.velocity_scale, acc, jerk)
 
 
 def _per_joint(v, dof: int, name: str, default: np.ndarray) -> np.ndarray:
@@ -124,17 +131,19 @@ def _per_joint(v, dof: int, name: str, default: np.ndarray) -> np.ndarray:
 
 
 class Trajectory:
-    """A timed path: waypoint ``i`` is passed at ``waypoint_times[i]`` (``(N,)``, starting at 0; at rest
-    there in ``mode`` ``"stop"``, where each segment is a Ruckig profile; ``"blend"``: the TOPP-RA timed
-    spline). ``duration`` seconds in all; :meth:`at` evaluates it, :meth:`sample` samples it every ``dt``."""
+    """A timed path: waypoint ``i`` of the path is passed at ``waypoint_times[i]`` (``(N,)``, from 0): at
+    rest there in ``mode`` ``"stop"`` (each segment a one-dimensional Ruckig profile ``s(t)`` along the
+    segment), moving in ``"blend"`` (the TOPP-RA timed spline). ``duration`` seconds in all; :meth:`at`
+    evaluates it, :meth:`sample` samples it every ``dt``; ``note`` says how it was made."""
 
-    def __init__(self, waypoints: np.ndarray, segments: list, waypoint_times: np.ndarray, limits: JointLimits,
-                 dt: float, mode: str = "stop", spline=None, note: str = "") -> None:
-        self.waypoints, self.segments, self.limits, self.dt = waypoints, segments, limits, dt
-        self.waypoint_times = waypoint_times
+    def __init__(self, waypoints: np.ndarray, waypoint_times: np.ndarray, limits: JointLimits, dt: float,
+                 mode: str, segments: list | None = None, spline=None, note: str = "") -> None:
+        self.waypoints, self.waypoint_times, self.limits, self.dt = waypoints, waypoint_times, limits, dt
         self.duration = float(waypoint_times[-1])
         self.dof = waypoints.shape[1]
-        self.mode, self._spline, self.note = mode, spline, note
+        self.mode, self.note = mode, note
+        self._segments = segments or []  # stop: per segment (Ruckig trajectory of s, delta) or None
+        self._spline = spline  # blend: toppra's parametrised path, q(t) with derivatives
 
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position, velocity, acceleration ``(dof,)`` each at time ``t`` (clamped to ``[0, duration]``)."""
@@ -142,22 +151,25 @@ class Trajectory:
         if self._spline is not None:
             return (np.asarray(self._spline(t), dtype=float), np.asarray(self._spline(t, 1), dtype=float),
                     np.asarray(self._spline(t, 2), dtype=float))
-        if not self.segments:
-            z = np.zeros(self.dof)
+        z = np.zeros(self.dof)
+        if not self._segments:
             return self.waypoints[0].copy(), z, z.copy()
-        i = int(np.clip(np.searchsorted(self.waypoint_times, t, side="right") - 1, 0, len(self.segments) - 1))
-        seg = self.segments[i]
-        if seg is None:  # a zero-length segment: the robot stays at its waypoint
-            z = np.zeros(self.dof)
+        i = int(np.clip(np.searchsorted(self.waypoint_times, t, side="right") - 1, 0, len(self._segments) - 1))
+        if self._segments[i] is None:  # a zero-length segment: the robot stays at its waypoint
             return self.waypoints[i].copy(), z, z.copy()
-        p, v, a = seg.at_time(t - self.waypoint_times[i])[:3]
-        return np.asarray(p, dtype=float), np.asarray(v, dtype=float), np.asarray(a, dtype=float)
+        prof, delta = self._segments[i]
+        (s,), (sd,), (sdd,) = prof.at_time(t - self.waypoint_times[i])[:3]
+        return self.waypoints[i] + s * delta, sd * delta, sdd * delta
 
     def sample(self, dt: float | None = None) -> dict[str, np.ndarray]:
         """``{"t": (T,), "q": (T, dof), "qd": (T, dof), "qdd": (T, dof)}`` every ``dt`` (default the
         config's) from 0 to ``duration`` inclusive, and at every waypoint time."""
         step = float(dt or self.dt)
         ts = np.union1d(np.arange(0.0, self.duration, step), self.waypoint_times)
+        if self._spline is not None:  # vectorised
+            return {"t": ts, "q": np.asarray(self._spline(ts), float).reshape(-1, self.dof),
+                    "qd": np.asarray(self._spline(ts, 1), float).reshape(-1, self.dof),
+                    "qdd": np.asarray(self._spline(ts, 2), float).reshape(-1, self.dof)}
         rows = [self.at(t) for t in ts]
         return {"t": ts, "q": np.array([r[0] for r in rows]).reshape(-1, self.dof),
                 "qd": np.array([r[1] for r in rows]).reshape(-1, self.dof),
@@ -179,8 +191,9 @@ def time_parameterize(robot: Robot, path: np.ndarray, config: TimingConfig | Non
     ``validator``: the exact checker the path was planned with; ``mode="blend"`` needs it to re-check the
     spline.
 
-    Raises :class:`ConfigurationError` for a path of the wrong shape or with NaN/inf, a blend without a
-    validator, or when Ruckig refuses a segment (it names the segment and Ruckig's result).
+    Raises :class:`ConfigurationError` for a path of the wrong shape or with NaN/inf or a blend without a
+    validator, :class:`~pdmp.errors.TimingError` when Ruckig refuses a segment (it names the segment). A
+    blend that TOPP-RA cannot time falls back to stop mode (``note`` says why).
     """
     cfg = config or TimingConfig()
     P = np.asarray(path, dtype=float)
@@ -193,97 +206,115 @@ def time_parameterize(robot: Robot, path: np.ndarray, config: TimingConfig | Non
     if cfg.mode == "blend":
         if validator is None:
             raise ConfigurationError("blended timing leaves the checked segments: it needs the validator to re-check")
-        traj, note = _blend(P, lim, cfg, validator)
+        try:
+            traj, note = _blend(P, lim, cfg, validator)
+        except Exception as exc:  # noqa: BLE001 -- toppra / scipy raise ValueError, AssertionError, their own
+            traj, note = None, f"TOPP-RA failed ({type(exc).__name__}: {exc})"
         if traj is not None:
             return traj
         log.info("timing: %s; timed at rest at every waypoint instead", note)
     return _stop_at_waypoints(P, lim, cfg, note)
 
 
-def _dedupe(P: np.ndarray) -> np.ndarray:
-    keep = np.r_[True, np.any(np.diff(P, axis=0) != 0, axis=1)]
-    return P[keep]
-
-
 def _blend(P: np.ndarray, lim: JointLimits, cfg: TimingConfig, validator: StateValidator):
-    """The TOPP-RA timed spline through ``P`` if it passes the exact re-check (module docstring), else
-    ``(None, why)``."""
+    """The TOPP-RA timed spline through ``P`` if it passes the exact re-check and keeps the limits at
+    its samples (module docstring), else ``(None, why)``."""
     import toppra
     import toppra.algorithm
     import toppra.constraint
+    import toppra.interpolator
 
     from .planners.common import validator_resolution
 
-    W = _dedupe(P)
+    keep = np.r_[True, np.any(np.diff(P, axis=0) != 0, axis=1)]  # repeated waypoints: one spline knot
+    of_path = np.cumsum(keep) - 1  # path waypoint -> its knot among the originals
+    W = P[keep]
+    original = np.ones(len(W), dtype=bool)  # knots that are path waypoints (not inserted midpoints)
     if len(W) < 2:
         return None, "a path of one configuration has nothing to blend"
     fine = validator_resolution(validator) / 5.0
     why = ""
     for attempt in range(int(cfg.blend_attempts)):
         seg = np.linalg.norm(np.diff(W, axis=0), axis=1)
-        s = np.r_[0.0, np.cumsum(seg)] / seg.sum()
+        s = np.r_[0.0, np.cumsum(seg) / seg.sum()]
+        s[-1] = 1.0  # exactly: toppra's grid must end where the path does
         spline = toppra.SplineInterpolator(s, W, bc_type="clamped")
         # dense states of the spline, consecutive ones at most `fine` apart on every joint
         probe = spline(np.linspace(0.0, 1.0, 64 * len(W)))
         n = int(np.ceil(np.abs(np.diff(probe, axis=0)).sum(axis=0).max() / fine * 1.2)) + 2  # per-joint travel
-        Q = spline(np.linspace(0.0, 1.0, max(n, 2)))
+        u = np.linspace(0.0, 1.0, max(n, 2))
+        Q = spline(u)
         step = np.abs(np.diff(Q, axis=0)).max()
         if step > fine:  # the estimate was short: sample finer once more
-            Q = spline(np.linspace(0.0, 1.0, int(len(Q) * step / fine) + 2))
+            u = np.linspace(0.0, 1.0, int(len(Q) * step / fine) + 2)
+            Q = spline(u)
         ok = np.asarray(validator.is_valid_batch(Q), dtype=bool)
         if ok.all():
             k = 1.0 - cfg.blend_limit_margin
             cons = [toppra.constraint.JointVelocityConstraint(np.c_[-lim.velocity, lim.velocity] * k),
                     toppra.constraint.JointAccelerationConstraint(np.c_[-lim.acceleration, lim.acceleration] * k)]
-            timed = toppra.algorithm.TOPPRA(cons, spline, parametrizer="ParametrizeConstAccel",
-                                            gridpt_min_nb_points=cfg.blend_gridpoints_per_waypoint * len(W)
-                                            ).compute_trajectory()
-            if timed is None:
+            # the knots are grid points, so the waypoint times below are exact
+            grid = np.union1d(toppra.interpolator.propose_gridpoints(
+                spline, min_nb_points=cfg.blend_gridpoints_per_waypoint * len(W)), s)
+            timed = toppra.algorithm.TOPPRA(cons, spline, gridpoints=grid,
+                                            parametrizer="ParametrizeConstAccel").compute_trajectory()
+            if timed is None or not np.isfinite(timed.duration):
                 return None, "TOPP-RA found no parameterisation of the blended path"
-            # waypoint i sits at path position s_i; the parametrisation's grid maps positions to times
-            times = np.interp(s, timed._ss, timed._ts)
-            note = f"blended through {len(W)} waypoints" + (f" ({attempt} densification(s))" if attempt else "")
-            traj = Trajectory(W, [], times, lim, cfg.dt, mode="blend", spline=timed, note=note)
-            smp = traj.sample()
+            times = np.interp(s[original], timed._ss, timed._ts)[of_path]  # _ss/_ts: the grid and its times
+            note = f"blended through {len(P)} waypoints" + (
+                f" ({len(W) - len(original.nonzero()[0])} midpoints inserted in {attempt} round(s))" if attempt else "")
+            traj = Trajectory(P.copy(), times, lim, cfg.dt, mode="blend", spline=timed, note=note)
+            smp = traj.sample(max(traj.duration / BLEND_CHECK_SAMPLES, BLEND_CHECK_DT))
             over = max(float(np.max(np.abs(smp["qd"]) / lim.velocity)), float(np.max(np.abs(smp["qdd"]) / lim.acceleration)))
             if over > 1.0 + 1e-6:  # between TOPP-RA's grid points, past the margin: not what was asked
                 return None, f"the blended timing exceeds a limit by {over - 1.0:.1%} between grid points"
             return traj, note
-        why = f"the blended path collides ({int((~ok).sum())} of {len(Q)} states, attempt {attempt + 1})"
-        mids = 0.5 * (W[:-1] + W[1:])  # the spline hugs the polyline closer with twice the waypoints
-        W = np.insert(W, np.arange(1, len(W)), mids, axis=0)
+        why = f"the blended path collides ({int((~ok).sum())} of {len(Q)} states, round {attempt + 1})"
+        # where it collided, the spline hugs the polyline closer with midpoints in those segments and
+        # their neighbours; elsewhere it keeps its pace
+        hit = np.clip(np.searchsorted(s, u[~ok], side="right") - 1, 0, len(W) - 2)
+        segs = np.unique(np.clip(np.concatenate([hit - 1, hit, hit + 1]), 0, len(W) - 2))
+        W = np.insert(W, segs + 1, 0.5 * (W[segs] + W[segs + 1]), axis=0)
+        original = np.insert(original, segs + 1, False)
     return None, why
 
 
 def _stop_at_waypoints(P: np.ndarray, lim: JointLimits, cfg: TimingConfig, note: str = "") -> Trajectory:
-    from ruckig import InputParameter, Result, Ruckig, Synchronization
+    """Each segment ``q_i + s (q_{i+1} - q_i)`` timed as one Ruckig degree of freedom ``s`` from 0 to 1 at
+    rest, under the tightest per-joint limit divided by that joint's share ``|delta_j|`` -- a straight
+    line by construction, time-optimal for the path (Ruckig's own multi-joint phase synchronisation
+    gives up the straight line whenever the limits are not in proportion)."""
+    from ruckig import InputParameter, Result, Ruckig
     from ruckig import Trajectory as RuckigTrajectory
 
-    dof = P.shape[1]
-    otg = Ruckig(dof)
+    otg = Ruckig(1)
     segments: list = []
     times = [0.0]
     for i in range(len(P) - 1):
-        if np.array_equal(P[i], P[i + 1]):
+        delta = P[i + 1] - P[i]
+        moving = np.abs(delta) > 0
+        if not moving.any():
             segments.append(None)
             times.append(times[-1])
             continue
-        inp = InputParameter(dof)
-        inp.current_position, inp.target_position = P[i].tolist(), P[i + 1].tolist()
-        zero = [0.0] * dof
-        inp.current_velocity, inp.current_acceleration = zero, zero
-        inp.target_velocity, inp.target_acceleration = zero, zero
-        inp.max_velocity, inp.max_acceleration, inp.max_jerk = (
-            lim.velocity.tolist(), lim.acceleration.tolist(), lim.jerk.tolist())
-        inp.synchronization = Synchronization.Phase  # rest to rest: every joint on the same profile (straight line)
-        traj = RuckigTrajectory(dof)
-        res = otg.calculate(inp, traj)
-        if res not in (Result.Working, Result.Finished):
-            raise ConfigurationError(f"timing segment {i} ({P[i].round(4).tolist()} -> {P[i + 1].round(4).tolist()}): "
-                                     f"Ruckig says {res}")
-        segments.append(traj)
-        times.append(times[-1] + float(traj.duration))
-    return Trajectory(P.copy(), segments, np.asarray(times), lim, cfg.dt, mode="stop", note=note)
+        a = np.abs(delta[moving])
+        inp = InputParameter(1)
+        inp.current_position, inp.target_position = [0.0], [1.0]
+        inp.current_velocity = inp.current_acceleration = inp.target_velocity = inp.target_acceleration = [0.0]
+        inp.max_velocity = [float(np.min(lim.velocity[moving] / a))]
+        inp.max_acceleration = [float(np.min(lim.acceleration[moving] / a))]
+        inp.max_jerk = [float(np.min(lim.jerk[moving] / a))]
+        prof = RuckigTrajectory(1)
+        try:
+            res = otg.calculate(inp, prof)
+        except Exception as exc:  # noqa: BLE001 -- RuckigError derives from Exception only
+            raise TimingError(f"timing segment {i}: Ruckig failed ({exc})") from None
+        if res not in (Result.Working, Result.Finished) or not np.isfinite(prof.duration):
+            raise TimingError(f"timing segment {i} ({P[i].round(4).tolist()} -> {P[i + 1].round(4).tolist()}): "
+                              f"Ruckig says {res}")
+        segments.append((prof, delta))
+        times.append(times[-1] + float(prof.duration))
+    return Trajectory(P.copy(), np.asarray(times), lim, cfg.dt, mode="stop", segments=segments, note=note)
 
 
 __all__ = ["JointLimits", "TimingConfig", "Trajectory", "joint_limits", "time_parameterize"]

@@ -144,7 +144,7 @@ def test_plan_with_timing_writes_a_trajectory_the_checker_accepts(tmp_path, caps
     code, text, err = _main(["plan", "--robot", "jaco", "--scene", "lab", "--sampler", "uniform", "--budget", "60",
                              "--seed", "0", "--timing", mode, "--velocity-scale", "0.5", "--json", str(out)], capsys)
     assert code == 0, err[-2000:]
-    assert f"trajectory ({mode})" in text or (mode == "blend" and "trajectory (stop)" in text), text
+    assert f"trajectory ({mode})" in text, text  # this path blends (no fallback: bench_timing, jaco lab seed 0)
     tr = json.loads(out.read_text())["extra"]["trajectory"]
     q, qd, t = np.array(tr["q"]), np.array(tr["qd"]), np.array(tr["t"])
     assert t[0] == 0.0 and t[-1] == pytest.approx(tr["duration"]) and np.all(np.diff(t) > 0)

@@ -449,7 +449,8 @@ def test_a_pose_goal_travels_to_the_planner_and_comes_back_planned(system, monke
                           timing=TimingConfig(mode="blend", velocity_scale=0.5))
         assert rep.ok and rep.status is PlanStatus.SOLVED and "IK: " in rep.error_message, rep
         tr = rep.trajectory  # asked for: timed on the planner, sampled, over the wire
-        assert tr is not None and tr.duration > 0 and len(tr.t) == len(tr.q) > 2
+        assert tr is not None and tr.mode == "blend" and tr.duration > 0 and len(tr.t) == len(tr.q) > 2, tr
+        assert tr.waypoint_times.shape == (len(rep.path),)
         np.testing.assert_allclose(tr.q[-1], rep.path[-1], atol=1e-6)
         M = robot.frame_placement(robot.space.normalize(rep.path[-1]))
         assert np.linalg.norm(M.translation - pose.position) <= pose.position_tolerance

@@ -146,3 +146,16 @@ def test_a_query_with_a_pose_goal_fails_typed_before_planning(jaco):
     assert failure.status is PlanStatus.INVALID_GOAL and failure.planner == "rrtc" and failure.path.shape == (0, 6)
     assert "out of reach" in failure.message and failure.extra["ik"]["status"] == "unreachable"
     assert ik.seconds < 1.0  # capped at half the query's 0.2 s (with slack), not IKConfig's 2 s
+
+
+def test_a_pose_deep_in_a_compartment_gets_a_free_posture(panda):
+    """The Panda's cupboard goal pose: most solutions collide (the 2 s default found none in 183 uniform
+    restarts, seed 0); with restarts near the colliding ones a free one comes out."""
+    sc = get_scene("cupboard", "panda")
+    checker = CollisionChecker(panda, sc)
+    goal = _pose_of(panda, np.asarray(sc.goal))
+    r = solve_ik(panda, goal, checker, np.random.default_rng(0), reference=np.asarray(sc.start),
+                 config=IKConfig(budget_s=60.0, solutions=1))
+    assert r.solved and checker.is_valid(r.q) and r.reached > 1, r.message
+    with pytest.raises(PlanningError):
+        IKConfig(local_share=1.5)

@@ -461,10 +461,11 @@ def test_a_request_asking_for_timing_gets_its_path_timed_or_told_why_not(monkeyp
     assert checker.is_valid_batch(tr.q).all() and tr.t[1] - tr.t[0] == pytest.approx(0.005)
     assert svc.counters.counts["timed_stop"] == 1
 
-    def refuse(*a, **k):
-        raise ConfigurationError("Ruckig says no")
+    for n, exc in enumerate((ConfigurationError("Ruckig says no"), AssertionError("a library's own assert")), 1):
+        def refuse(*a, exc=exc, **k):
+            raise exc
 
-    monkeypatch.setattr("pdmp.trajectory.time_parameterize", refuse)
-    rep = svc.handle(req, local)
-    assert rep.ok and len(rep.path) and rep.trajectory is None and "timing failed: Ruckig says no" in rep.error_message
-    assert svc.counters.counts["timing_failures"] == 1
+        monkeypatch.setattr("pdmp.trajectory.time_parameterize", refuse)
+        rep = svc.handle(req, local)
+        assert rep.ok and len(rep.path) and rep.trajectory is None and f"timing failed: {exc}" in rep.error_message
+        assert svc.counters.counts["timing_failures"] == n

@@ -199,7 +199,12 @@ def test_plan_request_timing_and_reply_trajectory_round_trip_and_are_optional():
                          request_id="r", status=PlanStatus.SOLVED, path=np.zeros((0, 7)), trajectory=TimedTrajectory(
                              "stop", 1.0, tr.waypoint_times, tr.t[::-1].copy(), tr.q, tr.qd, tr.qdd)))["trajectory"]["t"]}},
                       "non-decreasing"),
-                     (bad_q, "q")):  # the path has 7 joints, the samples 6
+                     (bad_q, "q"),  # the path has 7 joints, the samples 6
+                     ({**good, "trajectory": {**good["trajectory"], "duration": 3.0}}, "duration"),
+                     ({**good, "path": _raw(PlanReply(request_id="r", status=PlanStatus.SOLVED,
+                                                      path=np.zeros((4, 7))))["path"]}, "waypoint_times"),
+                     ({**good, "path": _raw(PlanReply(request_id="r", status=PlanStatus.SOLVED,
+                                                      path=np.zeros((0, 0))))["path"]}, "needs a path")):
         with pytest.raises(ProtocolError, match=match):
             decode(_pack(d), PlanReply)
 

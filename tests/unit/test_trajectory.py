@@ -54,6 +54,20 @@ def test_stop_mode_follows_each_segment_at_rest_at_every_waypoint_inside_the_lim
     assert d["mode"] == "stop" and len(d["t"]) == len(d["q"]) and d["t"][-1] == pytest.approx(traj.duration)
 
 
+def test_stop_mode_stays_on_the_segments_with_limits_out_of_proportion(panda):
+    """Datasheet-like limits, not proportional from joint to joint (Ruckig's own phase synchronisation
+    then gives up the straight line): still exactly on the segments, still inside every limit."""
+    cfg = TimingConfig(max_acceleration=(15, 7.5, 10, 12.5, 15, 20, 20), max_jerk=(7500, 3750, 5000, 6250, 7500, 10000, 10000))
+    path = _path(panda, 8, seed=4)
+    traj = time_parameterize(panda, path, cfg)
+    s = traj.sample(0.002)
+    assert _on_segments(traj, path, s) < 1e-9
+    lim = joint_limits(panda, cfg)
+    assert np.all(np.abs(s["qd"]) <= lim.velocity * (1 + 1e-6)) and np.all(np.abs(s["qdd"]) <= lim.acceleration * (1 + 1e-6))
+    jerk = np.abs(np.diff(s["qdd"], axis=0)) / np.diff(s["t"])[:, None]  # finite differences: a bound, roughly
+    assert np.all(jerk <= lim.jerk * 1.05)
+
+
 def test_degenerate_paths_are_timed_not_refused(panda):
     q = _path(panda, 1)[0]
     one = time_parameterize(panda, q[None])
@@ -72,9 +86,10 @@ def test_blend_passes_the_waypoints_without_stopping_faster_and_checked(panda):
     s = traj.sample()
     lim = joint_limits(panda)
     assert np.all(np.abs(s["qd"]) <= lim.velocity * (1 + 1e-6)) and np.all(np.abs(s["qdd"]) <= lim.acceleration * (1 + 1e-6))
+    assert traj.waypoint_times.shape == (len(path),) and np.all(np.diff(traj.waypoint_times) > 0)
     for i in (1, 2, 3, 4):
         q, qd, _ = traj.at(traj.waypoint_times[i])
-        assert np.linalg.norm(q - path[i]) < 1e-2  # passes by the waypoint (the grid's time resolution)...
+        assert np.linalg.norm(q - path[i]) < 1e-6  # through the waypoint, at the time said...
         assert np.linalg.norm(qd) > 1e-2  # ...still moving
     for t in (0.0, traj.duration):
         np.testing.assert_allclose(traj.at(t)[1], 0.0, atol=1e-6)  # at rest at both ends
@@ -93,10 +108,31 @@ class _OnlyTheSegments:
         return np.asarray(d) < 1e-9
 
 
-def test_a_blend_that_collides_falls_back_to_stopping_and_says_why(panda):
-    path = _path(panda, 4, seed=1)
+class _NearTheSegments(_OnlyTheSegments):
+    """Free within ``tol`` rad of the polyline: a first spline strays further, a densified one does not."""
+
+    def __init__(self, robot, path, tol):
+        super().__init__(robot, path)
+        self.tol = tol
+
+    def is_valid_batch(self, Q):
+        d = [min(np.linalg.norm(q - (a + np.clip(np.dot(q - a, b - a) / np.dot(b - a, b - a), 0, 1) * (b - a)))
+                 for a, b in zip(self.path[:-1], self.path[1:], strict=True)) for q in Q]
+        return np.asarray(d) < self.tol
+
+
+def test_a_blend_that_collides_is_densified_where_it_did_and_else_falls_back_to_stopping(panda):
+    path = _path(panda, 5, seed=1)
+    near = _NearTheSegments(panda, path, 0.05)
+    assert not near.is_valid_batch(time_parameterize(panda, path, TimingConfig(mode="blend", blend_attempts=1),
+                                                     _NearTheSegments(panda, path, 1e9)).sample()["q"]).all()
+    traj = time_parameterize(panda, path, TimingConfig(mode="blend"), near)
+    assert traj.mode == "blend" and "midpoints inserted" in traj.note, traj.note
+    assert near.is_valid_batch(traj.sample(0.01)["q"]).all() and traj.waypoint_times.shape == (len(path),)
+    for i, t in enumerate(traj.waypoint_times):
+        np.testing.assert_allclose(traj.at(t)[0], path[i], atol=1e-6)  # the path's own waypoints, not the inserted
     traj = time_parameterize(panda, path, TimingConfig(mode="blend", blend_attempts=2), _OnlyTheSegments(panda, path))
-    assert traj.mode == "stop" and "collides" in traj.note and "attempt 2" in traj.note
+    assert traj.mode == "stop" and "collides" in traj.note and "round 2" in traj.note
     assert _on_segments(traj, path, traj.sample()) < 1e-9
 
 
@@ -107,8 +143,9 @@ def test_bad_paths_and_settings_raise_typed_errors(panda):
             time_parameterize(panda, bad)
     with pytest.raises(ConfigurationError, match="validator"):
         time_parameterize(panda, _path(panda), TimingConfig(mode="blend"))
-    for kw in (dict(velocity_scale=0.0), dict(acceleration_scale=1.5), dict(mode="spline"), dict(dt=0),
-               dict(max_acceleration=-1.0), dict(max_jerk=(1.0, float("nan")))):
+    for kw in (dict(velocity_scale=0.0), dict(velocity_scale=1e-6), dict(acceleration_scale=1.5), dict(mode="spline"),
+               dict(dt=0), dict(dt=1e-6), dict(max_acceleration=-1.0), dict(max_acceleration=1e-300),
+               dict(max_jerk=(1.0, float("nan")))):
         with pytest.raises(ConfigurationError):
             TimingConfig(**kw)
     with pytest.raises(ConfigurationError, match="1 or 7 values"):

@@ -410,20 +410,26 @@ class TimedTrajectory:
                 **{k: array_to_wire(getattr(self, k), "float64") for k in ("waypoint_times", "t", "q", "qd", "qdd")}}
 
     @classmethod
-    def from_wire(cls, d: Any, dof: int, lim: Limits = DEFAULT_LIMITS) -> TimedTrajectory:
+    def from_wire(cls, d: Any, path_shape: tuple[int, int], lim: Limits = DEFAULT_LIMITS) -> TimedTrajectory:
+        """Decode against the reply's path ``(N, dof)``: one waypoint time per waypoint, ``dof`` columns."""
         if not isinstance(d, dict):
             raise _fail("field 'trajectory' must be a map or nil")
+        n, dof = path_shape
+        if n < 1 or dof < 1:
+            raise _fail(f"a trajectory needs a path with waypoints, got path shape {path_shape}", "bad_shape")
         mode = _str(d, "mode", lim)
         if mode not in ("stop", "blend"):
             raise _fail(f"trajectory mode {mode[:32]!r} is not stop or blend")
-        wt = array_from_wire(d.get("waypoint_times"), "waypoint_times", lim, ("float64",), 1).astype(float)
+        duration = _float(d, "duration", lo=0.0)
+        wt = array_from_wire(d.get("waypoint_times"), "waypoint_times", lim, ("float64",), 1, dims=(n,)).astype(float)
         t = array_from_wire(d.get("t"), "t", lim, ("float64",), 1).astype(float)
-        if not 1 <= len(t) <= lim.max_trajectory_samples or np.any(np.diff(t) < 0) or t[0] < 0:
-            raise _fail(f"trajectory 't' must be 1..{lim.max_trajectory_samples} non-decreasing times >= 0", "bad_shape")
+        if (not 1 <= len(t) <= lim.max_trajectory_samples or t[0] != 0.0 or np.any(np.diff(t) < 0)
+                or not math.isclose(t[-1], duration, rel_tol=1e-9, abs_tol=1e-9)):
+            raise _fail(f"trajectory 't' must be 1..{lim.max_trajectory_samples} non-decreasing times from 0 to "
+                        "its duration", "bad_shape")
         arrays = [array_from_wire(d.get(k), k, lim, ("float64",), 2, dims=(len(t), dof)).astype(float)
                   for k in ("q", "qd", "qdd")]
-        return cls(mode, _float(d, "duration", lo=0.0), wt, t, *arrays,
-                   note=_str(d, "note", lim, False, "", max_len=lim.max_text))
+        return cls(mode, duration, wt, t, *arrays, note=_str(d, "note", lim, False, "", max_len=lim.max_text))
 
 
 @dataclass
@@ -597,7 +603,7 @@ class PlanReply(Message):
             error_message=_str(d, "error_message", lim, False, "", max_len=lim.max_text),
             queue_s=_float(d, "queue_s", False, 0.0, lo=0.0),
             margin=_float(d, "margin", False, 0.0, lo=0.0, hi=MAX_MARGIN_M),
-            trajectory=None if d.get("trajectory") is None else TimedTrajectory.from_wire(d["trajectory"], path.shape[1], lim),
+            trajectory=None if d.get("trajectory") is None else TimedTrajectory.from_wire(d["trajectory"], path.shape, lim),
         )
 
     @classmethod

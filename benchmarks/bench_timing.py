@@ -1,0 +1,107 @@
+"""Benchmark: time planned paths for a controller, stop mode against blend mode (pdmp.trajectory).
+
+For every (robot, scene, seed) it plans the built-in query with uniform RRT-Connect (simplified, as a
+deployment would), times the path both ways and records the trajectory durations, their ratio, whether
+the blend fell back to stop, the seconds the timing itself took, the peak velocity and acceleration
+over the limits (sampled every 5 ms), and which samples the exact checker refuses, with the deepest
+penetration among them (states between the planner's checks, 0.01 rad apart, can graze at contact). Prints one line
+per path and a summary; writes JSON.
+
+    .venv/bin/python benchmarks/bench_timing.py --seeds 0 1 2 --json results/timing/timing.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+from pdmp.bench.planners import command_line, machine_info, write_json
+
+
+def _deepest(robot, checker, Q) -> float:
+    """The deepest penetration (m, >= 0) over states ``Q`` the checker refused (coal distances through
+    pinocchio): how far between the planner's checks a state lies inside an obstacle."""
+    import pinocchio as pin
+
+    gm = checker.gmodel
+    gd, data = pin.GeometryData(gm), robot.model.createData()
+    worst = 0.0
+    for q in Q:
+        pin.computeDistances(robot.model, data, gm, gd, robot.to_pin(robot.space.normalize(q)))
+        worst = max(worst, -min(r.min_distance for r in gd.distanceResults))
+    return worst
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--robots", nargs="+", default=["jaco", "panda"])
+    ap.add_argument("--scenes", nargs="+", default=["divider", "cupboard", "lab"])
+    ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    ap.add_argument("--budget", type=float, default=30.0)
+    ap.add_argument("--json", default="bench_timing.json")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    from pdmp.collision import CollisionChecker
+    from pdmp.inprocess import plan_once
+    from pdmp.robots import load_robot
+    from pdmp.scenes.builtin import get_scene
+    from pdmp.trajectory import TimingConfig, time_parameterize
+
+    rows = []
+    for rname in args.robots:
+        robot = load_robot(rname)
+        for sname in args.scenes:
+            checker = CollisionChecker(robot, get_scene(sname, robot.name))
+            for seed in args.seeds:
+                r = plan_once(rname, sname, planner="rrtc", sampler="uniform", budget_s=args.budget, seed=seed,
+                              simplify=True)
+                if not r.solved:
+                    print(f"{rname:6s} {sname:9s} seed {seed}: {r.status.value}, skipped")
+                    continue
+                row = {"robot": rname, "scene": sname, "seed": seed, "waypoints": len(r.path)}
+                for mode in ("stop", "blend"):
+                    t0 = time.perf_counter()
+                    tr = time_parameterize(robot, r.path, TimingConfig(mode=mode), validator=checker)
+                    el = time.perf_counter() - t0
+                    s = tr.sample(0.005)
+                    bad = ~np.asarray(checker.is_valid_batch(s["q"]), dtype=bool)
+                    row[mode] = {"mode_used": tr.mode, "note": tr.note, "duration_s": tr.duration, "timing_s": el,
+                                 "peak_velocity": float(np.max(np.abs(s["qd"]) / tr.limits.velocity)),
+                                 "peak_acceleration": float(np.max(np.abs(s["qdd"]) / tr.limits.acceleration)),
+                                 "samples_valid": bool(not bad.any()), "invalid_samples": int(bad.sum()),
+                                 "deepest_penetration_m": _deepest(robot, checker, s["q"][bad])}
+                row["ratio"] = row["blend"]["duration_s"] / row["stop"]["duration_s"]
+                rows.append(row)
+                b, st = row["blend"], row["stop"]
+                print(f"{rname:6s} {sname:9s} seed {seed}: {len(r.path):3d} waypoints  stop {st['duration_s']:6.2f} s  "
+                      f"blend {b['duration_s']:6.2f} s ({b['mode_used']}, x{row['ratio']:.2f})  timing "
+                      f"{st['timing_s'] * 1e3:.0f} / {b['timing_s'] * 1e3:.0f} ms  peak v {b['peak_velocity']:.3f} "
+                      f"a {b['peak_acceleration']:.3f}  invalid samples {st['invalid_samples']} / {b['invalid_samples']} "
+                      f"(deepest {max(st['deepest_penetration_m'], b['deepest_penetration_m']) * 1e6:.0f} um)")
+    ratios = np.array([x["ratio"] for x in rows])
+    blended = [x for x in rows if x["blend"]["mode_used"] == "blend"]
+    summary = {
+        "paths": len(rows), "blended": len(blended), "fell_back": len(rows) - len(blended),
+        "ratio_median": float(np.median(ratios)) if len(rows) else None,
+        "ratio_range": [float(ratios.min()), float(ratios.max())] if len(rows) else None,
+        "blend_timing_s_median": float(np.median([x["blend"]["timing_s"] for x in rows])) if rows else None,
+        "stop_timing_s_median": float(np.median([x["stop"]["timing_s"] for x in rows])) if rows else None,
+        "peak_velocity_max": max((max(x["stop"]["peak_velocity"], x["blend"]["peak_velocity"]) for x in rows), default=None),
+        "peak_acceleration_max": max((max(x["stop"]["peak_acceleration"], x["blend"]["peak_acceleration"])
+                                      for x in rows), default=None),
+        "all_samples_valid": all(x["stop"]["samples_valid"] and x["blend"]["samples_valid"] for x in rows),
+        "deepest_penetration_m": max((max(x["stop"]["deepest_penetration_m"], x["blend"]["deepest_penetration_m"])
+                                      for x in rows), default=None),
+    }
+    print("summary:", summary)
+    write_json(args.json, {"benchmark": "bench_timing", "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                           "machine": machine_info(), "command": command_line(), "budget_s": args.budget,
+                           "rows": rows, "summary": summary})
+    print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
