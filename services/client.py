@@ -207,7 +207,8 @@ class PlannerClient:
         planner accepted it. ``margin``: clearance (m) from the obstacles, at least the planner's own
         ``--margin`` (None: that); a reply planned with less (a planner too old to know the field)
         raises :class:`MarginIgnoredError`. ``goal`` may be a :class:`~pdmp.types.PoseGoal`: the planner
-        plans to the collision-free IK solution nearest ``start`` (or replies ``invalid_goal`` saying why).
+        plans to its collision-free IK solutions (``rrtc``: any; others: the one nearest ``start``), or replies
+        ``invalid_goal`` saying why.
         ``timing``: a :class:`~pdmp.trajectory.TimingConfig`: a solved reply also carries the timed path
         (``reply.trajectory``; None from a planner of before timing, or when timing failed: the message says)."""
         if self._session is None or not self._entities:

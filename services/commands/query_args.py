@@ -25,7 +25,7 @@ def add_query_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--goal-pose", type=vector, default=None, metavar="X,Y,Z[,QX,QY,QZ,QW]",
                    help="goal as a pose of --frame in the robot's base frame (metres; quaternion x,y,z,w, "
                         "or none for any orientation) instead of --goal: the planner takes the collision-free "
-                        "IK solution nearest the start")
+                        "IK solutions (rrtc: any of them; other planners: the one nearest the start)")
     p.add_argument("--frame", default=None, help="frame of --goal-pose (default: the robot's end effector)")
     p.add_argument("--position-tolerance", type=float, default=None,
                    help=f"metres, for --goal-pose (default {DEFAULT_POSITION_TOLERANCE_M:g})")

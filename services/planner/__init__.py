@@ -493,7 +493,7 @@ class PlannerService(Service):
             return err(ErrorKind.UNKNOWN_PLANNER, str(exc))
         goal, budget, ik, failure = req.goal, req.budget_s, None, None
         if req.goal_pose is not None:
-            from pdmp.ik import resolve_pose_goal
+            from pdmp.ik import goal_for, resolve_pose_goal
 
             try:
                 ik, failure = resolve_pose_goal(robot, req.goal_pose, checker, req.start, budget,
@@ -503,7 +503,7 @@ class PlannerService(Service):
             if failure is not None and self.stop.is_set():  # IK cut short by the shutdown, not unreachable
                 return err(ErrorKind.SHUTTING_DOWN, f"planner {self.instance} is stopping; safe to resend")
             if failure is None:
-                goal, budget = ik.q, max(1e-3, budget - ik.seconds)
+                goal, budget = goal_for(ik, req.planner), max(1e-3, budget - ik.seconds)
         version, changes = (st.version, st.changes) if use_bucket else (-1, 0)
         # the service's stop event: a shutdown ends the search within an iteration (OMPL: a slice)
         result = failure or planner.plan(req.start, goal, budget, stop=self.stop)

@@ -287,6 +287,15 @@ def resolve_pose_goal(robot: Robot, goal: PoseGoal, validator: StateValidator, s
     return ik, None
 
 
+def goal_for(ik: IKResult, planner: str):
+    """What a planner plans to for a solved pose goal: every valid solution (a goal set ``(M, dof)``) for
+    planners that take one (:data:`pdmp.planners.GOAL_SET_PLANNERS`: the trees join through whichever is
+    easiest to reach), else the solution nearest the start ``(dof,)``."""
+    from .planners import GOAL_SET_PLANNERS
+
+    return ik.solutions if planner in GOAL_SET_PLANNERS and len(ik.solutions) > 1 else ik.q
+
+
 def pose_goal_failure(ik: IKResult, dof: int, planner: str = "") -> PlanResult:
     """The typed result of a query whose pose goal has no valid IK solution: ``INVALID_GOAL`` with IK's
     message (what was tried and the closest error, or a colliding pair)."""
@@ -302,5 +311,5 @@ def ik_summary(ik: IKResult) -> dict:
             "seconds": ik.seconds}
 
 
-__all__ = ["IKConfig", "IKResult", "IKStatus", "ik_config_for", "ik_summary", "pose_goal_failure", "resolve_pose_goal",
+__all__ = ["IKConfig", "IKResult", "IKStatus", "goal_for", "ik_config_for", "ik_summary", "pose_goal_failure", "resolve_pose_goal",
            "solve_ik"]

@@ -413,8 +413,9 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
               goal_pose: PoseGoal | None = None, timing: Any = None, **overrides: Any) -> PlanResult:
     """Plan one query on a built-in robot and scene (or a scene YAML path): the ``pdmp plan`` core.
     ``start`` / ``goal`` ``(dof,)``: the query (default: the scene's, or a seeded one); ``goal_pose``
-    instead of ``goal``: a :class:`~pdmp.types.PoseGoal`, turned into the valid IK solution nearest the
-    start (:func:`pdmp.ik.solve_ik`, seeded by ``seed``; its time comes out of ``budget_s`` and is
+    instead of ``goal``: a :class:`~pdmp.types.PoseGoal`, turned into valid IK solutions
+    (:func:`pdmp.ik.solve_ik`, seeded by ``seed``; all of them as a goal set for RRT-Connect, the one
+    nearest the start for the others, :func:`pdmp.ik.goal_for`; its time comes out of ``budget_s`` and is
     counted in ``planning_time``, and no solution is an ``INVALID_GOAL`` result saying why); ``timing``: a
     :class:`pdmp.trajectory.TimingConfig`: a solved path is also timed (``extra["trajectory"]``,
     :meth:`pdmp.trajectory.Trajectory.to_dict`; a blend is re-checked by this query's checker).
@@ -440,7 +441,7 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
     if goal_pose is not None:
         if goal is not None:
             raise PlanningError("give a goal configuration or a goal pose, not both")
-        from .ik import ik_summary, resolve_pose_goal
+        from .ik import goal_for, ik_summary, resolve_pose_goal
 
         if start is None:
             start = resolve_query(scene, robot, checker, seed=seed)[0]
@@ -448,7 +449,7 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
                                         np.random.default_rng(seed), planner=planner, stop=stop)
         if failure is not None:
             return failure
-        goal, budget_s = ik.q, max(1e-3, budget_s - ik.seconds)
+        goal, budget_s = goal_for(ik, planner), max(1e-3, budget_s - ik.seconds)
     if planner.startswith("ompl-"):
         sampler = "uniform"  # OMPL's own sampling: no bucket, no map
     if (sampler == "pdmp" or planner == "stomp") and net is None:

@@ -431,7 +431,7 @@ def test_a_pose_goals_ik_time_comes_out_of_the_planners_budget_and_into_planning
     req = PlanRequest(request_id="r", robot="panda", start=np.asarray(sc.start), goal=np.zeros(0), scene="divider",
                       budget_s=4.0, seed=1, goal_pose=PoseGoal(xyzq[:3], xyzq[3:]))
     rep = svc.handle(req, {})
-    assert rep.ok and seen["goal"].shape == (robot.dof,)
+    assert rep.ok and seen["goal"].shape[-1] == robot.dof  # rrtc: the IK solutions as a goal set
     ik_s = rep.planning_time - 0.5  # the reply's planning time is the planner's plus the IK's
     assert ik_s > 0 and seen["budget"] == pytest.approx(4.0 - ik_s, abs=1e-6)
 

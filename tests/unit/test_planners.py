@@ -510,3 +510,33 @@ def test_planning_time_includes_simplification(name, monkeypatch):
     assert r.planning_time >= r.extra["search_time"] + 0.3
     assert r.planning_time <= wall  # and no more than the call took (a lower bound would be a timing test)
     assert r.time_to_solution <= r.extra["search_time"]
+
+
+def test_rrtc_plans_to_a_goal_set_through_whichever_goal_it_reaches():
+    """A goal set ``(G, dof)`` (a pose goal's IK solutions): invalid goals are dropped, the direct edge to
+    the nearest free goal wins, and a goal walled in is passed over for one the trees can reach."""
+    world, s, g = wall_world(2)
+    x, y = g
+    cage = [("cage_top", [x - 0.08, y + 0.05], [x + 0.08, y + 0.08]),  # four walls round the scene's goal
+            ("cage_bottom", [x - 0.08, y - 0.08], [x + 0.08, y - 0.05]),
+            ("cage_left", [x - 0.08, y - 0.08], [x - 0.05, y + 0.08]),
+            ("cage_right", [x + 0.05, y - 0.08], [x + 0.08, y + 0.08])]
+    sealed = BoxWorld(2, [*world.obstacles, *cage])
+    inside_cage = g.copy()  # free and nearest the start, but boxed in: no path reaches it
+    reachable = np.array([x, 0.95])  # behind the wall too, but open
+    assert sealed.is_valid(inside_cage) and sealed.is_valid(reachable)
+    in_wall = np.array([0.5, 0.4])  # inside the divider of wall_world: dropped
+    assert not sealed.is_valid(in_wall)
+    goals = np.stack([in_wall, inside_cage, reachable])
+    r = _plan("rrtc", sealed, s, goals, budget=60.0)
+    assert r.status is PlanStatus.SOLVED and r.extra["goals"] == 2, r.message
+    np.testing.assert_allclose(r.path[-1], reachable)
+    assert _dense_ok(sealed, r.path)
+    again = _plan("rrtc", sealed, s, goals, budget=60.0)
+    assert np.array_equal(again.path, r.path)  # seeded: deterministic with a goal set too
+    near = s + np.array([0.05, 0.0])  # a goal with a free straight edge: that edge is the path
+    d = _plan("rrtc", sealed, s, np.stack([reachable, near]))
+    assert d.extra["direct"] and d.iterations == 0 and np.allclose(d.path[-1], near)
+    bad = _plan("rrtc", sealed, s, np.stack([in_wall, np.array([2.0, 0.5])]))
+    assert bad.status is PlanStatus.INVALID_GOAL and "none of the 2 goals" in bad.message
+    assert "goal 0" in bad.message and "goal 1" in bad.message

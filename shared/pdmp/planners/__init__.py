@@ -26,6 +26,9 @@ PLANNER_NAMES = (
     "ompl-rrtc", "ompl-rrtstar", "ompl-lazyprmstar", "ompl-prmstar",
 )
 
+# planners whose plan() takes a goal set (G, dof) as well as one goal: a pose goal's IK solutions
+GOAL_SET_PLANNERS = ("rrtc",)
+
 CONFIG_TYPES: dict[str, type] = {
     "rrtc": RRTConnectConfig,
     "rrtstar": RRTStarConfig,

@@ -191,6 +191,13 @@ class SearchTree:
         self.children[parent].append(j)
         return j
 
+    def add_root(self, q: np.ndarray) -> int:
+        """Another root (a tree grown from a goal set is a forest): a node without a parent."""
+        j = self.nn.add(q)
+        self.parent.append(-1)
+        self.children.append([])
+        return j
+
     def chain(self, i: int) -> list[int]:
         """Node indices from ``i`` up to the root."""
         idx = []
@@ -293,6 +300,35 @@ def check_query(
             failure.checks = checks_of(validator) - checks0
         return failure
     return out[0], out[1]
+
+
+def check_goal_set(
+    space: JointSpace, validator: StateValidator, start: object, goals: np.ndarray, planner: str | None = None
+) -> tuple[np.ndarray, np.ndarray] | PlanResult:
+    """:func:`check_query` for a goal set ``(G, dof)``, G >= 1: ``(start, valid goals (G', dof))`` with the
+    invalid goals dropped (logged), or the failed result: the start's, or ``INVALID_GOAL`` naming every
+    goal's fault when none is valid."""
+    checks0 = checks_of(validator)
+    valid, faults = [], []
+    for i, g in enumerate(goals):
+        q = check_query(space, validator, start, g, planner=planner)
+        if isinstance(q, PlanResult):
+            if q.status is PlanStatus.INVALID_START:
+                return q
+            faults.append(f"goal {i}: {q.message}")
+            continue
+        qs = q[0]
+        valid.append(q[1])
+    if not valid:
+        failure = PlanResult.failure(PlanStatus.INVALID_GOAL, space.dof,
+                                     f"none of the {len(goals)} goals is valid: " + "; ".join(faults))
+        if planner is not None:
+            failure.planner = planner
+            failure.checks = checks_of(validator) - checks0
+        return failure
+    if faults:
+        log.info("goal set: %d of %d goals dropped (%s)", len(faults), len(goals), "; ".join(faults))
+    return qs, np.array(valid)
 
 
 # how often OMPL's planners (termination in C++ only) come back to look at a stop signal (seconds)

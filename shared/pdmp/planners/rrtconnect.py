@@ -26,6 +26,10 @@ default.
 With ``try_direct`` (default) the straight edge start -> goal is checked first and, when free, is
 the answer (``[start, goal]``, 0 iterations): the trees never try it and would return a detour.
 
+``goal`` may be a goal *set* ``(G, dof)`` (a pose goal's IK solutions, :mod:`pdmp.ik`): the goal tree is
+then a forest with a root at every valid goal (invalid ones are dropped), the direct edges are tried
+nearest goal first, and the path ends at whichever goal the trees joined through.
+
 Edges are checked at the validator's resolution while searching. A found path is re-checked edge
 by edge at the fine resolution (``verify_resolution``, default validator resolution / 5) before it
 is returned; an edge that fails there (it clipped a corner between coarse states) is cut from its
@@ -50,6 +54,7 @@ from .common import (
     SampleLog,
     SearchTree,
     check_budget,
+    check_goal_set,
     check_metric,
     check_query,
     checks_of,
@@ -127,19 +132,35 @@ class RRTConnect:
         t0 = time.perf_counter()
         deadline = Deadline(t0, budget, stop)
         checks0 = checks_of(self.validator)
-        q = check_query(self.space, self.validator, start, goal, planner=self.name)
+        try:
+            goals = np.asarray(goal, dtype=float)
+        except (TypeError, ValueError):  # check_query names what is wrong with it
+            goals = None
+        if goals is not None and goals.ndim == 2 and len(goals) >= 1:  # a goal set
+            q = check_goal_set(self.space, self.validator, start, goals, planner=self.name)
+        else:
+            q = check_query(self.space, self.validator, start, goal, planner=self.name)
         if isinstance(q, PlanResult):
             return q
         qs, qg = q
+        goal_set = qg.reshape(-1, self.space.dof)  # (G, dof); one goal: G = 1
+        goal_set = goal_set[np.argsort(self.space.distance(qs, goal_set), kind="stable")]
         slog = SampleLog(t0, cfg.trace_every_s, cfg.trace_every_n)
-        t_start, t_goal = _Tree(self.space, qs, cfg.metric), _Tree(self.space, qg, cfg.metric)
+        t_start, t_goal = _Tree(self.space, qs, cfg.metric), _Tree(self.space, goal_set[0], cfg.metric)
+        for g in goal_set[1:]:
+            t_goal.add_root(g)
         result = PlanResult.failure(PlanStatus.TIMEOUT, self.space.dof, "", planner=self.name)
         it = 0
         start_tree = True
         fine = cfg.verify_resolution or validator_resolution(self.validator) / 5.0
         # a free straight edge is the shortest path: the trees would only find a detour around it
-        path = direct_path(self.validator, self.space, qs, qg, fine) if cfg.try_direct else None
+        path = None
+        for g in goal_set if cfg.try_direct else ():
+            path = direct_path(self.validator, self.space, qs, g, fine)
+            if path is not None:
+                break
         result.extra["direct"] = path is not None
+        result.extra["goals"] = len(goal_set)
         repairs = 0
         while path is None:
             if deadline.over():

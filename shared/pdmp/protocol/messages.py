@@ -444,7 +444,8 @@ class PlanRequest(Message):
     what was used (a planner of before this field ignores it and replies 0: check). Both optional
     on the wire, so planners and clients of before them still understand each other.
     ``goal_pose``: a :class:`~pdmp.types.PoseGoal` instead of ``goal`` (which is then empty,
-    ``(0,)``): the planner plans to the collision-free IK solution nearest ``start``. A planner of
+    ``(0,)``): the planner plans to the collision-free IK solutions (``rrtc``: any of them; the others:
+    the one nearest ``start``). A planner of
     before this field refuses such a request as malformed (its goal has no values).
     ``timing``: a :class:`~pdmp.trajectory.TimingConfig`: a solved path also comes back timed
     (``PlanReply.trajectory``); a planner of before the field ignores it (the reply has none)."""
