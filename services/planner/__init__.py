@@ -508,9 +508,12 @@ class PlannerService(Service):
         # the service's stop event: a shutdown ends the search within an iteration (OMPL: a slice)
         result = failure or planner.plan(req.start, goal, budget, stop=self.stop)
         if ik is not None:
+            from pdmp.ik import note_reached
+
             self.counters.inc(f"ik_{ik.status.value}")
             if failure is None:
                 result.message = f"{result.message}; {ik.message}" if result.message else ik.message
+                note_reached(result, ik)
             result.planning_time += ik.seconds  # the reply accounts for the whole request
         if not result.sampler:
             result.sampler = "pdmp" if use_bucket else "uniform"

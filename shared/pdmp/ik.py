@@ -92,6 +92,7 @@ class IKResult:
     seconds: float
     message: str
     colliding: tuple[str, str] | None = field(default=None)
+    solution_errors: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (M, 2): m, rad per solution
 
     @property
     def solved(self) -> bool:
@@ -241,10 +242,12 @@ def solve_ik(robot: Robot, goal: PoseGoal, validator: StateValidator | None, rng
         sols = np.array(found)
         if reference is not None:
             sols = sols[np.argsort(space.distance(reference, sols), kind="stable")]
-        pos, rot = res.errors(sols[0])
+        errs = np.array([res.errors(q) for q in sols])
+        pos, rot = errs[0]
         msg = (f"IK: {len(sols)} valid solution(s) for {what} in {restarts} restart(s), {seconds:.2f} s; "
-               f"chosen error {pos * 1e3:.2f} mm, {rot:.4f} rad")
-        return IKResult(IKStatus.SOLVED, sols[0], sols, pos, rot, restarts, reached, seconds, msg)
+               f"the nearest the start within {pos * 1e3:.2f} mm, {rot:.4f} rad")
+        return IKResult(IKStatus.SOLVED, sols[0], sols, float(pos), float(rot), restarts, reached, seconds, msg,
+                        solution_errors=errs)
     empty = np.zeros((0, robot.dof))
     if reached:
         pair = f" (e.g. {colliding[0]} with {colliding[1]})" if colliding else ""
@@ -271,8 +274,9 @@ def resolve_pose_goal(robot: Robot, goal: PoseGoal, validator: StateValidator, s
                       budget_s: float, rng: np.random.Generator, planner: str = "",
                       config: IKConfig | None = None,
                       stop: StopSignal | None = None) -> tuple[IKResult | None, PlanResult | None]:
-    """A query's pose goal as a joint goal: ``(ik, None)`` with ``ik.q`` the valid solution nearest
-    ``start``, or ``(ik or None, failure)`` with the typed result to return instead: ``INVALID_START``
+    """A query's pose goal as IK solutions: ``(ik, None)`` with ``ik.solutions`` the valid ones, nearest
+    ``start`` first (:func:`goal_for` picks what a planner gets), or ``(ik or None, failure)`` with the
+    typed result to return instead: ``INVALID_START``
     for a start of the wrong length or outside the limits (the planners' own check, which IK needs
     first), ``INVALID_GOAL`` when IK finds no valid solution. IK gets at most half of ``budget_s``
     (:func:`ik_config_for`); the caller plans with what is left (``budget_s - ik.seconds``)."""
@@ -296,6 +300,19 @@ def goal_for(ik: IKResult, planner: str):
     return ik.solutions if planner in GOAL_SET_PLANNERS and len(ik.solutions) > 1 else ik.q
 
 
+def note_reached(result: PlanResult, ik: IKResult) -> PlanResult:
+    """Say in ``result`` which IK solution a goal-set path ends at (``extra['goal_index']``, set by the
+    planner) and its errors; ``extra['ik']`` gets them too when present."""
+    k = result.extra.get("goal_index")
+    if result.solved and k is not None and 0 <= k < len(ik.solutions):
+        pos, rot = ik.solution_errors[k]
+        note = f"the path ends at IK solution {k + 1} of {len(ik.solutions)} ({pos * 1e3:.2f} mm, {rot:.4f} rad)"
+        result.message = f"{result.message}; {note}" if result.message else note
+        if isinstance(result.extra.get("ik"), dict):
+            result.extra["ik"].update(reached_solution=int(k), position_error=float(pos), orientation_error=float(rot))
+    return result
+
+
 def pose_goal_failure(ik: IKResult, dof: int, planner: str = "") -> PlanResult:
     """The typed result of a query whose pose goal has no valid IK solution: ``INVALID_GOAL`` with IK's
     message (what was tried and the closest error, or a colliding pair)."""
@@ -311,5 +328,6 @@ def ik_summary(ik: IKResult) -> dict:
             "seconds": ik.seconds}
 
 
-__all__ = ["IKConfig", "IKResult", "IKStatus", "goal_for", "ik_config_for", "ik_summary", "pose_goal_failure", "resolve_pose_goal",
+__all__ = ["IKConfig", "IKResult", "IKStatus", "goal_for", "ik_config_for", "ik_summary", "note_reached", "pose_goal_failure",
+           "resolve_pose_goal",
            "solve_ik"]

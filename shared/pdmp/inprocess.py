@@ -441,7 +441,7 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
     if goal_pose is not None:
         if goal is not None:
             raise PlanningError("give a goal configuration or a goal pose, not both")
-        from .ik import goal_for, ik_summary, resolve_pose_goal
+        from .ik import goal_for, ik_summary, note_reached, resolve_pose_goal
 
         if start is None:
             start = resolve_query(scene, robot, checker, seed=seed)[0]
@@ -468,7 +468,7 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
         if goal_pose is not None:
             r.extra["ik"] = ik_summary(ik)
             r.planning_time += ik.seconds  # the whole query, as the planner service reports it
-        return _timed(r, robot, checker, timing)
+        return _timed(r, robot, checker, timing)  # STOMP plans to the nearest solution only
     cfg = InProcessConfig(planner=planner, sampler=sampler, seed=seed, warmup_s=warmup_s,
                           planner_overrides=dict(simplify=simplify, **overrides), defensive=defensive)
     with InProcessPDMP(robot, scene, net if sampler == "pdmp" else None, cfg, checker=checker) as pd:
@@ -482,6 +482,7 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
     if goal_pose is not None:
         r.extra["ik"] = ik_summary(ik)
         r.planning_time += ik.seconds  # the whole query, as the planner service reports it
+        note_reached(r, ik)
     return _timed(r, robot, checker, timing)
 
 

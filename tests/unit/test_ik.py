@@ -148,14 +148,18 @@ def test_a_query_with_a_pose_goal_fails_typed_before_planning(jaco):
     assert ik.seconds < 1.0  # capped at half the query's 0.2 s (with slack), not IKConfig's 2 s
 
 
-def test_a_pose_deep_in_a_compartment_gets_a_free_posture(panda):
-    """The Panda's cupboard goal pose: most solutions collide (the 2 s default found none in 183 uniform
-    restarts, seed 0); with restarts near the colliding ones a free one comes out."""
+def test_a_pose_deep_in_a_compartment_gets_a_free_posture_sooner_from_restarts_near_colliding_ones(panda):
+    """The Panda's cupboard goal pose: most solutions collide. Restarts near the colliding ones find a free
+    one in fewer restarts than uniform ones (seeded and far from the time cap: the same count anywhere;
+    over 12 seeds the median went from 72.5 to 48.5, docs/results.md)."""
     sc = get_scene("cupboard", "panda")
     checker = CollisionChecker(panda, sc)
     goal = _pose_of(panda, np.asarray(sc.goal))
     r = solve_ik(panda, goal, checker, np.random.default_rng(0), reference=np.asarray(sc.start),
                  config=IKConfig(budget_s=60.0, solutions=1))
     assert r.solved and checker.is_valid(r.q) and r.reached > 1, r.message
+    uniform = solve_ik(panda, goal, checker, np.random.default_rng(0), reference=np.asarray(sc.start),
+                       config=IKConfig(budget_s=60.0, solutions=1, local_share=0.0))
+    assert uniform.solved and r.restarts < uniform.restarts, (r.restarts, uniform.restarts)
     with pytest.raises(PlanningError):
         IKConfig(local_share=1.5)

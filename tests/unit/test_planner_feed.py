@@ -431,9 +431,14 @@ def test_a_pose_goals_ik_time_comes_out_of_the_planners_budget_and_into_planning
     req = PlanRequest(request_id="r", robot="panda", start=np.asarray(sc.start), goal=np.zeros(0), scene="divider",
                       budget_s=4.0, seed=1, goal_pose=PoseGoal(xyzq[:3], xyzq[3:]))
     rep = svc.handle(req, {})
-    assert rep.ok and seen["goal"].shape[-1] == robot.dof  # rrtc: the IK solutions as a goal set
+    assert rep.ok and seen["goal"].ndim == 2 and seen["goal"].shape[1] == robot.dof  # rrtc: the IK solutions, a set
+    assert len(seen["goal"]) > 1
     ik_s = rep.planning_time - 0.5  # the reply's planning time is the planner's plus the IK's
     assert ik_s > 0 and seen["budget"] == pytest.approx(4.0 - ik_s, abs=1e-6)
+    from dataclasses import replace
+
+    svc.handle(replace(req, planner="rrtstar"), {})
+    assert seen["goal"].shape == (robot.dof,)  # a planner without goal sets: the solution nearest the start
 
 
 def test_a_request_asking_for_timing_gets_its_path_timed_or_told_why_not(monkeypatch):

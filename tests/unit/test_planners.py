@@ -534,9 +534,10 @@ def test_rrtc_plans_to_a_goal_set_through_whichever_goal_it_reaches():
     assert _dense_ok(sealed, r.path)
     again = _plan("rrtc", sealed, s, goals, budget=60.0)
     assert np.array_equal(again.path, r.path)  # seeded: deterministic with a goal set too
-    near = s + np.array([0.05, 0.0])  # a goal with a free straight edge: that edge is the path
-    d = _plan("rrtc", sealed, s, np.stack([reachable, near]))
-    assert d.extra["direct"] and d.iterations == 0 and np.allclose(d.path[-1], near)
+    near, far = s + np.array([0.05, 0.0]), s + np.array([0.0, 0.3])  # both with a free straight edge
+    d = _plan("rrtc", sealed, s, np.stack([far, reachable, near]))
+    assert d.extra["direct"] and d.iterations == 0 and np.allclose(d.path[-1], near)  # the nearer edge
+    assert d.extra["goal_index"] == 2 and r.extra["goal_index"] == 2  # into the caller's goal set
     bad = _plan("rrtc", sealed, s, np.stack([in_wall, np.array([2.0, 0.5])]))
     assert bad.status is PlanStatus.INVALID_GOAL and "none of the 2 goals" in bad.message
     assert "goal 0" in bad.message and "goal 1" in bad.message

@@ -286,39 +286,48 @@ def check_query(
     checks0 = checks_of(validator)
     out = []
     for what, q, status in (("start", start, PlanStatus.INVALID_START), ("goal", goal, PlanStatus.INVALID_GOAL)):
-        try:
-            arr = space.check(q, what)
-        except ConfigurationError as exc:
-            failure = PlanResult.failure(status, space.dof, str(exc))
-        else:
-            if validator.is_valid(arr):
-                out.append(arr)
-                continue
-            failure = PlanResult.failure(status, space.dof, collision_message(validator, arr, what))
-        if planner is not None:
-            failure.planner = planner
-            failure.checks = checks_of(validator) - checks0
-        return failure
+        arr = _check_state(space, validator, q, what, status, planner, checks0)
+        if isinstance(arr, PlanResult):
+            return arr
+        out.append(arr)
     return out[0], out[1]
+
+
+def _check_state(space: JointSpace, validator: StateValidator, q: object, what: str, status: PlanStatus,
+                 planner: str | None, checks0: int) -> np.ndarray | PlanResult:
+    """One query state as ``(dof,)`` float64, or the failed result naming the joint or the pair."""
+    try:
+        arr = space.check(q, what)
+    except ConfigurationError as exc:
+        failure = PlanResult.failure(status, space.dof, str(exc))
+    else:
+        if validator.is_valid(arr):
+            return arr
+        failure = PlanResult.failure(status, space.dof, collision_message(validator, arr, what))
+    if planner is not None:
+        failure.planner = planner
+        failure.checks = checks_of(validator) - checks0
+    return failure
 
 
 def check_goal_set(
     space: JointSpace, validator: StateValidator, start: object, goals: np.ndarray, planner: str | None = None
-) -> tuple[np.ndarray, np.ndarray] | PlanResult:
-    """:func:`check_query` for a goal set ``(G, dof)``, G >= 1: ``(start, valid goals (G', dof))`` with the
-    invalid goals dropped (logged), or the failed result: the start's, or ``INVALID_GOAL`` naming every
-    goal's fault when none is valid."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | PlanResult:
+    """:func:`check_query` for a goal set ``(G, dof)``, G >= 1: ``(start, valid goals (G', dof), their
+    indices (G',))`` with the invalid goals dropped (logged), or the failed result: the start's, or
+    ``INVALID_GOAL`` naming every goal's fault when none is valid."""
     checks0 = checks_of(validator)
-    valid, faults = [], []
+    qs = _check_state(space, validator, start, "start", PlanStatus.INVALID_START, planner, checks0)
+    if isinstance(qs, PlanResult):
+        return qs
+    valid, index, faults = [], [], []
     for i, g in enumerate(goals):
-        q = check_query(space, validator, start, g, planner=planner)
+        q = _check_state(space, validator, g, f"goal {i}", PlanStatus.INVALID_GOAL, planner, checks0)
         if isinstance(q, PlanResult):
-            if q.status is PlanStatus.INVALID_START:
-                return q
-            faults.append(f"goal {i}: {q.message}")
+            faults.append(q.message)
             continue
-        qs = q[0]
-        valid.append(q[1])
+        valid.append(q)
+        index.append(i)
     if not valid:
         failure = PlanResult.failure(PlanStatus.INVALID_GOAL, space.dof,
                                      f"none of the {len(goals)} goals is valid: " + "; ".join(faults))
@@ -328,7 +337,7 @@ def check_goal_set(
         return failure
     if faults:
         log.info("goal set: %d of %d goals dropped (%s)", len(faults), len(goals), "; ".join(faults))
-    return qs, np.array(valid)
+    return qs, np.array(valid), np.array(index)
 
 
 # how often OMPL's planners (termination in C++ only) come back to look at a stop signal (seconds)

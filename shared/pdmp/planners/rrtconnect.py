@@ -142,9 +142,11 @@ class RRTConnect:
             q = check_query(self.space, self.validator, start, goal, planner=self.name)
         if isinstance(q, PlanResult):
             return q
-        qs, qg = q
+        qs, qg = q[0], q[1]
         goal_set = qg.reshape(-1, self.space.dof)  # (G, dof); one goal: G = 1
-        goal_set = goal_set[np.argsort(self.space.distance(qs, goal_set), kind="stable")]
+        goal_index = q[2] if len(q) == 3 else np.zeros(1, dtype=int)  # into the caller's goal set
+        order = np.argsort(self.space.distance(qs, goal_set), kind="stable")
+        goal_set, goal_index = goal_set[order], goal_index[order]
         slog = SampleLog(t0, cfg.trace_every_s, cfg.trace_every_n)
         t_start, t_goal = _Tree(self.space, qs, cfg.metric), _Tree(self.space, goal_set[0], cfg.metric)
         for g in goal_set[1:]:
@@ -157,7 +159,7 @@ class RRTConnect:
         path = None
         for g in goal_set if cfg.try_direct else ():
             path = direct_path(self.validator, self.space, qs, g, fine)
-            if path is not None:
+            if path is not None or deadline.over():
                 break
         result.extra["direct"] = path is not None
         result.extra["goals"] = len(goal_set)
@@ -205,6 +207,9 @@ class RRTConnect:
         result.extra["repairs"] = repairs
         result.extra["dead_nodes"] = t_start.nn.n_dead + t_goal.nn.n_dead
         if path is not None:
+            if goal_set.shape[0] > 1 or q[1].ndim == 2:  # which goal of the set the path ends at
+                reached = int(np.argmin(self.space.distance(path[-1], goal_set)))
+                result.extra["goal_index"] = int(goal_index[reached])
             result.status = PlanStatus.SOLVED
             result.path = path
             result.time_to_solution = t
