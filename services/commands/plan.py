@@ -68,23 +68,20 @@ def run(args) -> int:
     import torch
     from pdmp.bench.planners import defensive_from_args
     from pdmp.collision import CheckerConfig
-    from pdmp.errors import ConfigurationError
     from pdmp.inprocess import plan_once
     from pdmp.types import PlanStatus
 
-    from .query_args import describe_trajectory, pose_goal_from_args, timing_from_args
+    from .query_args import describe_trajectory, query_options
 
     try:
         CheckerConfig(margin=args.margin)
     except ValueError as exc:
         print(f"pdmp: error: --margin: {exc}", file=sys.stderr)
         return 2
-    try:
-        goal_pose = pose_goal_from_args(args)
-        timing = timing_from_args(args)
-    except ConfigurationError as exc:
-        print(f"pdmp: error: {exc}", file=sys.stderr)
+    opts = query_options(args)
+    if opts is None:
         return 2
+    goal_pose, timing = opts
     torch.set_num_threads(1)
     interrupt = _InterruptStops()
     try:

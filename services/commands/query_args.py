@@ -83,3 +83,17 @@ def describe_trajectory(mode: str, duration: float, waypoints: int, peak: str, n
     """One line on a timed path; ``peak`` says its top speed."""
     how = "at rest at each" if mode == "stop" else "through them"
     return f"trajectory ({mode}) {duration:.2f} s over {waypoints} waypoints ({how}), {peak}" + (f"; {note}" if note else "")
+
+
+def query_options(args: argparse.Namespace):
+    """``(goal_pose, timing)`` of the arguments (:func:`pose_goal_from_args`, :func:`timing_from_args`), or
+    None after printing why they are refused (the caller exits 2)."""
+    import sys
+
+    from pdmp.errors import ConfigurationError
+
+    try:
+        return pose_goal_from_args(args), timing_from_args(args)
+    except ConfigurationError as exc:
+        print(f"pdmp: error: {exc}", file=sys.stderr)
+        return None

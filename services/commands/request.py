@@ -19,25 +19,16 @@ import numpy as np
 from pdmp.types import PlanStatus
 from pdmp_services.common import add_zenoh_args
 
-from .query_args import (
-    add_query_arguments,
-    add_timing_arguments,
-    describe_trajectory,
-    pose_goal_from_args,
-    timing_from_args,
-)
+from .query_args import add_query_arguments, add_timing_arguments, describe_trajectory, query_options
 
 
 def _plan(args: argparse.Namespace) -> int:
-    from pdmp.errors import ConfigurationError
     from pdmp_services.client import ClientError, PlannerClient
 
-    try:
-        goal_pose = pose_goal_from_args(args)
-        timing = timing_from_args(args)
-    except ConfigurationError as exc:
-        print(f"pdmp: error: {exc}", file=sys.stderr)
+    opts = query_options(args)
+    if opts is None:
         return 2
+    goal_pose, timing = opts
     start, goal = args.start, args.goal
     if start is None or (goal is None and goal_pose is None):
         from pdmp.scenes.builtin import get_scene
