@@ -214,12 +214,12 @@ class PlannerClient:
         if self._session is None or not self._entities:
             self.connect()
         goal_pose = goal if isinstance(goal, PoseGoal) else None
-        if goal_pose is not None:
-            goal = np.zeros(0)
-        for name, q in (("start", start), ("goal", goal)):
+        for name, q in (("start", start),) + ((("goal", goal),) if goal_pose is None else ()):
             a = np.asarray(q if q is not None else np.nan, dtype=float)
-            if a.ndim != 1 or not np.isfinite(a).all() or (a.size == 0 and (name == "start" or goal_pose is None)):
+            if a.ndim != 1 or a.size == 0 or not np.isfinite(a).all():
                 raise ConfigurationError(f"{name} must be a finite (dof,) vector, got {q!r}")
+        if goal_pose is not None:
+            goal = np.zeros(0)  # the wire's empty goal beside a goal_pose
         if margin is not None and not (isinstance(margin, numbers.Real) and not isinstance(margin, bool)
                                        and 0.0 <= float(margin) <= MAX_MARGIN_M):
             raise ConfigurationError(f"margin must be a clearance of 0 to {MAX_MARGIN_M:g} m, got {margin!r}")

@@ -493,7 +493,7 @@ class PlannerService(Service):
             return err(ErrorKind.UNKNOWN_PLANNER, str(exc))
         goal, budget, ik, failure = req.goal, req.budget_s, None, None
         if req.goal_pose is not None:
-            from pdmp.ik import goal_for, resolve_pose_goal
+            from pdmp.ik import goal_for, note_reached, resolve_pose_goal
 
             try:
                 ik, failure = resolve_pose_goal(robot, req.goal_pose, checker, req.start, budget,
@@ -508,11 +508,9 @@ class PlannerService(Service):
         # the service's stop event: a shutdown ends the search within an iteration (OMPL: a slice)
         result = failure or planner.plan(req.start, goal, budget, stop=self.stop)
         if ik is not None:
-            from pdmp.ik import note_reached
-
             self.counters.inc(f"ik_{ik.status.value}")
             if failure is None:
-                result.message = f"{result.message}; {ik.message}" if result.message else ik.message
+                result.add_note(ik.message)
                 note_reached(result, ik)
             result.planning_time += ik.seconds  # the reply accounts for the whole request
         if not result.sampler:
@@ -522,7 +520,7 @@ class PlannerService(Service):
             # came from both versions; the reply names the newer and says so
             self.counters.inc("requests_across_map_change")
             note = f"map {map_id} changed from version {version} to {st.version} while planning; samples of both"
-            result.message = f"{result.message}; {note}" if result.message else note
+            result.add_note(note)
             version = st.version
         timed = self._timed(req, robot, checker, result)
         self.recent_share.append(result.morphed_share)
@@ -558,7 +556,7 @@ class PlannerService(Service):
             if not isinstance(exc, PdmpError):
                 log.exception("planner %s: timing request %s failed", self.instance, req.request_id)
             self.counters.inc("timing_failures")
-            result.message = f"{result.message}; timing failed: {exc}" if result.message else f"timing failed: {exc}"
+            result.add_note(f"timing failed: {exc}")
             timed = None
         result.planning_time += time.perf_counter() - t0
         return timed

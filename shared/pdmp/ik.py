@@ -111,8 +111,6 @@ class _PoseResidual:
             raise ConfigurationError(f"pose goal: robot {robot.name!r} has no frame {frame!r} "
                                      f"(its end effector is {robot.ee_frame!r})")
         self.frame, self.fid = frame, self.model.getFrameId(frame)
-        # planning joint i <-> velocity column idx_v[i] (every planning joint has one velocity)
-        self.idx_v = np.array([self.model.idx_vs[self.model.getJointId(n)] for n in robot.joint_names], dtype=int)
         self.with_rot = goal.orientation is not None
         quat = goal.orientation if self.with_rot else np.array([0.0, 0.0, 0.0, 1.0])
         self.target = pin.XYZQUATToSE3(np.concatenate([goal.position, quat]))
@@ -127,7 +125,7 @@ class _PoseResidual:
         rf = pin.LOCAL if self.with_rot else pin.LOCAL_WORLD_ALIGNED
         pin.computeJointJacobians(self.model, self.data, qp)  # runs the forward kinematics too
         self.M = pin.updateFramePlacement(self.model, self.data, self.fid).copy()
-        self.J = pin.getFrameJacobian(self.model, self.data, self.fid, rf)[:, self.idx_v]
+        self.J = pin.getFrameJacobian(self.model, self.data, self.fid, rf)[:, self.robot.idx_v]
         self._q = np.array(q, dtype=float)
 
     def residual(self, q: np.ndarray) -> np.ndarray:
@@ -307,7 +305,7 @@ def note_reached(result: PlanResult, ik: IKResult) -> PlanResult:
     if result.solved and k is not None and 0 <= k < len(ik.solutions):
         pos, rot = ik.solution_errors[k]
         note = f"the path ends at IK solution {k + 1} of {len(ik.solutions)} ({pos * 1e3:.2f} mm, {rot:.4f} rad)"
-        result.message = f"{result.message}; {note}" if result.message else note
+        result.add_note(note)
         if isinstance(result.extra.get("ik"), dict):
             result.extra["ik"].update(reached_solution=int(k), position_error=float(pos), orientation_error=float(rot))
     return result

@@ -496,7 +496,7 @@ def _timed(r: PlanResult, robot, checker, timing) -> PlanResult:
         try:
             r.extra["trajectory"] = time_parameterize(robot, r.path, timing, validator=checker).to_dict()
         except PdmpError as exc:
-            r.message = f"{r.message}; timing failed: {exc}" if r.message else f"timing failed: {exc}"
+            r.add_note(f"timing failed: {exc}")
     return r
 
 

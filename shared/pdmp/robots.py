@@ -72,6 +72,16 @@ class Robot:
         return self.space.names
 
     @property
+    def idx_v(self) -> np.ndarray:
+        """``(dof,)`` the velocity index (``nv`` column of a Jacobian, entry of ``model.velocityLimit``) of
+        each planning joint: every planning joint has one velocity, continuous ones too."""
+        iv = self.__dict__.get("_idx_v_cache")
+        if iv is None:
+            iv = np.array([self.model.idx_vs[self.model.getJointId(n)] for n in self.joint_names], dtype=int)
+            object.__setattr__(self, "_idx_v_cache", iv)
+        return iv
+
+    @property
     def self_collision_pairs(self) -> list[tuple[str, str]]:
         gm = self.collision_model
         return [

@@ -4,10 +4,10 @@ A planner returns waypoints ``(N, dof)`` joined by straight joint-space segments
 checker validated. Two modes (:class:`TimingConfig.mode`):
 
 - ``"stop"`` (default): Ruckig (Berscheid & Kroeger, RSS 2021: time-optimal, jerk-limited motions under
-  velocity, acceleration and jerk limits) times one segment at a time, **at rest at every waypoint**,
-  with *phase synchronisation*: every joint follows the same profile scaled by its share of the
-  segment, ``q(t) = q_i + s(t) (q_{i+1} - q_i)`` with ``s`` rising from 0 to 1. The robot moves along
-  exactly the segments that were checked, so the trajectory is as collision free as the path.
+  velocity, acceleration and jerk limits) times one segment at a time, **at rest at every waypoint**:
+  ``q(t) = q_i + s(t) (q_{i+1} - q_i)`` with ``s`` one Ruckig degree of freedom rising from 0 to 1
+  under the tightest joint's limits (:func:`_stop_at_waypoints`). The robot moves along exactly the
+  segments that were checked, so the trajectory is as collision free as the path.
 - ``"blend"``: through the waypoints without stopping. A cubic spline through them (clamped: at rest at
   both ends) is timed by TOPP-RA (Pham & Pham, T-RO 2018; the ``toppra`` library: time-optimal under
   velocity and acceleration limits, acceleration piecewise constant, jerk not limited). The spline
@@ -106,8 +106,7 @@ class JointLimits:
 def joint_limits(robot: Robot, config: TimingConfig | None = None) -> JointLimits:
     """The :class:`JointLimits` of ``robot``'s planning joints under ``config`` (module docstring)."""
     cfg = config or TimingConfig()
-    m = robot.model
-    vel = np.array([float(m.velocityLimit[m.idx_vs[m.getJointId(n)]]) for n in robot.joint_names])
+    vel = np.array(robot.model.velocityLimit, dtype=float)[robot.idx_v]
     bad = ~(np.isfinite(vel) & (vel > 0))
     if bad.any():
         log.warning("robot %s: no velocity limit for %s; using %g rad/s", robot.name,

@@ -140,6 +140,10 @@ class PlanResult:
     def solved(self) -> bool:
         return self.status is PlanStatus.SOLVED
 
+    def add_note(self, note: str) -> None:
+        """Append ``note`` to ``message`` (``"; "`` between them)."""
+        self.message = f"{self.message}; {note}" if self.message else note
+
     @property
     def search_time(self) -> float:
         """Seconds of the search alone (``planning_time`` less simplification and the dense

@@ -143,8 +143,9 @@ class RRTConnect:
         if isinstance(q, PlanResult):
             return q
         qs, qg = q[0], q[1]
+        given_set = len(q) == 3  # check_goal_set's answer: (start, goals, their indices)
         goal_set = qg.reshape(-1, self.space.dof)  # (G, dof); one goal: G = 1
-        goal_index = q[2] if len(q) == 3 else np.zeros(1, dtype=int)  # into the caller's goal set
+        goal_index = q[2] if given_set else np.zeros(1, dtype=int)  # into the caller's goal set
         order = np.argsort(self.space.distance(qs, goal_set), kind="stable")
         goal_set, goal_index = goal_set[order], goal_index[order]
         slog = SampleLog(t0, cfg.trace_every_s, cfg.trace_every_n)
@@ -207,7 +208,7 @@ class RRTConnect:
         result.extra["repairs"] = repairs
         result.extra["dead_nodes"] = t_start.nn.n_dead + t_goal.nn.n_dead
         if path is not None:
-            if goal_set.shape[0] > 1 or q[1].ndim == 2:  # which goal of the set the path ends at
+            if given_set:  # which goal of the set the path ends at
                 reached = int(np.argmin(self.space.distance(path[-1], goal_set)))
                 result.extra["goal_index"] = int(goal_index[reached])
             result.status = PlanStatus.SOLVED

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..errors import ConfigurationError, PdmpError
 from ..trajectory import TimingConfig
-from ..types import MAX_POSITION_TOLERANCE_M, PlanResult, PlanStatus, PoseGoal
+from ..types import PlanResult, PlanStatus, PoseGoal
 
 SCHEMA_VERSION = 1
 
@@ -187,13 +187,11 @@ def pose_goal_from_wire(d: Any, lim: Limits = DEFAULT_LIMITS) -> PoseGoal:
     if not isinstance(d, dict):
         raise _fail("field 'goal_pose' must be a map (frame, position, orientation, tolerances) or nil")
     frame = _str(d, "frame", lim, False, "")
-    try:  # PoseGoal checks the frame name's characters and the position's distance too
+    try:  # PoseGoal checks the bounds: tolerances, the frame name's characters, the position's distance
         return PoseGoal(
             _floats(d, "position", 3), _floats(d, "orientation", 4, nullable=True), frame=frame,
-            position_tolerance=_float(d, "position_tolerance", False, PoseGoal.position_tolerance, lo=0.0,
-                                      hi=MAX_POSITION_TOLERANCE_M),
-            orientation_tolerance=_float(d, "orientation_tolerance", False, PoseGoal.orientation_tolerance, lo=0.0,
-                                         hi=math.pi),
+            position_tolerance=_float(d, "position_tolerance", False, PoseGoal.position_tolerance),
+            orientation_tolerance=_float(d, "orientation_tolerance", False, PoseGoal.orientation_tolerance),
         )
     except ConfigurationError as exc:  # a zero tolerance, a quaternion far from unit length
         raise _fail(f"goal_pose: {exc}") from None
@@ -368,17 +366,16 @@ def timing_from_wire(d: Any, lim: Limits = DEFAULT_LIMITS) -> TimingConfig:
     if not isinstance(d, dict):
         raise _fail("field 'timing' must be a map (mode, velocity_scale, acceleration_scale, dt, ...) or nil")
     out: dict[str, Any] = {"mode": _str(d, "mode", lim, False, "stop")}
-    for name in ("velocity_scale", "acceleration_scale"):
-        out[name] = _float(d, name, False, 1.0, lo=0.0, hi=1.0)
-    out["dt"] = _float(d, "dt", False, 0.01, lo=1e-3, hi=1.0)
+    for name, default in (("velocity_scale", 1.0), ("acceleration_scale", 1.0), ("dt", 0.01)):
+        out[name] = _float(d, name, False, default)
     for name in ("max_acceleration", "max_jerk"):
         v = _get(d, name, False, None)
         if v is not None:
             if not isinstance(v, list) or not 1 <= len(v) <= lim.max_dof:
                 raise _fail(f"field 'timing.{name}' must be a list of 1..{lim.max_dof} numbers or nil")
-            v = tuple(_float({name: x}, name, lo=0.0) for x in v)
+            v = tuple(_float({name: x}, name) for x in v)
         out[name] = v
-    try:
+    try:  # TimingConfig checks the bounds: scales, dt, limits, the mode
         return TimingConfig(**out)
     except ConfigurationError as exc:  # an unknown mode, a zero scale or limit
         raise _fail(f"timing: {exc}") from None
