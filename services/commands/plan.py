@@ -23,7 +23,7 @@ def register(subparsers) -> None:
     p.add_argument("--budget", type=float, default=5.0, help="seconds")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--warmup", type=float, default=0.0, help="seconds the bucket fills before planning")
-    p.add_argument("--simplify", action="store_true", help="OMPL shortcutting + smoothing of the path")
+    p.add_argument("--simplify", action="store_true", help="shorten the path by seeded shortcuts (reproducible for --seed)")
     p.add_argument("--margin", type=float, default=0.0,
                    help="clearance in metres kept from the scene's obstacles (primitives only; 0: contact)")
     from pdmp.mixture import add_defensive_argument

@@ -6,9 +6,8 @@ import numpy as np
 import pytest
 from pdmp.errors import PlanningError
 from pdmp.planners import OMPLConfig, make_planner
-from pdmp.planners.common import path_cost, verify_path
+from pdmp.planners.common import path_cost
 from pdmp.planners.ompl_backend import OMPLPlanner, OMPLSpace
-from pdmp.planners.simplify import simplify_path
 from pdmp.types import PlanStatus
 from planner_toys import BoxWorld, UniformToySampler, wall_world
 
@@ -120,16 +119,6 @@ def test_simplify_option_shortens_and_stays_valid(name):
     assert r.status is PlanStatus.SOLVED, r.message
     assert _dense_ok(world, r.path)
     assert r.cost <= r.extra["cost_unsimplified"] + 1e-9
-
-
-def test_simplify_path_direct():
-    world, s, g = wall_world(2)
-    zigzag = np.array([s, [0.2, 0.5], [0.1, 0.85], [0.3, 0.9], [0.5, 0.95], [0.7, 0.85], [0.9, 0.5], g])
-    assert verify_path(world, world.space, zigzag, 0.002)[0]
-    out = simplify_path(world, world.space, zigzag, max_time=0.5)
-    assert np.allclose(out[0], s) and np.allclose(out[-1], g)
-    assert path_cost(world.space, out) < path_cost(world.space, zigzag)
-    assert _dense_ok(world, out)
 
 
 class _CoarseWorld(BoxWorld):

@@ -498,8 +498,8 @@ def test_planning_time_includes_simplification(name, monkeypatch):
     import pdmp.planners.simplify as simp
 
     def slow_simplify(validator, space, path, **kw):
-        time.sleep(0.3)  # stands in for OMPL's time-bounded shortcutting
-        return np.asarray(path, dtype=float).copy()
+        time.sleep(0.3)  # stands in for a slow shortcutting
+        return simp.Simplified(np.asarray(path, dtype=float).copy(), 0, 0, False)
 
     monkeypatch.setattr(simp, "simplify_path", slow_simplify)
     world, s, g = wall_world(2)

@@ -470,11 +470,10 @@ class CommonConfig:
     ``record_sample_validity``: check each drawn sample once (one state check, reused when the
     extension reaches it) so results carry feasible shares by source (paper, Table 1).
     ``verify_resolution``: dense re-check of the returned path (None: the validator's / 5).
-    ``simplify`` / ``simplify_time``: OMPL shortcutting + smoothing of the result. With
-    ``simplify=True`` the same ``seed`` can give different paths: OMPL's simplifier stops after
-    ``simplify_time`` seconds of wall time (how far it got depends on the machine's load), and
-    OMPL's global RNG is seeded only once per process (:func:`pdmp.planners.ompl_backend.seed_ompl`),
-    so later queries continue its stream. Seeded runs are reproducible with ``simplify=False``.
+    ``simplify``: shorten the result by seeded shortcuts (:func:`pdmp.planners.simplify.simplify_path`,
+    drawing from ``seed``), reproducible like the search; ``simplify_time`` is its wall-time backstop
+    (``extra["simplify_truncated"]`` says it fired, the one case in which the seed may not reproduce
+    the path).
     ``try_direct`` (RRT-Connect and RRT*; Lazy-PRM* links the goal itself and the OMPL planners
     and STOMP ignore it): before searching, check the straight motion start -> goal once (at the
     search's resolution, then at the dense re-check's) and return ``[start, goal]`` when it is
@@ -486,7 +485,7 @@ class CommonConfig:
     record_sample_validity: bool = True
     verify_resolution: float | None = None
     simplify: bool = False
-    simplify_time: float = 0.5
+    simplify_time: float = 2.0
     trace_every_s: float = 0.01
     trace_every_n: int = 256
     try_direct: bool = True
@@ -535,21 +534,23 @@ def finish(
         result.message = f"cancelled after {time.perf_counter() - deadline.t0:.2f} s: the stop signal was set"
     if result.status is PlanStatus.SOLVED:
         raw = result.path
+        res = config.verify_resolution or validator_resolution(validator) / 5.0
         if config.simplify and len(result.path) > 2:
             from .simplify import simplify_path
 
             try:
                 simplified = simplify_path(validator, space, result.path, max_time=config.simplify_time,
-                                           seed=config.seed)
+                                           seed=config.seed, resolution=res)
             except Exception as exc:
                 log.warning("simplification failed (%s); keeping the raw path", exc)
             else:
                 result.extra["cost_unsimplified"] = path_cost(space, result.path)
-                result.path = simplified
-        res = config.verify_resolution or validator_resolution(validator) / 5.0
+                result.extra["simplify_shortcuts"] = simplified.shortcuts
+                result.extra["simplify_truncated"] = simplified.truncated
+                result.path = simplified.path
         ok, msg = verify_path(validator, space, result.path, res)
         if not ok and result.path is not raw:
-            # shortcuts are checked at the coarse resolution: fall back to the planner's own path
+            # a safety net (the shortcuts were checked at res): fall back to the planner's own path
             log.info("simplified path failed the dense re-check (%s); keeping the raw path", msg)
             result.extra["simplified_rejected"] = msg
             result.path = raw

@@ -1,14 +1,45 @@
-"""Path simplification with OMPL's ``geometric::PathSimplifier`` on our validity checker.
+"""Seeded path simplification: random shortcuts on our checker, and OMPL's vertex collapsing.
 
-``PathSimplifier.simplify`` alternates vertex reduction, (partial) shortcutting and B-spline
-smoothing (with collision-checked subdivision) until ``max_time``; every candidate segment is
-checked by our validator through :class:`pdmp.planners.ompl_backend.OMPLSpace` at the validator's
-resolution. The caller re-validates the result densely (:func:`pdmp.planners.common.verify_path`).
+Why not ``ompl.geometric.PathSimplifier.simplify``, used until the fifteenth session:
+
+- Its vertex reduction and shortcutting draw from the simplifier's own RNG, which OMPL 2.0.1's Python
+  bindings cannot seed (every new OMPL RNG takes the next seed of one process-wide sequence, seeded
+  once), and it stops on wall time: one search result simplified to 12, 10 and 43 waypoints in three
+  calls of one process, so a planner service could not reproduce a reply from its seed.
+- It checks motions at the search resolution only. On 7 of 12 RRT-Connect paths (Jaco and Panda,
+  three scenes, two seeds) its result failed the dense re-check at resolution / 5, and
+  :func:`pdmp.planners.common.finish` then returned the raw path.
+
+Here every random draw comes from ``numpy.random.default_rng(seed)``, every loop is bounded by a count,
+and every motion the result keeps is checked at the dense ``resolution``. The same path, seed and
+checker give the same simplified path on any machine and under any load:
+
+1. **Shortcutting** (the random-shortcut method of Geraerts & Overmars 2007, as OMPL's
+   ``shortcutPath``): two points ``p0``, ``p1`` are drawn along the path's arc length, ``p1`` within
+   ``range_ratio x`` the length of ``p0``, each snapped to a waypoint closer than ``snap x`` the length.
+   When the straight motion between them is valid, it replaces the stretch of path between them; with
+   at least one waypoint in between, that is strictly shorter (triangle inequality). Validity is
+   checked at the validator's own resolution first, where most blocked shortcuts fail cheaply, then at
+   ``resolution``; a new point inside a segment splits it, and both pieces are checked again at
+   ``resolution`` (a piece is checked at other states than the whole was). A round makes ``max(min_steps, steps_per_waypoint x N)`` draws for a path of ``N``
+   waypoints.
+2. **OMPL ``collapseCloseVertices``**: the closest pair of non-adjacent waypoints is joined when the
+   motion between them is valid. It draws nothing, so it is deterministic.
+3. Rounds 1-2 repeat, at most ``rounds`` times, while the length falls by more than 0.1 %.
+
+There is no B-spline smoothing: OMPL's ``smoothBSpline`` (deterministic) added about 0.2 s per path
+for under 1 % of length; :mod:`pdmp.trajectory`'s blend mode is the smoothing step. Continuous joints
+are interpolated the short way round (:meth:`pdmp.space.JointSpace.interpolate`, and OMPL's SO(2)).
+``max_time`` is a backstop for a service, not the stopping rule: when it ends the work early the result
+says so (``truncated``), and only then may the same seed give another path. The caller re-validates
+the result (:func:`pdmp.planners.common.verify_path`).
 """
 
 from __future__ import annotations
 
 import logging
+import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -18,6 +49,106 @@ from ..types import StateValidator
 log = logging.getLogger(__name__)
 
 
+@dataclass(frozen=True)
+class SimplifyConfig:
+    """Bounds of :func:`simplify_path` (see the module docstring for the steps they bound)."""
+
+    rounds: int = 3
+    steps_per_waypoint: int = 2
+    min_steps: int = 32
+    range_ratio: float = 0.33
+    snap: float = 0.005
+
+    def __post_init__(self) -> None:
+        for name in ("rounds", "steps_per_waypoint", "min_steps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"SimplifyConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 < self.range_ratio <= 1.0:
+            raise ValueError(f"SimplifyConfig.range_ratio must be in (0, 1], got {self.range_ratio}")
+        if not 0.0 <= self.snap < 0.5:
+            raise ValueError(f"SimplifyConfig.snap must be in [0, 0.5), got {self.snap}")
+
+
+@dataclass(frozen=True)
+class Simplified:
+    """``path`` ``(M, dof)`` with the input's endpoints; ``shortcuts`` accepted of ``attempts`` drawn;
+    ``truncated``: ``max_time`` ended the work (the one case in which a seed may not reproduce it)."""
+
+    path: np.ndarray
+    shortcuts: int
+    attempts: int
+    truncated: bool
+
+
+def _locate(cum: np.ndarray, s: float, thr: float) -> tuple[int, int, float]:
+    """Where arc length ``s`` lies on a path of cumulative lengths ``cum`` ``(N,)``: ``(k, v, t)`` with
+    segment ``k`` (``cum[k] <= s <= cum[k + 1]``), ``v`` the waypoint it snaps to (-1: none) and ``t``
+    the fraction along segment ``k``."""
+    k = int(np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(cum) - 2))
+    if s - cum[k] <= thr:  # (<=: a point on a waypoint or a zero-length segment snaps even at snap 0)
+        return k, k, 0.0
+    if cum[k + 1] - s <= thr:
+        return k, k + 1, 1.0
+    return k, -1, (s - cum[k]) / (cum[k + 1] - cum[k])
+
+
+def _motion_ok(validator: StateValidator, a: np.ndarray, b: np.ndarray, resolution: float) -> bool:
+    """Whether ``a -> b`` is valid at ``resolution``: at the validator's own (coarser) resolution first,
+    where most blocked shortcuts fail cheaply, then at ``resolution``."""
+    return bool(validator.motion_valid(a, b)) and bool(validator.motion_valid(a, b, resolution))
+
+
+def shortcut(validator: StateValidator, space: JointSpace, path: np.ndarray, rng: np.random.Generator,
+             config: SimplifyConfig, resolution: float, deadline: float
+             ) -> tuple[np.ndarray, int, int, bool]:
+    """One round of random shortcuts (step 1 of the module docstring) on ``path`` ``(N, dof)``.
+
+    Returns ``(path (M, dof), shortcuts, attempts, timed_out)``: ``timed_out`` when ``deadline``
+    (``time.perf_counter``) ended the round before its count did."""
+    P = np.asarray(path, dtype=float).copy()
+    max_steps = max(config.min_steps, config.steps_per_waypoint * len(P))
+    accepted = attempts = 0
+    while attempts < max_steps and len(P) > 2:
+        if time.perf_counter() >= deadline:
+            return P, accepted, attempts, True
+        seg = space.distance(P[:-1], P[1:])
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        length = float(cum[-1])
+        if not length > 0.0:
+            break  # every waypoint the same configuration
+        attempts += 1
+        s0 = rng.uniform(0.0, length)
+        rd = config.range_ratio * length
+        s1 = rng.uniform(max(0.0, s0 - rd), min(length, s0 + rd))
+        if s1 < s0:
+            s0, s1 = s1, s0
+        thr = config.snap * length
+        k0, v0, t0 = _locate(cum, s0, thr)
+        k1, v1, t1 = _locate(cum, s1, thr)
+        first_inside = v0 + 1 if v0 >= 0 else k0 + 1  # waypoints strictly between the two points
+        last_inside = v1 - 1 if v1 >= 0 else k1
+        if last_inside < first_inside:
+            continue  # both on one segment: nothing to cut
+        a = P[v0] if v0 >= 0 else space.interpolate(P[k0], P[k0 + 1], t0)
+        b = P[v1] if v1 >= 0 else space.interpolate(P[k1], P[k1 + 1], t1)
+        arc = (cum[v1] if v1 >= 0 else s1) - (cum[v0] if v0 >= 0 else s0)  # path length between a and b
+        if float(space.distance(a, b)) >= arc - 1e-9 * max(1.0, length):
+            continue  # a straight stretch already
+        if (v0 < 0 and not validator.is_valid(a)) or (v1 < 0 and not validator.is_valid(b)):
+            continue
+        if not _motion_ok(validator, a, b, resolution):
+            continue
+        # A new point splits its segment, and a piece is checked at other states than the whole was.
+        if (v0 < 0 and not validator.motion_valid(P[k0], a, resolution)) or (
+                v1 < 0 and not validator.motion_valid(b, P[k1 + 1], resolution)):
+            continue
+        head = P[:v0 + 1] if v0 >= 0 else np.vstack([P[:k0 + 1], a[None]])
+        tail = P[v1:] if v1 >= 0 else np.vstack([b[None], P[k1 + 1:]])
+        P = np.vstack([head, tail])
+        accepted += 1
+    return P, accepted, attempts, False
+
+
 def simplify_path(
     validator: StateValidator,
     space: JointSpace,
@@ -25,25 +156,51 @@ def simplify_path(
     max_time: float = 0.5,
     seed: int = 0,
     resolution: float | None = None,
-) -> np.ndarray:
-    """Shortcut + smooth an ``(N, dof)`` path; returns ``(M, dof)`` with the same endpoints.
+    config: SimplifyConfig | None = None,
+) -> Simplified:
+    """Shorten an ``(N, dof)`` path, reproducibly for ``seed`` (module docstring); the endpoints are
+    kept exactly.
 
-    Falls back to the input when OMPL's result is not a valid path (``PathGeometric.check``).
-    """
+    ``resolution``: every motion the result keeps is checked at it (None: the validator's / 5, the
+    dense re-check of :func:`pdmp.planners.common.finish`, so that check does not throw the result
+    away). ``max_time``: the backstop (``Simplified.truncated``)."""
+    from .common import validator_resolution
     from .ompl_backend import OMPLSpace, _ompl, seed_ompl
 
+    cfg = config or SimplifyConfig()
     path = np.asarray(path, dtype=float)
     if len(path) <= 2:
-        return path.copy()
+        return Simplified(path.copy(), 0, 0, False)
+    deadline = time.perf_counter() + float(max_time)
+    fine = float(resolution or validator_resolution(validator) / 5.0)
+    rng = np.random.default_rng(seed)
     _, og, _ = _ompl()
+    # OMPL's process-wide seed takes effect only before its first random number, and the PathSimplifier
+    # makes one: seed it first, as every OMPL user here does (OMPL logs an error for a later seed)
     seed_ompl(seed)
-    osp = OMPLSpace(space, validator, resolution)
-    p = osp.path_from_array(path)
+    osp = OMPLSpace(space, validator, fine)
     ps = og.PathSimplifier(osp.si)
-    ps.simplify(p, float(max_time))
-    if not p.check():
-        log.warning("OMPL simplification produced an invalid path; keeping the original")
-        return path.copy()
-    out = osp.path_to_array(p)
-    out[0], out[-1] = path[0], path[-1]
-    return out
+    P, shortcuts, attempts, truncated = path.copy(), 0, 0, False
+
+    def ompl_step(P: np.ndarray, step) -> np.ndarray:
+        nonlocal truncated
+        if len(P) <= 2:
+            return P
+        if time.perf_counter() >= deadline:
+            truncated = True
+            return P
+        p = osp.path_from_array(P)
+        step(p)
+        return osp.path_to_array(p)
+
+    for _ in range(cfg.rounds):
+        before = float(space.distance(P[:-1], P[1:]).sum())
+        P, n_ok, n_try, truncated = shortcut(validator, space, P, rng, cfg, fine, deadline)
+        shortcuts, attempts = shortcuts + n_ok, attempts + n_try
+        P = ompl_step(P, ps.collapseCloseVertices)
+        if truncated or float(space.distance(P[:-1], P[1:]).sum()) > (1.0 - 1e-3) * before:
+            break
+    if truncated:
+        log.info("simplification stopped by its %.3g s backstop: the result may differ for the same seed", max_time)
+    P[0], P[-1] = path[0], path[-1]
+    return Simplified(P, shortcuts, attempts, truncated)
