@@ -1,11 +1,13 @@
 """Benchmark: planning to a pose goal, to the IK solution nearest the start against all of them (a goal set).
 
 For every (robot, scene) the goal is the end-effector pose at the scene's goal configuration; IK
-(pdmp.ik, default IKConfig, seed 0) gives the valid solutions once; then uniform RRT-Connect plans from
-the scene's start to the nearest solution and to the goal set, each over the same seeds and budget.
-Prints the per-(robot, scene) medians and success counts; writes JSON.
+(pdmp.ik, default IKConfig, seed 0) gives the valid solutions once; then a uniform planner
+(``--planner``, one of ``pdmp.planners.GOAL_SET_PLANNERS``; RRT* stops at its first solution) plans
+from the scene's start to the nearest solution and to the goal set, each over the same seeds and
+budget. Prints the per-(robot, scene) medians and success counts; writes JSON.
 
     .venv/bin/python benchmarks/bench_pose_goals.py --seeds 0 1 2 3 4 --json results/ik/pose-goals.json
+    .venv/bin/python benchmarks/bench_pose_goals.py --planner rrtstar --json results/ik/pose-goals-rrtstar.json
 """
 
 from __future__ import annotations
@@ -24,8 +26,10 @@ def main() -> int:
     ap.add_argument("--scenes", nargs="+", default=["divider", "cupboard", "lab"])
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     ap.add_argument("--budget", type=float, default=20.0)
+    ap.add_argument("--planner", default="rrtc", choices=["rrtc", "rrtstar", "lazyprmstar"])
     ap.add_argument("--json", default="bench_pose_goals.json")
     args = ap.parse_args()
+    overrides = {"stop_on_first": True} if args.planner == "rrtstar" else {}
     torch.set_num_threads(1)
     import pinocchio as pin
     from pdmp.bucket import UniformSampler
@@ -51,8 +55,9 @@ def main() -> int:
                 for variant, goal in (("nearest", ik.q), ("goal_set", ik.solutions)):
                     tts, solved = [], 0
                     for seed in args.seeds:
-                        planner = make_planner("rrtc", checker, UniformSampler(robot.space, np.random.default_rng(seed)),
-                                               default_config("rrtc", seed=seed))
+                        planner = make_planner(args.planner, checker,
+                                               UniformSampler(robot.space, np.random.default_rng(seed)),
+                                               default_config(args.planner, seed=seed, **overrides))
                         r = planner.plan(start, goal, args.budget)
                         solved += r.solved
                         tts.append(r.time_to_solution if r.solved else args.budget)
@@ -67,7 +72,7 @@ def main() -> int:
             rows.append(row)
     write_json(args.json, {"benchmark": "bench_pose_goals", "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                            "machine": machine_info(), "command": command_line(), "budget_s": args.budget,
-                           "seeds": args.seeds, "rows": rows})
+                           "planner": args.planner, "seeds": args.seeds, "rows": rows})
     print(f"wrote {args.json}")
     return 0
 

@@ -291,8 +291,8 @@ def resolve_pose_goal(robot: Robot, goal: PoseGoal, validator: StateValidator, s
 
 def goal_for(ik: IKResult, planner: str):
     """What a planner plans to for a solved pose goal: every valid solution (a goal set ``(M, dof)``) for
-    planners that take one (:data:`pdmp.planners.GOAL_SET_PLANNERS`: the trees join through whichever is
-    easiest to reach), else the solution nearest the start ``(dof,)``."""
+    planners that take one (:data:`pdmp.planners.GOAL_SET_PLANNERS`, ours: the search reaches whichever
+    is easiest to reach), else the solution nearest the start ``(dof,)``."""
     from .planners import GOAL_SET_PLANNERS
 
     return ik.solutions if planner in GOAL_SET_PLANNERS and len(ik.solutions) > 1 else ik.q

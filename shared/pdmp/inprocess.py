@@ -414,7 +414,7 @@ def plan_once(robot_name: str, scene_name: str, planner: str = "rrtc", sampler: 
     """Plan one query on a built-in robot and scene (or a scene YAML path): the ``pdmp plan`` core.
     ``start`` / ``goal`` ``(dof,)``: the query (default: the scene's, or a seeded one); ``goal_pose``
     instead of ``goal``: a :class:`~pdmp.types.PoseGoal`, turned into valid IK solutions
-    (:func:`pdmp.ik.solve_ik`, seeded by ``seed``; all of them as a goal set for RRT-Connect, the one
+    (:func:`pdmp.ik.solve_ik`, seeded by ``seed``; all of them as a goal set for our planners, the one
     nearest the start for the others, :func:`pdmp.ik.goal_for`; its time comes out of ``budget_s`` and is
     counted in ``planning_time``, and no solution is an ``INVALID_GOAL`` result saying why); ``timing``: a
     :class:`pdmp.trajectory.TimingConfig`: a solved path is also timed (``extra["trajectory"]``,

@@ -437,7 +437,7 @@ def test_a_pose_goals_ik_time_comes_out_of_the_planners_budget_and_into_planning
     assert ik_s > 0 and seen["budget"] == pytest.approx(4.0 - ik_s, abs=1e-6)
     from dataclasses import replace
 
-    svc.handle(replace(req, planner="rrtstar"), {})
+    svc.handle(replace(req, planner="ompl-rrtc"), {})
     assert seen["goal"].shape == (robot.dof,)  # a planner without goal sets: the solution nearest the start
 
 

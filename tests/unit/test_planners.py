@@ -512,9 +512,10 @@ def test_planning_time_includes_simplification(name, monkeypatch):
     assert r.time_to_solution <= r.extra["search_time"]
 
 
-def test_rrtc_plans_to_a_goal_set_through_whichever_goal_it_reaches():
+@pytest.mark.parametrize("name", OURS)
+def test_a_goal_set_is_planned_to_through_whichever_goal_is_reached(name):
     """A goal set ``(G, dof)`` (a pose goal's IK solutions): invalid goals are dropped, the direct edge to
-    the nearest free goal wins, and a goal walled in is passed over for one the trees can reach."""
+    the nearest free goal wins, and a goal walled in is passed over for one the search can reach."""
     world, s, g = wall_world(2)
     x, y = g
     cage = [("cage_top", [x - 0.08, y + 0.05], [x + 0.08, y + 0.08]),  # four walls round the scene's goal
@@ -528,16 +529,29 @@ def test_rrtc_plans_to_a_goal_set_through_whichever_goal_it_reaches():
     in_wall = np.array([0.5, 0.4])  # inside the divider of wall_world: dropped
     assert not sealed.is_valid(in_wall)
     goals = np.stack([in_wall, inside_cage, reachable])
-    r = _plan("rrtc", sealed, s, goals, budget=60.0)
+    r = _plan(name, sealed, s, goals, budget=60.0)
     assert r.status is PlanStatus.SOLVED and r.extra["goals"] == 2, r.message
     np.testing.assert_allclose(r.path[-1], reachable)
+    assert r.extra["goal_index"] == 2  # into the caller's goal set
     assert _dense_ok(sealed, r.path)
-    again = _plan("rrtc", sealed, s, goals, budget=60.0)
+    again = _plan(name, sealed, s, goals, budget=60.0)
     assert np.array_equal(again.path, r.path)  # seeded: deterministic with a goal set too
     near, far = s + np.array([0.05, 0.0]), s + np.array([0.0, 0.3])  # both with a free straight edge
-    d = _plan("rrtc", sealed, s, np.stack([far, reachable, near]))
-    assert d.extra["direct"] and d.iterations == 0 and np.allclose(d.path[-1], near)  # the nearer edge
-    assert d.extra["goal_index"] == 2 and r.extra["goal_index"] == 2  # into the caller's goal set
-    bad = _plan("rrtc", sealed, s, np.stack([in_wall, np.array([2.0, 0.5])]))
+    d = _plan(name, sealed, s, np.stack([far, reachable, near]))
+    assert d.status is PlanStatus.SOLVED and np.allclose(d.path[-1], near)  # the nearer goal
+    assert d.extra["goal_index"] == 2
+    if name != "lazyprmstar":  # the tree planners try the direct edges first, nearest goal first
+        assert d.extra["direct"] and d.iterations == 0
+    bad = _plan(name, sealed, s, np.stack([in_wall, np.array([2.0, 0.5])]))
     assert bad.status is PlanStatus.INVALID_GOAL and "none of the 2 goals" in bad.message
     assert "goal 0" in bad.message and "goal 1" in bad.message
+
+
+def test_single_tree_rrtstar_plans_to_the_goal_of_a_set_nearest_the_start():
+    world, s, g = wall_world(2)
+    near, far = np.array([0.9, 0.1]), np.array([0.9, 0.4])  # both behind the wall; near is nearer the start
+    r = _plan("rrtstar", world, s, np.stack([far, near]), bidirectional=False, stop_on_first=True,
+              max_iterations=20000)
+    assert r.status is PlanStatus.SOLVED, r.message
+    np.testing.assert_allclose(r.path[-1], near)
+    assert r.extra["goal_index"] == 1 and r.extra["goals"] == 2  # the nearer of the two valid goals

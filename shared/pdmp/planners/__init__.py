@@ -27,7 +27,7 @@ PLANNER_NAMES = (
 )
 
 # planners whose plan() takes a goal set (G, dof) as well as one goal: a pose goal's IK solutions
-GOAL_SET_PLANNERS = ("rrtc",)
+GOAL_SET_PLANNERS = ("rrtc", "rrtstar", "lazyprmstar")
 
 CONFIG_TYPES: dict[str, type] = {
     "rrtc": RRTConnectConfig,

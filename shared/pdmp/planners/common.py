@@ -340,6 +340,51 @@ def check_goal_set(
     return qs, np.array(valid), np.array(index)
 
 
+
+@dataclass(frozen=True)
+class Goals:
+    """A checked query with one goal or a goal set: ``start`` ``(dof,)``; ``states`` ``(G, dof)`` the
+    valid goals, nearest the start first; ``index`` ``(G,)`` their rows in the caller's goal set;
+    ``given_set`` whether the caller gave a set (a single goal is ``G = 1``)."""
+
+    start: np.ndarray
+    states: np.ndarray
+    index: np.ndarray
+    given_set: bool
+
+    def reached(self, space: JointSpace, q_end: np.ndarray) -> int:
+        """The caller's row of the goal that a path ending at ``q_end`` reached."""
+        return int(self.index[int(np.argmin(space.distance(q_end, self.states)))])
+
+    def note(self, result: PlanResult, space: JointSpace, path: np.ndarray | None) -> None:
+        """Record ``extra.goals`` (how many were valid) and, for a given set and a path,
+        ``extra.goal_index`` (the caller's row of the goal the path ends at)."""
+        result.extra["goals"] = len(self.states)
+        if self.given_set and path is not None and len(path):
+            result.extra["goal_index"] = self.reached(space, path[-1])
+
+
+def check_goals(space: JointSpace, validator: StateValidator, start: object, goal: object,
+                planner: str | None = None) -> Goals | PlanResult:
+    """:func:`check_query` for a goal ``(dof,)`` or, for a 2-D ``goal``, :func:`check_goal_set`; the
+    valid goals come sorted nearest the start first (stable)."""
+    try:
+        arr = np.asarray(goal, dtype=float)
+    except (TypeError, ValueError):  # check_query names what is wrong with it
+        arr = None
+    if arr is not None and arr.ndim == 2 and len(arr) >= 1:
+        q = check_goal_set(space, validator, start, arr, planner=planner)
+        if isinstance(q, PlanResult):
+            return q
+        qs, states, index, given = q[0], q[1], q[2], True
+    else:
+        q = check_query(space, validator, start, goal, planner=planner)
+        if isinstance(q, PlanResult):
+            return q
+        qs, states, index, given = q[0], q[1][None], np.zeros(1, dtype=int), False
+    order = np.argsort(space.distance(qs, states), kind="stable")
+    return Goals(qs, states[order], index[order], given)
+
 # how often OMPL's planners (termination in C++ only) come back to look at a stop signal (seconds)
 STOP_POLL_S = 0.25
 

@@ -21,6 +21,11 @@ Sampler samples are steered by at most ``range`` from their nearest vertex of th
 components (as an RRT extension), so the roadmap grows out of the pocket. Each round the start and
 goal also link to their own k nearest vertices. ``anytime`` keeps adding rounds until the budget and keeps
 the cheapest verified path.
+
+Goal sets: ``goal`` may be ``(G, dof)`` (a pose goal's IK solutions, :mod:`pdmp.ik`). Every valid goal
+is a roadmap vertex (vertices ``1..G``; invalid goals are dropped), Dijkstra's search goes to the
+nearest one the roadmap reaches, expansion grows the smaller of the start's component and the goals'
+components together, and ``extra.goal_index`` names the caller's row of the goal reached.
 """
 
 from __future__ import annotations
@@ -42,7 +47,7 @@ from .common import (
     NearestNeighbors,
     SampleLog,
     check_budget,
-    check_query,
+    check_goals,
     checks_of,
     draw,
     finish,
@@ -127,15 +132,15 @@ class LazyPRMStar:
         t0 = time.perf_counter()
         dl = Deadline(t0, budget, stop)
         checks0 = checks_of(val)
-        q = check_query(sp, val, start, goal, planner=self.name)
+        q = check_goals(sp, val, start, goal, planner=self.name)
         if isinstance(q, PlanResult):
             return q
-        qs, qg = q
+        n_goals = len(q.states)
         slog = SampleLog(t0, cfg.trace_every_s, cfg.trace_every_n)
         nn = NearestNeighbors(sp)
-        nn.add_batch(np.stack([qs, qg]))
-        vstate = [VALID, VALID]
-        vedges: list[list[int]] = [[], []]  # edge ids per vertex
+        nn.add_batch(np.vstack([q.start[None], q.states]))  # vertex 0 the start, 1..G the goals
+        vstate = [VALID] * (1 + n_goals)
+        vedges: list[list[int]] = [[] for _ in range(1 + n_goals)]  # edge ids per vertex
         E = _Edges()
         edge_of: dict[tuple[int, int], int] = {}
         best_path: np.ndarray | None = None
@@ -201,7 +206,7 @@ class LazyPRMStar:
             # query vertices stay cut off. Each round they also link to their own k nearest (PRM*'s
             # k grows with n), which keeps the roadmap's k-nearest connectivity for the query.
             k = int(math.ceil(self.k_prm * math.log(nn.n)))
-            for root in (0, 1):
+            for root in range(1 + n_goals):
                 nbrs, dists = nn.k_nearest(nn.points[root], k + 1)
                 for u, w in zip(nbrs.tolist(), dists.tolist(), strict=True):
                     if u == root or vstate[u] == INVALID or (u, root) in edge_of or (root, u) in edge_of:
@@ -214,9 +219,9 @@ class LazyPRMStar:
             expand = None
             while not timeout():
                 searches += 1
-                node_path = self._shortest(nn.n, E)
+                node_path = self._shortest(nn.n, E, n_goals)
                 if node_path is None:
-                    expand = self._smaller_component(nn.n, E)
+                    expand = self._smaller_component(nn.n, E, n_goals)
                     break
                 if not self._check_path(node_path, nn, vstate, E.state, edge_of, vedges, timeout):
                     continue
@@ -244,6 +249,7 @@ class LazyPRMStar:
         result.cost_history = history
         result.extra.update(vertices=nn.n, edges=E.n, searches=searches, expansions=expansions,
                             edges_checked=int((E.state[: E.n] != UNKNOWN).sum()))
+        q.note(result, sp, best_path)
         if best_path is not None:
             result.status = PlanStatus.SOLVED
             result.path = best_path
@@ -256,27 +262,30 @@ class LazyPRMStar:
         return finish(result, val, sp, cfg, checks0, slog, start=np.asarray(start, dtype=float), t0=t0, deadline=dl)
 
     @staticmethod
-    def _shortest(n: int, E: _Edges) -> list[int] | None:
-        """Dijkstra from vertex 0 (start) to vertex 1 (goal) over the edges not known invalid."""
+    def _shortest(n: int, E: _Edges, n_goals: int = 1) -> list[int] | None:
+        """Dijkstra from vertex 0 (start) to the nearest of vertices ``1..n_goals`` (the goals) over the
+        edges not known invalid."""
         if E.n == 0:
             return None
         keep = E.state[: E.n] != INVALID
         g = csr_matrix((E.w[: E.n][keep], (E.u[: E.n][keep], E.v[: E.n][keep])), shape=(n, n))
         dist, pred = dijkstra(g, directed=False, indices=0, return_predecessors=True)
-        if not np.isfinite(dist[1]):
+        target = 1 + int(np.argmin(dist[1:1 + n_goals]))
+        if not np.isfinite(dist[target]):
             return None
-        path = [1]
+        path = [target]
         while path[-1] != 0:
             path.append(int(pred[path[-1]]))
         return path[::-1]
 
     @staticmethod
-    def _smaller_component(n: int, E: _Edges) -> np.ndarray:
-        """``(n,)`` mask of the smaller of the start's and the goal's components (edges not invalid)."""
+    def _smaller_component(n: int, E: _Edges, n_goals: int = 1) -> np.ndarray:
+        """``(n,)`` mask of the smaller of the start's component and the goals' components (edges not
+        invalid)."""
         keep = E.state[: E.n] != INVALID
         g = csr_matrix((E.w[: E.n][keep], (E.u[: E.n][keep], E.v[: E.n][keep])), shape=(n, n))
         _, lab = connected_components(g, directed=False)
-        cs, cg = lab == lab[0], lab == lab[1]
+        cs, cg = lab == lab[0], np.isin(lab, lab[1:1 + n_goals])
         return cs if cs.sum() <= cg.sum() else cg
 
     def _check_path(self, node_path, nn, vstate, estate, edge_of, vedges, timeout) -> bool:

@@ -54,9 +54,8 @@ from .common import (
     SampleLog,
     SearchTree,
     check_budget,
-    check_goal_set,
+    check_goals,
     check_metric,
-    check_query,
     checks_of,
     direct_path,
     draw,
@@ -132,22 +131,10 @@ class RRTConnect:
         t0 = time.perf_counter()
         deadline = Deadline(t0, budget, stop)
         checks0 = checks_of(self.validator)
-        try:
-            goals = np.asarray(goal, dtype=float)
-        except (TypeError, ValueError):  # check_query names what is wrong with it
-            goals = None
-        if goals is not None and goals.ndim == 2 and len(goals) >= 1:  # a goal set
-            q = check_goal_set(self.space, self.validator, start, goals, planner=self.name)
-        else:
-            q = check_query(self.space, self.validator, start, goal, planner=self.name)
+        q = check_goals(self.space, self.validator, start, goal, planner=self.name)
         if isinstance(q, PlanResult):
             return q
-        qs, qg = q[0], q[1]
-        given_set = len(q) == 3  # check_goal_set's answer: (start, goals, their indices)
-        goal_set = qg.reshape(-1, self.space.dof)  # (G, dof); one goal: G = 1
-        goal_index = q[2] if given_set else np.zeros(1, dtype=int)  # into the caller's goal set
-        order = np.argsort(self.space.distance(qs, goal_set), kind="stable")
-        goal_set, goal_index = goal_set[order], goal_index[order]
+        qs, goal_set = q.start, q.states
         slog = SampleLog(t0, cfg.trace_every_s, cfg.trace_every_n)
         t_start, t_goal = _Tree(self.space, qs, cfg.metric), _Tree(self.space, goal_set[0], cfg.metric)
         for g in goal_set[1:]:
@@ -163,7 +150,6 @@ class RRTConnect:
             if path is not None or deadline.over():
                 break
         result.extra["direct"] = path is not None
-        result.extra["goals"] = len(goal_set)
         repairs = 0
         while path is None:
             if deadline.over():
@@ -207,10 +193,8 @@ class RRTConnect:
         result.extra["metric"] = cfg.metric
         result.extra["repairs"] = repairs
         result.extra["dead_nodes"] = t_start.nn.n_dead + t_goal.nn.n_dead
+        q.note(result, self.space, path)
         if path is not None:
-            if given_set:  # which goal of the set the path ends at
-                reached = int(np.argmin(self.space.distance(path[-1], goal_set)))
-                result.extra["goal_index"] = int(goal_index[reached])
             result.status = PlanStatus.SOLVED
             result.path = path
             result.time_to_solution = t

@@ -31,6 +31,14 @@ Direct edge (``try_direct``, default): before either search the straight motion 
 checked once; when it is free it is returned at once (0 iterations), also by the anytime planner:
 a straight segment is the shortest path in joint space, so no later solution could be cheaper.
 
+Goal sets: ``goal`` may be ``(G, dof)`` (a pose goal's IK solutions, :mod:`pdmp.ik`). Invalid goals
+are dropped, the direct edges are tried nearest goal first, and the bidirectional goal tree is a
+forest with one root of cost 0 per goal. Rewiring keeps each node's cost that of its cheapest way to
+any goal through the forest, so the cheapest meeting is the cheapest path found to any goal, and the
+anytime search improves over all goals at once. The start tree's goal-biased samples pick a goal
+root at random. The path ends at whichever goal that is (``extra.goal_index``, the caller's
+row). The single-tree mode plans to the goal nearest the start.
+
 Dense re-check: a new best path is re-checked edge by edge at ``verify_resolution`` (default the
 validator's resolution / 5) before it is accepted; a failing edge is cut from the tree with its
 child's subtree (marked dead in the nearest-neighbour structure) and the search goes on. The best
@@ -52,10 +60,11 @@ from .common import (
     GOAL_TOL,
     CommonConfig,
     Deadline,
+    Goals,
     SampleLog,
     SearchTree,
     check_budget,
-    check_query,
+    check_goals,
     checks_of,
     direct_path,
     draw,
@@ -119,15 +128,19 @@ class RRTStar:
         t0 = time.perf_counter()
         dl = Deadline(t0, budget, stop)
         checks0 = checks_of(val)
-        q = check_query(sp, val, start, goal, planner=self.name)
+        q = check_goals(sp, val, start, goal, planner=self.name)
         if isinstance(q, PlanResult):
             return q
-        qs, qg = q
+        qs, qg = q.start, q.states[0]
         q0 = np.asarray(start, dtype=float)  # the caller's start, unwrapped from in finish()
         rng = np.random.default_rng(cfg.seed)
         slog = SampleLog(t0, cfg.trace_every_s, cfg.trace_every_n)
         fine = cfg.verify_resolution or validator_resolution(val) / 5.0
-        direct = direct_path(val, sp, qs, qg, fine) if cfg.try_direct else None
+        direct = None
+        for g in q.states if cfg.try_direct else ():  # nearest goal first
+            direct = direct_path(val, sp, qs, g, fine)
+            if direct is not None or dl.over():
+                break
         if direct is not None:
             # The straight edge is the shortest joint-space path there is: nothing left to improve,
             # so even the anytime search stops here (and the trees would never try it).
@@ -138,10 +151,12 @@ class RRTStar:
                                 dead_nodes=0, direct=True)
             if cfg.bidirectional:
                 result.extra.update(meetings=0, bidirectional=True)
-            result.cost_history = [(t, float(sp.distance(qs, qg)))]
-            return self._conclude(result, direct, t, 0, dl, checks0, slog, q0)
+            result.cost_history = [(t, float(sp.distance(direct[0], direct[-1])))]
+            return self._conclude(result, direct, t, 0, dl, checks0, slog, q0, q)
         if cfg.bidirectional:
-            return self._plan_connect(qs, qg, dl, checks0, rng, slog, fine, q0)
+            return self._plan_connect(q, dl, checks0, rng, slog, fine, q0)
+        if len(q.states) > 1:  # (qg: the nearest; goal_index then names it)
+            log.info("single-tree RRT* plans to the goal nearest the start of a set of %d", len(q.states))
         tr = _Tree(sp, qs)
         best, best_path = math.inf, None
         history: list[tuple[float, float]] = []
@@ -185,13 +200,17 @@ class RRTStar:
         result.extra.update(nodes=tr.nn.n, range=self.range, goal_samples=goal_samples, repairs=repairs,
                             dead_nodes=tr.nn.n_dead, direct=False)
         result.cost_history = history
-        return self._conclude(result, best_path, t_first, it, dl, checks0, slog, q0)
+        return self._conclude(result, best_path, t_first, it, dl, checks0, slog, q0, q)
 
-    def _plan_connect(self, qs, qg, dl: Deadline, checks0, rng, slog, fine, q0) -> PlanResult:
-        """The bidirectional search (RRT*-Connect); see the module docstring."""
+    def _plan_connect(self, q: Goals, dl: Deadline, checks0, rng, slog, fine, q0) -> PlanResult:
+        """The bidirectional search (RRT*-Connect); see the module docstring. A goal set makes the goal
+        tree a forest, one root (cost 0) per goal."""
         cfg, sp, val = self.config, self.space, self.validator
         t0 = dl.t0
-        trees = (_Tree(sp, qs), _Tree(sp, qg))
+        trees = (_Tree(sp, q.start), _Tree(sp, q.states[0]))
+        for g in q.states[1:]:
+            trees[1].add_root(g)
+        roots = (1, len(q.states))
         meets: list[tuple[int, int]] = []  # (start-tree node, goal-tree node) at the same configuration
         best, best_path = math.inf, None
         history: list[tuple[float, float]] = []
@@ -205,10 +224,12 @@ class RRTStar:
                 break
             it += 1
             a, b = trees[active], trees[1 - active]
+            b_roots = roots[1 - active]
             a_is_start = active == 0
             active = 1 - active
             if rng.random() < cfg.goal_bias:
-                q_rand, q_valid = b.nn.points[0], True  # the other tree's root
+                r = 0 if b_roots == 1 else int(rng.integers(b_roots))  # one goal: the old random stream
+                q_rand, q_valid = b.nn.points[r], True  # a root of the other tree
                 goal_samples += 1
             else:
                 q_rand, src = draw(self.sampler, sp)
@@ -255,13 +276,15 @@ class RRTStar:
                             repairs=repairs, dead_nodes=trees[0].nn.n_dead + trees[1].nn.n_dead,
                             meetings=len(meets), bidirectional=True, direct=False)
         result.cost_history = history
-        return self._conclude(result, best_path, t_first, it, dl, checks0, slog, q0)
+        return self._conclude(result, best_path, t_first, it, dl, checks0, slog, q0, q)
 
     def _conclude(self, result: PlanResult, best_path, t_first: float, it: int, dl: Deadline, checks0: int,
-                  slog: SampleLog, start: np.ndarray) -> PlanResult:
+                  slog: SampleLog, start: np.ndarray, q: Goals) -> PlanResult:
         """Fill the outcome shared by both modes (solved, or why not) and run the common final step
-        (``start``: the caller's start as given; ``dl``: the call's deadline, from when ``plan()`` began)."""
+        (``start``: the caller's start as given; ``dl``: the call's deadline, from when ``plan()`` began;
+        ``q``: the query's goals, for ``extra.goals`` / ``goal_index``)."""
         cfg = self.config
+        q.note(result, self.space, best_path)
         if best_path is not None:
             result.path = best_path
             result.status = PlanStatus.SOLVED
@@ -348,6 +371,15 @@ class _Tree(SearchTree):
         if new == len(self.cost):
             self.cost = np.concatenate([self.cost, np.zeros_like(self.cost)])
         self.cost[new] = c
+        return new
+
+    def add_root(self, q: np.ndarray) -> int:
+        """Another root at cost 0 (the goal tree of a goal set is a forest); rewiring never moves a
+        root, as no path to it costs less than 0."""
+        new = super().add_root(q)
+        if new == len(self.cost):
+            self.cost = np.concatenate([self.cost, np.zeros_like(self.cost)])
+        self.cost[new] = 0.0
         return new
 
     def reparent(self, x: int, p: int, c: float) -> None:
