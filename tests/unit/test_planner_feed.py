@@ -408,6 +408,29 @@ def test_a_pose_goal_is_planned_to_a_valid_ik_solution_or_answered_why_not():
     assert svc.counters.counts["ik_solved"] == 1 and svc.counters.counts["ik_unreachable"] == 1
 
 
+def test_a_seeded_uniform_request_gets_the_same_simplified_path_every_time():
+    """The service simplifies by default; the simplification draws from the request's seed, so a repeated
+    uniform request is answered with the same path, whatever the process ran in between."""
+    from pdmp.protocol import PlanRequest
+    from pdmp.scenes import get_scene
+
+    svc = _service()
+    svc._get_scene = get_scene
+    sc = get_scene("divider", "panda")
+
+    def ask(rid, planner="rrtc"):
+        req = PlanRequest(request_id=rid, robot="panda", start=np.asarray(sc.start), goal=np.asarray(sc.goal),
+                          scene="divider", budget_s=30.0, seed=5, planner=planner, sampler="uniform")
+        assert req.simplify
+        return svc.handle(req, {})
+
+    first = ask("a")
+    assert first.ok and first.status.value == "solved" and len(first.path) > 2, first
+    assert ask("b", planner="ompl-rrtc").ok  # OMPL draws from its process-wide random stream meanwhile
+    again = ask("c")
+    np.testing.assert_array_equal(again.path, first.path)
+
+
 def test_a_pose_goals_ik_time_comes_out_of_the_planners_budget_and_into_planning_time(monkeypatch):
     import pdmp.planners
     import pinocchio as pin
