@@ -95,6 +95,28 @@ def test_a_stop_signal_ends_an_ompl_search_between_slices(name):
     assert r.status is PlanStatus.SOLVED and _dense_ok(world, r.path)
 
 
+@pytest.mark.parametrize("name", ["ompl-prmstar", "prmstar"])
+def test_prmstar_adds_the_query_again_every_requery_period_and_keeps_its_roadmap(name):
+    """OMPL's PRM joins start and goal to their k nearest only when it adds them, at the first solve;
+    ``requery_s`` re-adds them (``clearQuery``) to the roadmap grown since, which it keeps."""
+    world = BoxWorld(2, [("left", [0.7, 0.7], [0.8, 1.1]), ("bottom", [0.7, 0.7], [1.1, 0.8])])  # goal sealed
+    s, g = np.array([0.1, 0.1]), np.array([0.9, 0.9])
+    sampler = UniformToySampler(world.space) if name == "prmstar" else None
+    r = make_planner(name, world, sampler, OMPLConfig(seed=0, requery_s=0.05, requery_growth=2.0)).plan(s, g, 1.0)
+    assert r.status is PlanStatus.TIMEOUT and 3 <= r.extra["requeries"] <= 5  # at 0.05, 0.15, 0.35, 0.75 s
+    never = make_planner(name, world, sampler, OMPLConfig(seed=0, requery_s=None)).plan(s, g, 1.0)
+    assert "requeries" not in never.extra
+    # the roadmap is kept: a cleared one would hold only the last slice's share of the same second
+    assert r.extra["nodes"] > 0.3 * never.extra["nodes"]
+    world, s, g = wall_world(2)  # re-added every 0.1 s, a solvable query is still solved
+    r = make_planner(name, world, UniformToySampler(world.space) if sampler else None,
+                     OMPLConfig(seed=0, requery_s=0.1)).plan(s, g, 10.0)
+    assert r.status is PlanStatus.SOLVED and _dense_ok(world, r.path)
+    for bad in ({"requery_s": 0.0}, {"requery_s": float("nan")}, {"requery_growth": 0.5}):
+        with pytest.raises(ValueError, match="requery"):
+            OMPLConfig(**bad)
+
+
 def test_sliced_ompl_rrtconnect_still_returns_at_its_first_solution():
     """RRTConnect is not anytime: with ``anytime`` and a stop signal its slices end at the first
     solution, as the unsliced solve does, instead of re-solving for the whole budget."""

@@ -241,11 +241,31 @@ def _make_valid_sampler_class():
 class OMPLConfig(CommonConfig):
     """``range``: RRT step (None: OMPL's own default, 0.2 x max extent); ``sampler_attempts``: draws per
     valid sample for the bucket ValidStateSampler (PRM family); ``anytime``: RRT*/PRM* run the whole
-    budget (False: stop at the first exact solution, as our planners' time-to-solution)."""
+    budget (False: stop at the first exact solution, as our planners' time-to-solution).
+
+    ``requery_s`` (PRM*; None: never, OMPL's own behaviour): OMPL's PRM tries the start's and the goal's
+    own edges, to their k nearest milestones, once, when the first ``solve`` adds them; after that only
+    later milestones that count them among their k nearest link to them. A start in a pocket (a hand in
+    a shelf) whose first neighbours it cannot see is then seldom reached. Without a solution after
+    ``requery_s`` seconds, then after ``requery_growth`` times as long again, and so on (the roadmap
+    grows meanwhile), the planner calls ``clearQuery`` between solve slices (of ``requery_s``, or
+    :data:`STOP_POLL_S` with a stop signal), and the next slice adds start and goal again, joined to
+    their k nearest in the roadmap as it is then. The roadmap is kept (PRM's multi-query use), with the
+    earlier copies of start and goal in it at distance 0; the growing interval keeps those copies fewer
+    than k (15 in 120 s at 1 s and 1.25x), so they do not fill a new copy's k nearest. Slices much shorter than 0.1 s starve the roadmap's growth (OMPL starts
+    its construction thread anew each slice)."""
 
     range: float | None = None
     sampler_attempts: int = 100
     anytime: bool = False
+    requery_s: float | None = 1.0
+    requery_growth: float = 1.25
+
+    def __post_init__(self) -> None:
+        if self.requery_s is not None and not (math.isfinite(self.requery_s) and self.requery_s > 0):
+            raise ValueError(f"OMPLConfig.requery_s must be a positive number of seconds or None, got {self.requery_s}")
+        if not (math.isfinite(self.requery_growth) and self.requery_growth >= 1.0):
+            raise ValueError(f"OMPLConfig.requery_growth must be a finite number >= 1, got {self.requery_growth}")
 
 
 class OMPLPlanner:
@@ -284,7 +304,8 @@ class OMPLPlanner:
         """Plan with OMPL within ``budget_s`` seconds; the path is re-validated densely by our checker.
 
         With ``stop``, OMPL solves in slices of :data:`STOP_POLL_S` (its planners keep their trees
-        and roadmap from one ``solve`` to the next) and the signal is looked at between slices."""
+        and roadmap from one ``solve`` to the next) and the signal is looked at between slices; PRM*
+        with ``requery_s`` solves in slices of at most that too (:class:`OMPLConfig`)."""
         budget = check_budget(budget_s)
         ob, og, _ = _ompl()
         cfg = self.config
@@ -331,17 +352,21 @@ class OMPLPlanner:
         ss.setup()
         fine = cfg.verify_resolution or validator_resolution(self.validator) / 5.0
         improving = cfg.anytime and self.algorithm != "rrtc"  # RRTConnect returns at its first solution
-        t_solve = time.perf_counter()
+        t_solve = t_query = time.perf_counter()
+        wait = cfg.requery_s  # until the next requery; grows by requery_growth after each
         repairs = 0
         path = None
         status = "not started: no budget left"
+        requery = self.algorithm == "prmstar" and cfg.requery_s is not None
+        slice_s = min(STOP_POLL_S if stop is not None else math.inf, cfg.requery_s if requery else math.inf)
+        requeries = 0
         while True:
             # Termination in C++ only: OMPL's PRM checks the condition from a second thread, and a Python
             # condition there would wait forever for the GIL that solve() holds.
             remaining = dl.remaining()
             if remaining > 1e-3 and not dl.stopped():
-                sliced = stop is not None and remaining > STOP_POLL_S
-                ptc = ob.timedPlannerTerminationCondition(STOP_POLL_S if sliced else remaining)
+                sliced = remaining > slice_s
+                ptc = ob.timedPlannerTerminationCondition(slice_s if sliced else remaining)
                 if not cfg.anytime:
                     ptc = ob.plannerOrTerminationCondition(
                         ptc, ob.exactSolnPlannerTerminationCondition(ss.getProblemDefinition()))
@@ -351,6 +376,11 @@ class OMPLPlanner:
                 more = (improving if ss.haveExactSolutionPath()
                         else str(status) in ("Timeout", "Approximate solution"))
                 if sliced and more and not dl.stopped():
+                    if requery and not ss.haveExactSolutionPath() and time.perf_counter() - t_query >= wait:
+                        # the next solve() adds start and goal again, joined to their k nearest now
+                        planner.clearQuery()
+                        requeries += 1
+                        t_query, wait = time.perf_counter(), cfg.requery_growth * wait
                     continue
             # out of time or stopped: an (anytime) solution found so far is still checked and returned
             if not ss.haveExactSolutionPath():
@@ -363,12 +393,15 @@ class OMPLPlanner:
             path = None
             repairs += 1
             ss.clear()
+            t_query, wait = time.perf_counter(), cfg.requery_s  # a fresh roadmap: its first requery again
         t = time.perf_counter() - t0
         result = PlanResult.failure(PlanStatus.TIMEOUT, self.space.dof, "", planner=self.name,
                                     sampler="" if self.sampler is not None else "uniform")
         result.planning_time = t
         result.extra["ompl_status"] = str(status)
         result.extra["repairs"] = repairs
+        if requery:
+            result.extra["requeries"] = requeries
         pd = ob.PlannerData(osp.si)
         planner.getPlannerData(pd)
         result.extra["nodes"] = int(pd.numVertices())
