@@ -356,6 +356,16 @@ class Goals:
         """The caller's row of the goal that a path ending at ``q_end`` reached."""
         return int(self.index[int(np.argmin(space.distance(q_end, self.states)))])
 
+    def direct_path(self, validator: StateValidator, space: JointSpace, fine: float, deadline: Deadline
+                    ) -> np.ndarray | None:
+        """:func:`direct_path` from the start to the goals, nearest first: the first free straight edge
+        ``(2, dof)``, or None (also once ``deadline`` is over)."""
+        for g in self.states:
+            path = direct_path(validator, space, self.start, g, fine)
+            if path is not None or deadline.over():
+                return path
+        return None
+
     def note(self, result: PlanResult, space: JointSpace, path: np.ndarray | None) -> None:
         """Record ``extra.goals`` (how many were valid) and, for a given set and a path,
         ``extra.goal_index`` (the caller's row of the goal the path ends at)."""

@@ -57,7 +57,6 @@ from .common import (
     check_goals,
     check_metric,
     checks_of,
-    direct_path,
     draw,
     finish,
     space_of,
@@ -144,11 +143,7 @@ class RRTConnect:
         start_tree = True
         fine = cfg.verify_resolution or validator_resolution(self.validator) / 5.0
         # a free straight edge is the shortest path: the trees would only find a detour around it
-        path = None
-        for g in goal_set if cfg.try_direct else ():
-            path = direct_path(self.validator, self.space, qs, g, fine)
-            if path is not None or deadline.over():
-                break
+        path = q.direct_path(self.validator, self.space, fine, deadline) if cfg.try_direct else None
         result.extra["direct"] = path is not None
         repairs = 0
         while path is None:

@@ -66,7 +66,6 @@ from .common import (
     check_budget,
     check_goals,
     checks_of,
-    direct_path,
     draw,
     finish,
     space_of,
@@ -136,11 +135,7 @@ class RRTStar:
         rng = np.random.default_rng(cfg.seed)
         slog = SampleLog(t0, cfg.trace_every_s, cfg.trace_every_n)
         fine = cfg.verify_resolution or validator_resolution(val) / 5.0
-        direct = None
-        for g in q.states if cfg.try_direct else ():  # nearest goal first
-            direct = direct_path(val, sp, qs, g, fine)
-            if direct is not None or dl.over():
-                break
+        direct = q.direct_path(val, sp, fine, dl) if cfg.try_direct else None
         if direct is not None:
             # The straight edge is the shortest joint-space path there is: nothing left to improve,
             # so even the anytime search stops here (and the trees would never try it).
