@@ -252,8 +252,9 @@ class OMPLConfig(CommonConfig):
     :data:`STOP_POLL_S` with a stop signal), and the next slice adds start and goal again, joined to
     their k nearest in the roadmap as it is then. The roadmap is kept (PRM's multi-query use), with the
     earlier copies of start and goal in it at distance 0; the growing interval keeps those copies fewer
-    than k (15 in 120 s at 1 s and 1.25x), so they do not fill a new copy's k nearest. Slices much shorter than 0.1 s starve the roadmap's growth (OMPL starts
-    its construction thread anew each slice)."""
+    than k (15 in 120 s at 1 s and 1.25x), so they do not fill a new copy's k nearest. Slices much
+    shorter than 0.1 s starve the roadmap's growth (OMPL starts its construction thread anew each
+    slice)."""
 
     range: float | None = None
     sampler_attempts: int = 100

@@ -6,9 +6,9 @@ Why not ``ompl.geometric.PathSimplifier.simplify``, used until the fifteenth ses
   bindings cannot seed (every new OMPL RNG takes the next seed of one process-wide sequence, seeded
   once), and it stops on wall time: one search result simplified to 12, 10 and 43 waypoints in three
   calls of one process, so a planner service could not reproduce a reply from its seed.
-- It checks motions at the search resolution only. On 7 of 12 RRT-Connect paths (Jaco and Panda,
-  three scenes, two seeds) its result failed the dense re-check at resolution / 5, and
-  :func:`pdmp.planners.common.finish` then returned the raw path.
+- It checks motions at the search resolution only. On 11 of 18 RRT-Connect paths (Jaco and Panda,
+  three scenes, three seeds; ``benchmarks/bench_simplify.py``) its result failed the dense re-check at
+  resolution / 5, and :func:`pdmp.planners.common.finish` then returned the raw path.
 
 Here every random draw comes from ``numpy.random.default_rng(seed)``, every loop is bounded by a count,
 and every motion the result keeps is checked at the dense ``resolution``. The same path, seed and
@@ -21,8 +21,8 @@ checker give the same simplified path on any machine and under any load:
    at least one waypoint in between, that is strictly shorter (triangle inequality). Validity is
    checked at the validator's own resolution first, where most blocked shortcuts fail cheaply, then at
    ``resolution``; a new point inside a segment splits it, and both pieces are checked again at
-   ``resolution`` (a piece is checked at other states than the whole was). A round makes ``max(min_steps, steps_per_waypoint x N)`` draws for a path of ``N``
-   waypoints.
+   ``resolution`` (a piece is checked at other states than the whole was). A round makes
+   ``max(min_steps, steps_per_waypoint x N)`` draws for a path of ``N`` waypoints.
 2. **OMPL ``collapseCloseVertices``**: the closest pair of non-adjacent waypoints is joined when the
    motion between them is valid. It draws nothing, so it is deterministic.
 3. Rounds 1-2 repeat, at most ``rounds`` times, while the length falls by more than 0.1 %.
@@ -108,11 +108,10 @@ def shortcut(validator: StateValidator, space: JointSpace, path: np.ndarray, rng
     P = np.asarray(path, dtype=float).copy()
     max_steps = max(config.min_steps, config.steps_per_waypoint * len(P))
     accepted = attempts = 0
+    cum = np.concatenate([[0.0], np.cumsum(space.distance(P[:-1], P[1:]))])  # arc length at each waypoint
     while attempts < max_steps and len(P) > 2:
         if time.perf_counter() >= deadline:
             return P, accepted, attempts, True
-        seg = space.distance(P[:-1], P[1:])
-        cum = np.concatenate([[0.0], np.cumsum(seg)])
         length = float(cum[-1])
         if not length > 0.0:
             break  # every waypoint the same configuration
@@ -145,6 +144,7 @@ def shortcut(validator: StateValidator, space: JointSpace, path: np.ndarray, rng
         head = P[:v0 + 1] if v0 >= 0 else np.vstack([P[:k0 + 1], a[None]])
         tail = P[v1:] if v1 >= 0 else np.vstack([b[None], P[k1 + 1:]])
         P = np.vstack([head, tail])
+        cum = np.concatenate([[0.0], np.cumsum(space.distance(P[:-1], P[1:]))])
         accepted += 1
     return P, accepted, attempts, False
 
@@ -181,23 +181,17 @@ def simplify_path(
     osp = OMPLSpace(space, validator, fine)
     ps = og.PathSimplifier(osp.si)
     P, shortcuts, attempts, truncated = path.copy(), 0, 0, False
-
-    def ompl_step(P: np.ndarray, step) -> np.ndarray:
-        nonlocal truncated
-        if len(P) <= 2:
-            return P
-        if time.perf_counter() >= deadline:
-            truncated = True
-            return P
-        p = osp.path_from_array(P)
-        step(p)
-        return osp.path_to_array(p)
-
     for _ in range(cfg.rounds):
         before = float(space.distance(P[:-1], P[1:]).sum())
         P, n_ok, n_try, truncated = shortcut(validator, space, P, rng, cfg, fine, deadline)
         shortcuts, attempts = shortcuts + n_ok, attempts + n_try
-        P = ompl_step(P, ps.collapseCloseVertices)
+        if len(P) > 2 and not truncated:
+            if time.perf_counter() >= deadline:
+                truncated = True
+            else:
+                p = osp.path_from_array(P)
+                ps.collapseCloseVertices(p)
+                P = osp.path_to_array(p)
         if truncated or float(space.distance(P[:-1], P[1:]).sum()) > (1.0 - 1e-3) * before:
             break
     if truncated:
