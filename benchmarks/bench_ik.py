@@ -25,12 +25,10 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default="bench_ik.json")
     args = ap.parse_args()
-    import pinocchio as pin
     from pdmp.collision import CollisionChecker
     from pdmp.ik import solve_ik
     from pdmp.robots import load_robot
     from pdmp.scenes.builtin import get_scene
-    from pdmp.types import PoseGoal
 
     rows = []
     for rname in args.robots:
@@ -39,8 +37,7 @@ def main() -> int:
             scene = get_scene(sname, robot.name)
             checker = CollisionChecker(robot, scene)
             start, goal = np.asarray(scene.start, dtype=float), np.asarray(scene.goal, dtype=float)
-            xyzq = pin.SE3ToXYZQUAT(robot.frame_placement(goal))
-            for kind, pose in (("pose", PoseGoal(xyzq[:3], xyzq[3:])), ("position", PoseGoal(xyzq[:3]))):
+            for kind, pose in (("pose", robot.pose_goal(goal)), ("position", robot.pose_goal(goal, orientation=False))):
                 t0 = time.perf_counter()
                 r = solve_ik(robot, pose, checker, np.random.default_rng(args.seed), reference=start)
                 el = time.perf_counter() - t0

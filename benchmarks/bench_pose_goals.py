@@ -31,14 +31,12 @@ def main() -> int:
     args = ap.parse_args()
     overrides = {"stop_on_first": True} if args.planner == "rrtstar" else {}
     torch.set_num_threads(1)
-    import pinocchio as pin
     from pdmp.bucket import UniformSampler
     from pdmp.collision import CollisionChecker
     from pdmp.ik import solve_ik
     from pdmp.planners import default_config, make_planner
     from pdmp.robots import load_robot
     from pdmp.scenes.builtin import get_scene
-    from pdmp.types import PoseGoal
 
     rows = []
     for rname in args.robots:
@@ -47,8 +45,8 @@ def main() -> int:
             scene = get_scene(sname, robot.name)
             checker = CollisionChecker(robot, scene)
             start = np.asarray(scene.start, dtype=float)
-            xyzq = pin.SE3ToXYZQUAT(robot.frame_placement(np.asarray(scene.goal, dtype=float)))
-            ik = solve_ik(robot, PoseGoal(xyzq[:3], xyzq[3:]), checker, np.random.default_rng(0), reference=start)
+            pose = robot.pose_goal(np.asarray(scene.goal, dtype=float))
+            ik = solve_ik(robot, pose, checker, np.random.default_rng(0), reference=start)
             row = {"robot": rname, "scene": sname, "ik_status": ik.status.value, "solutions": int(len(ik.solutions)),
                    "ik_seconds": ik.seconds}
             if ik.solved:

@@ -135,6 +135,15 @@ class Robot:
         pin.framesForwardKinematics(self.model, data, self.to_pin(q))
         return data.oMf[fid].copy()
 
+    def pose_goal(self, q: np.ndarray, frame: str | None = None, orientation: bool = True, **tolerances):
+        """The :class:`~pdmp.types.PoseGoal` that configuration ``q`` ``(dof,)`` puts ``frame`` (the end
+        effector by default) at: its position and, with ``orientation``, its rotation (``tolerances``:
+        ``position_tolerance`` / ``orientation_tolerance``)."""
+        from .types import PoseGoal
+
+        xyzq = pin.SE3ToXYZQUAT(self.frame_placement(q, frame))
+        return PoseGoal(xyzq[:3], xyzq[3:] if orientation else None, frame=frame or "", **tolerances)
+
 
 def _planning_joints(model: pin.Model) -> tuple[list[int], list[str]]:
     ids, names = [], []

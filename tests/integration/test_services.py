@@ -438,12 +438,10 @@ def test_a_pose_goal_travels_to_the_planner_and_comes_back_planned(system, monke
     from pdmp.robots import load_robot
     from pdmp.scenes import get_scene
     from pdmp.trajectory import TimingConfig
-    from pdmp.types import PoseGoal
 
     robot, scene = load_robot(ROBOT), get_scene(SCENE, ROBOT)
     q0 = resolve_query(scene, robot, CollisionChecker(robot, scene), seed=2, use_scene=False)[0]
-    xyzq = pin.SE3ToXYZQUAT(robot.frame_placement(q0 + np.r_[0.0, 0.05, np.zeros(robot.dof - 2)]))
-    pose = PoseGoal(xyzq[:3], xyzq[3:])
+    pose = robot.pose_goal(q0 + np.r_[0.0, 0.05, np.zeros(robot.dof - 2)])
     with PlannerClient(system["router"], namespace=NS) as client:
         rep = client.plan(ROBOT, SCENE, q0, pose, budget=20.0, seed=5, instance="pA",
                           timing=TimingConfig(mode="blend", velocity_scale=0.5))

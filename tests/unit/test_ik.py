@@ -25,11 +25,6 @@ def panda():
     return load_robot("panda")  # redundant: 7 joints for a 6-D pose
 
 
-def _pose_of(robot, q, frame=None, rotation=True, **kw) -> PoseGoal:
-    xyzq = pin.SE3ToXYZQUAT(robot.frame_placement(q, frame))
-    return PoseGoal(xyzq[:3], xyzq[3:] if rotation else None, frame=frame or "", **kw)
-
-
 def _errors(robot, q, goal: PoseGoal) -> tuple[float, float]:
     M = robot.frame_placement(q, goal.frame or None)
     pos = float(np.linalg.norm(M.translation - goal.position))
@@ -44,7 +39,7 @@ def test_solutions_reach_the_pose_inside_the_limits_free_and_nearest_first(name,
     robot = {"jaco": jaco, "panda": panda}[name]
     sc = get_scene(scene, robot.name)
     checker = CollisionChecker(robot, sc)
-    goal = _pose_of(robot, np.asarray(sc.goal))
+    goal = robot.pose_goal(np.asarray(sc.goal))
     start = np.asarray(sc.start)
     r = solve_ik(robot, goal, checker, np.random.default_rng(0), reference=start, config=IKConfig(budget_s=30.0))
     assert r.status is IKStatus.SOLVED and r.solved and r.q.shape == (robot.dof,), r.message
@@ -63,13 +58,13 @@ def test_solutions_reach_the_pose_inside_the_limits_free_and_nearest_first(name,
 
 def test_a_reachable_reference_is_kept_as_the_first_solution(panda):
     q = np.asarray(get_scene("divider", "panda").goal)
-    r = solve_ik(panda, _pose_of(panda, q), None, np.random.default_rng(1), reference=q)
+    r = solve_ik(panda, panda.pose_goal(q), None, np.random.default_rng(1), reference=q)
     assert r.solved and panda.space.distance(r.q, q) < 1e-6  # the reference converges where it is
 
 
 def test_a_position_only_goal_leaves_the_orientation_free(jaco):
     sc = get_scene("divider", "jaco")
-    goal = _pose_of(jaco, np.asarray(sc.goal), rotation=False)
+    goal = jaco.pose_goal(np.asarray(sc.goal), orientation=False)
     r = solve_ik(jaco, goal, None, np.random.default_rng(2), reference=np.asarray(sc.start))
     assert r.solved and r.orientation_error == 0.0
     assert _errors(jaco, r.q, goal)[0] <= goal.position_tolerance
@@ -77,7 +72,7 @@ def test_a_position_only_goal_leaves_the_orientation_free(jaco):
 
 @pytest.mark.parametrize("rotation", [True, False])
 def test_the_residual_jacobian_matches_finite_differences(jaco, rotation):
-    goal = _pose_of(jaco, np.full(jaco.dof, 0.3), rotation=rotation)
+    goal = jaco.pose_goal(np.full(jaco.dof, 0.3), orientation=rotation)
     res = _PoseResidual(jaco, goal, 0.5)
     q = np.array([0.4, 2.5, 1.1, -0.7, 0.9, 2.0])
     J = res.jacobian(q).copy()
@@ -98,7 +93,7 @@ def test_a_pose_inside_an_obstacle_names_the_colliding_pair(jaco):
     q = np.asarray(get_scene("divider", "jaco").goal)
     p = jaco.frame_placement(q).translation
     boxed = Scene("boxed", (Obstacle("crate", "box", (0.3, 0.3, 0.3), Pose(tuple(p))),))
-    r = solve_ik(jaco, _pose_of(jaco, q, rotation=False), CollisionChecker(jaco, boxed),
+    r = solve_ik(jaco, jaco.pose_goal(q, orientation=False), CollisionChecker(jaco, boxed),
                  np.random.default_rng(0), config=IKConfig(restarts=6))
     assert r.status is IKStatus.IN_COLLISION and r.reached >= 1 and len(r.solutions) == 0
     assert r.colliding is not None and "crate" in r.colliding and "crate" in r.message
@@ -154,7 +149,7 @@ def test_a_pose_deep_in_a_compartment_gets_a_free_posture_sooner_from_restarts_n
     over 12 seeds the median went from 72.5 to 48.5, docs/results.md)."""
     sc = get_scene("cupboard", "panda")
     checker = CollisionChecker(panda, sc)
-    goal = _pose_of(panda, np.asarray(sc.goal))
+    goal = panda.pose_goal(np.asarray(sc.goal))
     r = solve_ik(panda, goal, checker, np.random.default_rng(0), reference=np.asarray(sc.start),
                  config=IKConfig(budget_s=60.0, solutions=1))
     assert r.solved and checker.is_valid(r.q) and r.reached > 1, r.message

@@ -384,8 +384,7 @@ def test_a_pose_goal_is_planned_to_a_valid_ik_solution_or_answered_why_not():
     svc._get_scene = get_scene
     robot, sc = svc.robots["panda"], get_scene("divider", "panda")
     start = np.asarray(sc.start, dtype=float)
-    xyzq = pin.SE3ToXYZQUAT(robot.frame_placement(np.asarray(sc.goal)))
-    pose = PoseGoal(xyzq[:3], xyzq[3:])
+    pose = robot.pose_goal(np.asarray(sc.goal))
     local: dict = {}
 
     def ask(rid, goal_pose, budget=60.0):
@@ -433,10 +432,9 @@ def test_a_seeded_uniform_request_gets_the_same_simplified_path_every_time():
 
 def test_a_pose_goals_ik_time_comes_out_of_the_planners_budget_and_into_planning_time(monkeypatch):
     import pdmp.planners
-    import pinocchio as pin
     from pdmp.protocol import PlanRequest
     from pdmp.scenes import get_scene
-    from pdmp.types import PlanResult, PlanStatus, PoseGoal
+    from pdmp.types import PlanResult, PlanStatus
 
     seen = {}
 
@@ -450,9 +448,8 @@ def test_a_pose_goals_ik_time_comes_out_of_the_planners_budget_and_into_planning
     svc = _service()
     svc._get_scene = get_scene
     robot, sc = svc.robots["panda"], get_scene("divider", "panda")
-    xyzq = pin.SE3ToXYZQUAT(robot.frame_placement(np.asarray(sc.goal)))
     req = PlanRequest(request_id="r", robot="panda", start=np.asarray(sc.start), goal=np.zeros(0), scene="divider",
-                      budget_s=4.0, seed=1, goal_pose=PoseGoal(xyzq[:3], xyzq[3:]))
+                      budget_s=4.0, seed=1, goal_pose=robot.pose_goal(np.asarray(sc.goal)))
     rep = svc.handle(req, {})
     assert rep.ok and seen["goal"].ndim == 2 and seen["goal"].shape[1] == robot.dof  # rrtc: the IK solutions, a set
     assert len(seen["goal"]) > 1
