@@ -22,10 +22,6 @@ import torch
 from pdmp.bench.planners import command_line, machine_info, write_json
 
 
-def _length(space, P) -> float:
-    return float(space.distance(P[:-1], P[1:]).sum())
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--robots", nargs="+", default=["jaco", "panda"])
@@ -38,7 +34,7 @@ def main() -> int:
     from pdmp.collision import CollisionChecker
     from pdmp.inprocess import plan_once
     from pdmp.planners import OMPLConfig, make_planner
-    from pdmp.planners.common import CommonConfig, validator_resolution, verify_path
+    from pdmp.planners.common import CommonConfig, path_cost, validator_resolution, verify_path
     from pdmp.planners.ompl_backend import OMPLSpace, _ompl
     from pdmp.planners.simplify import simplify_path
     from pdmp.robots import load_robot
@@ -59,7 +55,7 @@ def main() -> int:
                     print(f"{rname:6s} {sname:9s} seed {seed}: {r.status.value}, skipped")
                     continue
                 raw = np.asarray(r.path, dtype=float)
-                row = {"robot": rname, "scene": sname, "seed": seed, "waypoints": len(raw), "length": _length(sp, raw)}
+                row = {"robot": rname, "scene": sname, "seed": seed, "waypoints": len(raw), "length": path_cost(sp, raw)}
                 outs = []
                 for _ in range(2):
                     osp = OMPLSpace(sp, checker)
@@ -68,7 +64,7 @@ def main() -> int:
                     og.PathSimplifier(osp.si).simplify(p, 0.5)
                     outs.append((osp.path_to_array(p), time.perf_counter() - t0))
                 P, el = outs[0]
-                row["ompl"] = {"seconds": el, "waypoints": len(P), "length": _length(sp, P),
+                row["ompl"] = {"seconds": el, "waypoints": len(P), "length": path_cost(sp, P),
                                "dense_ok": bool(verify_path(checker, sp, P, fine)[0]),
                                "repeatable": bool(np.array_equal(P, outs[1][0]))}
                 mine = []
@@ -78,7 +74,7 @@ def main() -> int:
                     mine.append((s, time.perf_counter() - t0))
                     make_planner("ompl-rrtc", checker, None, OMPLConfig(seed=seed)).plan(raw[0], raw[-1], 5.0)
                 s, el = mine[0]
-                row["ours"] = {"seconds": el, "waypoints": len(s.path), "length": _length(sp, s.path),
+                row["ours"] = {"seconds": el, "waypoints": len(s.path), "length": path_cost(sp, s.path),
                                "shortcuts": s.shortcuts, "attempts": s.attempts, "truncated": s.truncated,
                                "dense_ok": bool(verify_path(checker, sp, s.path, fine)[0]),
                                "repeatable": bool(np.array_equal(s.path, mine[1][0].path))}
