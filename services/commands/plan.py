@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import signal
 import sys
 import threading
@@ -26,6 +27,9 @@ def register(subparsers) -> None:
     p.add_argument("--simplify", action="store_true", help="shorten the path by seeded shortcuts (reproducible for --seed)")
     p.add_argument("--margin", type=float, default=0.0,
                    help="clearance in metres kept from the scene's obstacles (primitives only; 0: contact)")
+    p.add_argument("--verify-resolution", type=float, default=0.0,
+                   help="re-check of the returned edges: 0 certifies each whole motion free (pdmp.certify); "
+                        "R > 0 tests states R rad apart instead")
     from pdmp.mixture import add_defensive_argument
 
     from .query_args import add_query_arguments, add_timing_arguments
@@ -78,6 +82,10 @@ def run(args) -> int:
     except ValueError as exc:
         print(f"pdmp: error: --margin: {exc}", file=sys.stderr)
         return 2
+    if not (math.isfinite(args.verify_resolution) and args.verify_resolution >= 0):
+        print(f"pdmp: error: --verify-resolution must be 0 (certified) or a positive number of rad, "
+              f"got {args.verify_resolution}", file=sys.stderr)
+        return 2
     opts = query_options(args)
     if opts is None:
         return 2
@@ -89,7 +97,7 @@ def run(args) -> int:
                       seed=args.seed, simplify=args.simplify, warmup_s=args.warmup,
                       defensive=defensive_from_args(args), margin=args.margin, stop=interrupt.stop,
                       on_search=interrupt.arm, start=args.start, goal=args.goal, goal_pose=goal_pose,
-                      timing=timing)
+                      timing=timing, verify_resolution=args.verify_resolution)
     finally:
         interrupt.disarm()
     d = r.to_dict()

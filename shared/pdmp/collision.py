@@ -36,11 +36,13 @@ import pinocchio as pin
 from .errors import ConfigurationError
 from .robots import Robot
 from .scenes.model import Scene
+from .types import EXACT
 
 log = logging.getLogger(__name__)
 
 _BROADPHASE = "BroadPhaseManager_DynamicAABBTreeCollisionManager"
 _BROADPHASE_POOL = "BroadPhaseManagerPool_DynamicAABBTreeCollisionManager"
+
 
 
 @dataclass(frozen=True)
@@ -49,8 +51,9 @@ class CheckerConfig:
 
     ``resolution``: largest per-joint step (rad) between consecutive states of a motion check.
     The default 0.05 rad is coarse next to a 4 cm divider wall (seven joints stepping 0.05 rad can
-    move the hand several cm), so the planners re-check every found path at resolution / 5 and cut
-    edges that fail there (and search on). Measured (``benchmarks/bench_resolution.py``, RRT-Connect,
+    move the hand several cm), so the planners re-check every found path's edges -- certified over
+    the whole motion by default (``EXACT``, :mod:`pdmp.certify`) -- and cut edges that fail there
+    (and search on). Measured (``benchmarks/bench_resolution.py``, RRT-Connect,
     jaco + panda built-in scenes, 3 seeds, 10 s, 2 shared cores): 0.05 rad solved 16/18, median
     1.65 s, 10.1 k checks/s, a repair needed in 1 run of 18; 0.025 rad solved 12/18, median 3.93 s,
     7.1 k checks/s, also 1 run of 18 -- halving the step doubles the checks per edge without
@@ -61,6 +64,9 @@ class CheckerConfig:
     ``broadphase``: cull pairs with coal's dynamic AABB tree before the narrow phase (same answers,
     about 10x faster on the built-in scenes; the active pair list is respected). Off: every active
     pair goes through the narrow phase.
+    ``certify_tolerance`` (m) and ``certify_max_checks``: settings of the certified motion check
+    (``motion_valid(..., resolution=EXACT)``, :mod:`pdmp.certify`): a motion that passes within
+    ``certify_tolerance`` of contact, or needs more than ``certify_max_checks`` states, is not certified.
     ``margin``: clearance (metres) the robot keeps from every scene obstacle: the obstacles are
     checked grown by it (:meth:`~pdmp.scenes.model.Obstacle.inflated`; primitives only, a mesh
     obstacle raises SceneError). 0, the default, is contact: a path may pass within micrometres of
@@ -73,8 +79,14 @@ class CheckerConfig:
     batch_min: int = 8
     broadphase: bool = True
     margin: float = 0.0
+    certify_tolerance: float = 1e-4
+    certify_max_checks: int = 20_000
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.certify_tolerance) and 0 < self.certify_tolerance <= 0.01):
+            raise ValueError(f"CheckerConfig.certify_tolerance must be in (0, 0.01] m, got {self.certify_tolerance!r}")
+        if self.certify_max_checks < 1:
+            raise ValueError(f"CheckerConfig.certify_max_checks must be >= 1, got {self.certify_max_checks!r}")
         if not (math.isfinite(self.margin) and 0 <= self.margin <= 1.0):
             raise ValueError(f"CheckerConfig.margin must be a clearance of 0 to 1 m, got {self.margin!r}")
         if not (math.isfinite(self.resolution) and self.resolution > 0):
@@ -211,6 +223,7 @@ class CollisionChecker:
         self.data = self.model.createData()
         self.gdata = pin.GeometryData(self.gmodel)  # per-pair results for first_collision / explain
         self._pool = None  # built lazily: only batches need it
+        self._certifier = None  # built lazily: only EXACT motion checks need it
         self._mgr = None
         if self.config.broadphase and hasattr(pin, _BROADPHASE):
             self._bp_gdata = pin.GeometryData(self.gmodel)
@@ -311,7 +324,8 @@ class CollisionChecker:
         """Intermediate states of the straight motion ``q1 -> q2`` in checking order: ``(n - 1, dof)``."""
         res = self.config.resolution if resolution is None else float(resolution)
         if not (math.isfinite(res) and res > 0):
-            raise ValueError(f"motion resolution must be a positive number of rad, got {resolution!r}")
+            raise ValueError(f"motion resolution must be a positive number of rad (or EXACT for motion_valid), "
+                             f"got {resolution!r}")
         d = self.space.difference(q1, q2)
         n = max(1, int(math.ceil(float(np.max(np.abs(d))) / res - 1e-12)))
         return self.space.interpolate(q1, q2, _bisection_fractions(n))
@@ -321,11 +335,14 @@ class CollisionChecker:
 
         Endpoints are not checked (the caller checked them). States are tested coarse to fine
         (``bisection_order``), stopping at the first invalid one; each counts in ``checks``.
+        ``resolution=EXACT`` (0): the motion is certified instead (:meth:`certify_motion`).
         """
         q1 = self._as_config(q1)
         q2 = self._as_config(q2)
         if not (np.isfinite(q1).all() and np.isfinite(q2).all()):
             return False
+        if resolution is not None and float(resolution) == EXACT:
+            return self.certify_motion(q1, q2).ok
         states = self.motion_states(q1, q2, resolution)
         if len(states) == 0:
             return True
@@ -336,6 +353,16 @@ class CollisionChecker:
             if not inside[k] or self._collides_pin(Qp[k]):
                 return False
         return True
+
+    def certify_motion(self, q1: np.ndarray, q2: np.ndarray):
+        """A :class:`pdmp.certify.Certificate` for the straight motion ``q1 -> q2`` (both assumed valid):
+        CERTIFIED proves that no active pair touches anywhere on it, not only at sampled states."""
+        q1, q2 = self._as_config(q1), self._as_config(q2)
+        if self._certifier is None:
+            from .certify import MotionCertifier
+
+            self._certifier = MotionCertifier(self)
+        return self._certifier.certify(self.space.normalize(q1), self.space.normalize(q2))
 
     def first_invalid_state(
         self, q1: np.ndarray, q2: np.ndarray, resolution: float | None = None

@@ -184,9 +184,17 @@ class Sampler(Protocol):
         ...
 
 
+EXACT = 0.0
+"""``motion_valid(q1, q2, resolution=EXACT)``: the limit of ever finer checks. A validator that can
+(:class:`pdmp.collision.CollisionChecker`, through :mod:`pdmp.certify`) proves the whole continuous
+motion free instead of testing sampled states; planners use it for the re-check of returned edges
+(:func:`pdmp.planners.common.fine_resolution`)."""
+
+
 @runtime_checkable
 class StateValidator(Protocol):
-    """Exact validity of configurations and straight joint-space motions."""
+    """Exact validity of configurations and straight joint-space motions (``resolution``: the largest
+    per-joint step between tested states; ``EXACT``: certified, where the validator offers it)."""
 
     dof: int
 

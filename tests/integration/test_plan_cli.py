@@ -46,6 +46,7 @@ def test_plan_uniform_rrtc_writes_json(tmp_path):
         assert k in d
     assert d["status"] == "solved" and len(d["path"]) >= 2 and len(d["path"][0]) == 6
     assert d["samples_morphed"] == 0 and d["samples_prior"] > 0 and d["checks"] > 0
+    assert d["extra"]["verify_resolution"] == 0  # edges certified (pdmp.certify), the default
 
 
 @pytest.mark.integration
@@ -64,7 +65,8 @@ def test_plan_bad_arguments_fail_cleanly(tmp_path, capsys):
     for argv, text in ((["plan", "--robot", "jaco", "--scene", "nowhere", "--sampler", "uniform"], "nowhere"),
                        (["plan", "--planner", "ompl-lazyprmstar", "--sampler", "uniform"], "LazyPRMstar"),
                        (["plan", "--planner", "bogus"], "invalid choice"),
-                       (["plan", "--sampler", "uniform", "--defensive", "1,2"], "START_S,RAMP_S,MAX_SHARE")):
+                       (["plan", "--sampler", "uniform", "--defensive", "1,2"], "START_S,RAMP_S,MAX_SHARE"),
+                       (["plan", "--sampler", "uniform", "--verify-resolution", "-1"], "--verify-resolution")):
         code, _, err = _main(argv, capsys)
         assert code == 2 and text in err and "Traceback" not in err, err
     p = _run(["plan", "--planner", "bogus"], tmp_path)  # and as a process: the exit code a shell sees
@@ -79,13 +81,14 @@ def test_plan_margin_keeps_clearance_and_names_it(tmp_path, capsys):
     assert p.returncode == 0, p.stderr[-2000:]
     path = json.loads(out.read_text())["path"]
     import numpy as np
-    from pdmp.collision import CheckerConfig, CollisionChecker
+    from pdmp.collision import EXACT, CheckerConfig, CollisionChecker
     from pdmp.robots import load_robot
     from pdmp.scenes.builtin import get_scene
 
     robot = load_robot("jaco")
     padded = CollisionChecker(robot, get_scene("divider", "jaco"), CheckerConfig(margin=0.005))
-    assert all(padded.motion_valid(a, b, resolution=0.01) for a, b in zip(np.array(path[:-1]), np.array(path[1:]), strict=True))
+    # certified with the padded obstacles, as the planner re-checked it
+    assert all(padded.motion_valid(a, b, resolution=EXACT) for a, b in zip(np.array(path[:-1]), np.array(path[1:]), strict=True))
     # the Jaco's divider goal sits within 1 cm of a bottle: refused, naming the pair and the margin
     code, out, _ = _main(["plan", "--robot", "jaco", "--scene", "divider", "--sampler", "uniform", "--margin", "0.01"],
                          capsys)

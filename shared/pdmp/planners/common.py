@@ -18,7 +18,7 @@ import numpy as np
 
 from ..errors import ConfigurationError, PlanningError
 from ..space import TWO_PI, JointSpace
-from ..types import PlanResult, PlanStatus, SampleSource, StateValidator, StopSignal
+from ..types import EXACT, PlanResult, PlanStatus, SampleSource, StateValidator, StopSignal
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +61,20 @@ def validator_resolution(validator: StateValidator, default: float = 0.05) -> fl
     cfg = getattr(validator, "config", None)
     res = getattr(cfg, "resolution", None) or getattr(validator, "resolution", None)
     return float(res) if res else default
+
+
+def fine_resolution(validator: StateValidator, config: CommonConfig | None = None) -> float:
+    """Resolution of the re-check every returned edge passes (``motion_valid(a, b, resolution=...)``).
+
+    ``config.verify_resolution`` when set; else ``EXACT`` (0: certified free over the whole motion,
+    :mod:`pdmp.certify`) for a validator that certifies motions (``certify_motion``), and the
+    validator's resolution / 5 for any other."""
+    res = None if config is None else config.verify_resolution
+    if res is not None:
+        return float(res)
+    if callable(getattr(validator, "certify_motion", None)):
+        return EXACT
+    return validator_resolution(validator) / 5.0
 
 
 def checks_of(validator: StateValidator) -> int:
@@ -497,7 +511,8 @@ def draw(sampler, space: JointSpace) -> tuple[np.ndarray, SampleSource]:
 def verify_path(
     validator: StateValidator, space: JointSpace, path: np.ndarray, resolution: float
 ) -> tuple[bool, str]:
-    """Dense re-validation of a path: every waypoint and every segment at ``resolution``.
+    """Dense re-validation of a path: every waypoint and every segment at ``resolution`` (``EXACT``:
+    every segment certified, :func:`fine_resolution`).
 
     Returns ``(ok, message)``; the message names the first failing waypoint or segment.
     """
@@ -512,6 +527,9 @@ def verify_path(
         return False, f"waypoint {i} of {len(path)} is invalid ({collision_message(validator, path[i], 'waypoint')})"
     for i in range(len(path) - 1):
         if not validator.motion_valid(path[i], path[i + 1], resolution=resolution):
+            if resolution == EXACT and callable(getattr(validator, "certify_motion", None)):
+                why = validator.certify_motion(path[i], path[i + 1]).describe()
+                return False, f"segment {i}->{i + 1} of {len(path)} is not certified free: {why}"
             return False, f"segment {i}->{i + 1} of {len(path)} collides at resolution {resolution:g}"
     return True, ""
 
@@ -524,7 +542,8 @@ class CommonConfig:
     Sampler). ``max_iterations``: cap (None: budget only) -- deterministic runs stop on it.
     ``record_sample_validity``: check each drawn sample once (one state check, reused when the
     extension reaches it) so results carry feasible shares by source (paper, Table 1).
-    ``verify_resolution``: dense re-check of the returned path (None: the validator's / 5).
+    ``verify_resolution``: re-check of the returned path's edges (None: :func:`fine_resolution`, which
+    certifies them with a :class:`~pdmp.collision.CollisionChecker`; a number: states that far apart).
     ``simplify``: shorten the result by seeded shortcuts (:func:`pdmp.planners.simplify.simplify_path`,
     drawing from ``seed``), reproducible like the search; ``simplify_time`` is its wall-time backstop
     (``extra["simplify_truncated"]`` says it fired, the one case in which the seed may not reproduce
@@ -571,8 +590,10 @@ def finish(
     t0: float | None = None,
     deadline: Deadline | None = None,
 ) -> PlanResult:
-    """Common epilogue: optional simplification (dropped when the simplified path fails the dense
-    re-check while the planner's own path passes), dense re-validation (SOLVED only if it passes),
+    """Common epilogue: optional simplification (dropped when the simplified path fails the fine
+    re-check while the planner's own path passes), the fine re-check of every waypoint and edge
+    (:func:`fine_resolution`: certified edges by default; SOLVED only if it passes; recorded as
+    ``extra['verify_resolution']``, 0 for certified),
     cost, checks and sample counts. ``checks`` counts the search only; the checks of simplification
     and re-validation go to ``extra['post_checks']``.
 
@@ -589,7 +610,8 @@ def finish(
         result.message = f"cancelled after {time.perf_counter() - deadline.t0:.2f} s: the stop signal was set"
     if result.status is PlanStatus.SOLVED:
         raw = result.path
-        res = config.verify_resolution or validator_resolution(validator) / 5.0
+        res = fine_resolution(validator, config)
+        result.extra["verify_resolution"] = res
         if config.simplify and len(result.path) > 2:
             from .simplify import simplify_path
 
@@ -606,7 +628,7 @@ def finish(
         ok, msg = verify_path(validator, space, result.path, res)
         if not ok and result.path is not raw:
             # a safety net (the shortcuts were checked at res): fall back to the planner's own path
-            log.info("simplified path failed the dense re-check (%s); keeping the raw path", msg)
+            log.info("simplified path failed the fine re-check (%s); keeping the raw path", msg)
             result.extra["simplified_rejected"] = msg
             result.path = raw
             ok, msg = verify_path(validator, space, result.path, res)
@@ -619,7 +641,7 @@ def finish(
         else:
             result.extra["unverified_path"] = np.asarray(result.path).tolist()
             result.status = PlanStatus.ERROR
-            result.message = f"path failed dense re-validation: {msg}"
+            result.message = f"path failed the fine re-check: {msg}"
             result.path = np.zeros((0, space.dof))
             result.cost = float("inf")
     result.extra["post_checks"] = checks_of(validator) - checks0 - result.checks

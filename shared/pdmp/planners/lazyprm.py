@@ -50,11 +50,11 @@ from .common import (
     check_goals,
     checks_of,
     draw,
+    fine_resolution,
     finish,
     max_extent,
     space_of,
     steer,
-    validator_resolution,
 )
 
 log = logging.getLogger(__name__)
@@ -155,7 +155,7 @@ class LazyPRMStar:
 
         timeout = dl.over
 
-        fine = cfg.verify_resolution or validator_resolution(val) / 5.0
+        fine = fine_resolution(val, cfg)
 
         while not out_of_time:
             if cfg.max_iterations is not None and it >= cfg.max_iterations:

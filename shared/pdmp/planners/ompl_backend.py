@@ -13,7 +13,7 @@ resolution (used only with ``use_our_motion_check=False``) is ``setStateValidity
 resolution ``r``, so OMPL's longest valid segment is ``r`` in its metric -- at least as dense as our
 checker's per-joint (L-inf) step, as ``|d|_inf <= |d|_2 <= |d|_1``.
 
-Every found path is re-checked at the fine resolution (validator resolution / 5) before it is
+Every found path is re-checked edge by edge (certified by default, ``fine_resolution``) before it is
 returned: OMPL's trees cannot drop an edge that clipped an obstacle between its coarse states, so such
 a path restarts the planner (``SimpleSetup.clear``) within the budget, counted in ``extra['repairs']``.
 
@@ -36,7 +36,7 @@ import numpy as np
 
 from ..errors import PlanningError
 from ..space import JointSpace
-from ..types import PlanResult, PlanStatus, Sampler, StateValidator, StopSignal
+from ..types import EXACT, PlanResult, PlanStatus, Sampler, StateValidator, StopSignal
 from .common import (
     STOP_POLL_S,
     CommonConfig,
@@ -46,6 +46,7 @@ from .common import (
     check_query,
     checks_of,
     draw,
+    fine_resolution,
     finish,
     space_of,
     validator_resolution,
@@ -155,8 +156,10 @@ class OMPLSpace:
             return bool(validator.is_valid(to_array(s)))
 
         self.si.setStateValidityChecker(is_valid)
-        self.resolution = float(resolution or validator_resolution(validator))
-        self.si.setStateValidityCheckingResolution(min(1.0, self.resolution / ss.getMaximumExtent()))
+        self.resolution = float(validator_resolution(validator) if resolution is None else resolution)
+        # EXACT (0) certifies our motion checks; OMPL's own discretisation then uses the dense re-check's
+        sv_res = self.resolution if self.resolution > 0 else validator_resolution(validator) / 5.0
+        self.si.setStateValidityCheckingResolution(min(1.0, sv_res / ss.getMaximumExtent()))
         self._keep: list[object] = []  # Python objects OMPL holds raw pointers to
         if use_our_motion_check:
             mv = _make_motion_validator_class()(self.si, validator, to_array, self.resolution)
@@ -351,7 +354,7 @@ class OMPLPlanner:
             obj.setCostThreshold(ob.Cost(math.inf))
             ss.setOptimizationObjective(obj)
         ss.setup()
-        fine = cfg.verify_resolution or validator_resolution(self.validator) / 5.0
+        fine = fine_resolution(self.validator, cfg)
         improving = cfg.anytime and self.algorithm != "rrtc"  # RRTConnect returns at its first solution
         t_solve = t_query = time.perf_counter()
         wait = cfg.requery_s  # until the next requery; grows by requery_growth after each
@@ -419,6 +422,7 @@ class OMPLPlanner:
         else:
             result.message = f"no exact solution within the budget of {budget:g} s ({status})"
             if repairs:
-                result.message += f"; {repairs} found path(s) failed the dense re-check at {fine:g} rad"
+                how = "certified" if fine == EXACT else f"at {fine:g} rad"
+                result.message += f"; {repairs} found path(s) failed the fine re-check ({how})"
         return finish(result, self.validator, self.space, cfg, checks0, slog if self.sampler else None,
                       start=np.asarray(start, dtype=float), t0=t0, deadline=dl)

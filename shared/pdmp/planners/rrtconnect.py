@@ -31,7 +31,7 @@ then a forest with a root at every valid goal (invalid ones are dropped), the di
 nearest goal first, and the path ends at whichever goal the trees joined through.
 
 Edges are checked at the validator's resolution while searching. A found path is re-checked edge
-by edge at the fine resolution (``verify_resolution``, default validator resolution / 5) before it
+by edge by the fine re-check (``verify_resolution``, default certified: :func:`~pdmp.planners.common.fine_resolution`) before it
 is returned; an edge that fails there (it clipped a corner between coarse states) is cut from its
 tree -- the child's whole subtree is marked dead in the nearest-neighbour structure -- and the
 search goes on within the budget, so the planner returns a valid path or a timeout, never a path
@@ -58,11 +58,11 @@ from .common import (
     check_metric,
     checks_of,
     draw,
+    fine_resolution,
     finish,
     space_of,
     steer,
     step_range,
-    validator_resolution,
 )
 
 log = logging.getLogger(__name__)
@@ -141,7 +141,7 @@ class RRTConnect:
         result = PlanResult.failure(PlanStatus.TIMEOUT, self.space.dof, "", planner=self.name)
         it = 0
         start_tree = True
-        fine = cfg.verify_resolution or validator_resolution(self.validator) / 5.0
+        fine = fine_resolution(self.validator, cfg)
         # a free straight edge is the shortest path: the trees would only find a detour around it
         path = q.direct_path(self.validator, self.space, fine, deadline) if cfg.try_direct else None
         result.extra["direct"] = path is not None

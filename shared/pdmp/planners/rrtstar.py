@@ -39,9 +39,9 @@ anytime search improves over all goals at once. The start tree's goal-biased sam
 root at random. The path ends at whichever goal that is (``extra.goal_index``, the caller's
 row). The single-tree mode plans to the goal nearest the start.
 
-Dense re-check: a new best path is re-checked edge by edge at ``verify_resolution`` (default the
-validator's resolution / 5) before it is accepted; a failing edge is cut from the tree with its
-child's subtree (marked dead in the nearest-neighbour structure) and the search goes on. The best
+Fine re-check: a new best path is re-checked edge by edge at ``verify_resolution`` (by default
+certified, :func:`~pdmp.planners.common.fine_resolution`) before it is accepted; a failing edge is cut
+from the tree with its child's subtree (marked dead in the nearest-neighbour structure) and the search goes on. The best
 verified path is kept, so later rewiring never invalidates what is returned.
 """
 
@@ -67,11 +67,11 @@ from .common import (
     check_goals,
     checks_of,
     draw,
+    fine_resolution,
     finish,
     space_of,
     steer,
     step_range,
-    validator_resolution,
 )
 
 log = logging.getLogger(__name__)
@@ -134,7 +134,7 @@ class RRTStar:
         q0 = np.asarray(start, dtype=float)  # the caller's start, unwrapped from in finish()
         rng = np.random.default_rng(cfg.seed)
         slog = SampleLog(t0, cfg.trace_every_s, cfg.trace_every_n)
-        fine = cfg.verify_resolution or validator_resolution(val) / 5.0
+        fine = fine_resolution(val, cfg)
         direct = q.direct_path(val, sp, fine, dl) if cfg.try_direct else None
         if direct is not None:
             # The straight edge is the shortest joint-space path there is: nothing left to improve,

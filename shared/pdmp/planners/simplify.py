@@ -164,7 +164,7 @@ def simplify_path(
     ``resolution``: every motion the result keeps is checked at it (None: the validator's / 5, the
     dense re-check of :func:`pdmp.planners.common.finish`, so that check does not throw the result
     away). ``max_time``: the backstop (``Simplified.truncated``)."""
-    from .common import validator_resolution
+    from .common import fine_resolution
     from .ompl_backend import OMPLSpace, _ompl, seed_ompl
 
     cfg = config or SimplifyConfig()
@@ -172,7 +172,7 @@ def simplify_path(
     if len(path) <= 2:
         return Simplified(path.copy(), 0, 0, False)
     deadline = time.perf_counter() + float(max_time)
-    fine = float(resolution or validator_resolution(validator) / 5.0)
+    fine = fine_resolution(validator) if resolution is None else float(resolution)
     rng = np.random.default_rng(seed)
     _, og, _ = _ompl()
     # OMPL's process-wide seed takes effect only before its first random number, and the PathSimplifier

@@ -38,9 +38,9 @@ from .common import (
     check_query,
     checks_of,
     collision_message,
+    fine_resolution,
     finish,
     space_of,
-    validator_resolution,
 )
 
 log = logging.getLogger(__name__)
@@ -134,8 +134,8 @@ class Stomp:
         segs = list(zip(path[:-1], path[1:], strict=True))
         if not all(v.motion_valid(a, b) for a, b in segs):
             return False
-        # accept only what the final dense re-check accepts (else a "solution" ends as ERROR)
-        fine = self.config.verify_resolution or validator_resolution(v) / 5.0
+        # accept only what the final re-check accepts (else a "solution" ends as ERROR)
+        fine = fine_resolution(v, self.config)
         return all(v.motion_valid(a, b, resolution=fine) for a, b in segs)
 
     def plan(self, start: np.ndarray, goal: np.ndarray, budget_s: float, stop: StopSignal | None = None) -> PlanResult:

@@ -1,0 +1,274 @@
+"""Certified straight motions: a proof that no collision pair touches anywhere on ``q1 -> q2``.
+
+A motion check at resolution ``r`` (:meth:`pdmp.collision.CollisionChecker.motion_valid`) tests
+states ``r`` rad apart; between two of them a link may cut the corner of an obstacle, or pass
+through a wall thinner than the distance the link travels in one step. This module closes that gap
+by conservative advancement (Schwarzer, Saha, Latombe, "Exact collision checking of robot paths",
+WAFR 2002): for the straight motion ``q(t) = q1 + t dq``, ``t in [0, 1]`` (the short way round on
+continuous joints), it proves that every pair stays apart over the whole continuum.
+
+**Motion bound.** A point ``p`` rigidly attached to link ``a`` moves, along ``q(t)``, with velocity
+``dp/dt = sum_k dq_k w_k x (p - o_k)`` over the revolute joints ``k`` that carry ``a`` (axis ``w_k``
+through ``o_k``), so ``|p(t') - p(t)| <= |t' - t| sum_k |dq_k| r_{k,a}`` where ``r_{k,a}`` bounds the
+distance of ``a``'s points from joint ``k``'s axis: exact for ``a``'s own joint (largest distance of
+the geometry's vertices from the axis), and for an ancestor ``k`` the sum of the joint offsets from
+``o_k`` down to ``a``'s joint plus ``a``'s radius about that joint (triangle inequality). A pair
+``(a, b)`` moves relative to itself only through the joints below the two links' common ancestor
+``C`` (a robot-obstacle pair: through all of ``a``'s joints), so its separation changes by at most
+``|t' - t| Lambda_ab``, ``Lambda_ab = sum_{k in A \\ C} |dq_k| r_{k,a} + sum_{k in B \\ C} |dq_k| r_{k,b}``.
+
+**Interval test.** If ``d_ab(t0) > m`` and ``d_ab(t1) > m`` with ``m = Lambda_ab (t1 - t0) / 2``, then
+``d_ab(t) >= max(d(t0) - Lambda (t - t0), d(t1) - Lambda (t1 - t)) > 0`` on all of ``[t0, t1]``.
+"``d > m``" is one coal collision query with a per-pair security margin ``m``, through the same
+broad phase as an ordinary check (about as cheap; no distance computation). The motion is
+certified when every interval of a bisection passes for every pair at once; an interval that fails
+is halved (its margins halve too), so the work concentrates where the robot comes close.
+
+**Outcome** (:class:`Certificate`): CERTIFIED; COLLIDES (a state on the motion is in contact: the
+first state that fails a margin test is also checked at margin 0); TOO_CLOSE (every margin fell
+below ``tolerance`` and an interval still fails: some pair comes within ``tolerance`` of contact
+there, which this test does not tell from touching; a pair that keeps a larger gap is proved free
+at a coarser level, so this only happens within ``tolerance``); UNDECIDED (``max_checks`` states were tested first). Only
+CERTIFIED counts as free. Endpoints are assumed valid (the caller checked them), and the joint box
+is convex, so interpolated states stay inside it.
+
+The bound is conservative (measured in ``benchmarks/bench_certify.py``): it grows with the arm's
+reach, so a certificate costs more checks than a dense check where the arm swings far, and fewer
+where it moves little.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from .errors import ConfigurationError
+
+log = logging.getLogger(__name__)
+
+_BROADPHASE = "BroadPhaseManager_DynamicAABBTreeCollisionManager"
+# m: the largest security margin of a first level. Probe (60 random motions per pair, Panda cupboard /
+# divider, Jaco lab): 0.02 cost 2.3-3.8 ms per motion, 0.05 2.5-5.7 ms, 0.1 2.2-19 ms (mesh pairs).
+MAX_MARGIN = 0.02
+_REVOLUTE_AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
+
+
+class CertificateStatus(enum.Enum):
+    CERTIFIED = "certified"
+    COLLIDES = "collides"
+    TOO_CLOSE = "too_close"
+    UNDECIDED = "undecided"
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """Outcome of :meth:`MotionCertifier.certify`.
+
+    ``checks``: states tested (margin queries plus contact re-checks); ``levels``: bisection depth
+    reached; ``t``: where the motion failed (fraction of the way from ``q1``), None when certified;
+    ``pair``: the names of a pair in contact (COLLIDES) or closest (TOO_CLOSE) there; ``distance``: that
+    pair's distance (m) at ``t`` (TOO_CLOSE only)."""
+
+    status: CertificateStatus
+    checks: int
+    levels: int
+    t: float | None = None
+    pair: tuple[str, str] | None = None
+    distance: float | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.status is CertificateStatus.CERTIFIED
+
+    def describe(self) -> str:
+        if self.ok:
+            return f"certified ({self.checks} checks, {self.levels} levels)"
+        where = "" if self.t is None else f" at t={self.t:.6g}"
+        who = "" if self.pair is None else f": {self.pair[0]} <-> {self.pair[1]}"
+        dist = "" if self.distance is None else f" ({self.distance * 1e3:.3g} mm)"
+        return f"{self.status.value}{where}{who}{dist} after {self.checks} checks"
+
+
+def _axis(joint: pin.JointModel) -> np.ndarray | None:
+    """Unit axis of a revolute joint in its own frame; None for a prismatic one. Other kinds raise."""
+    name = joint.shortname()
+    for prefix in ("JointModelRUB", "JointModelR"):
+        if name.startswith(prefix) and name[len(prefix):] in _REVOLUTE_AXES:
+            return np.array(_REVOLUTE_AXES[name[len(prefix):]])
+    if name in ("JointModelRevoluteUnaligned", "JointModelRevoluteUnboundedUnaligned"):
+        a = np.asarray(joint.axis, dtype=float)
+        return a / np.linalg.norm(a)
+    if name.startswith("JointModelP"):
+        return None
+    raise ConfigurationError(f"motion certification: cannot bound the motion of a {name} joint")
+
+
+def _hull_points(geometry_object: pin.GeometryObject) -> np.ndarray:
+    """``(n, 3)`` points, in the parent joint's frame, whose convex hull contains the geometry: a mesh's
+    vertices, else the corners of the shape's local bounding box."""
+    geo = geometry_object.geometry
+    pts = None
+    if hasattr(geo, "vertices"):
+        try:
+            pts = np.asarray(geo.vertices(), dtype=float).reshape(-1, 3)
+        except (TypeError, RuntimeError, ValueError):
+            pts = None
+    if pts is None or len(pts) == 0:
+        geo.computeLocalAABB()
+        lo, hi = np.asarray(geo.aabb_local.min_), np.asarray(geo.aabb_local.max_)
+        pts = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    M = geometry_object.placement
+    return pts @ np.asarray(M.rotation).T + np.asarray(M.translation)
+
+
+def motion_rates(model: pin.Model, gmodel: pin.GeometryModel, joint_ids: np.ndarray) -> np.ndarray:
+    """``(P, dof)`` matrix ``W`` with ``Lambda = W |dq|`` (metres per unit ``t``) per collision pair.
+
+    ``joint_ids``: the pinocchio joint id of each planning joint. See the module docstring for the
+    bound; a prismatic joint moves every point below it by ``|dq_k|`` (rate 1), and one between
+    ``k`` and a link lengthens the chain by its largest travel."""
+    pos = {int(j): i for i, j in enumerate(joint_ids)}
+    offset = np.array([np.linalg.norm(model.jointPlacements[j].translation) for j in range(model.njoints)])
+    for j in range(1, model.njoints):
+        if _axis(model.joints[j]) is None:  # prismatic: the offset grows by up to its travel
+            iq = model.idx_qs[j]
+            offset[j] += max(abs(model.lowerPositionLimit[iq]), abs(model.upperPositionLimit[iq]))
+    geoms = gmodel.geometryObjects
+    rates: dict[int, dict[int, float]] = {}  # geometry -> {joint id: r_{k, g}}
+    for gi, go in enumerate(geoms):
+        j = int(go.parentJoint)
+        if j == 0:
+            rates[gi] = {}
+            continue
+        pts = _hull_points(go)
+        radius = float(np.linalg.norm(pts, axis=1).max())
+        r: dict[int, float] = {}
+        support = [int(k) for k in model.supports[j]][1:]  # without the universe
+        for k in support:
+            w = _axis(model.joints[k])
+            if w is None:
+                r[k] = 1.0
+            elif k == j:
+                along = pts @ w
+                r[k] = float(np.sqrt(np.maximum((pts ** 2).sum(1) - along ** 2, 0.0)).max())
+            else:
+                below = [m for m in support if m > k]
+                r[k] = float(offset[below].sum()) + radius
+        rates[gi] = r
+    W = np.zeros((len(gmodel.collisionPairs), len(joint_ids)))
+    for p, cp in enumerate(gmodel.collisionPairs):
+        a, b = int(cp.first), int(cp.second)
+        ja, jb = int(geoms[a].parentJoint), int(geoms[b].parentJoint)
+        common = set(int(k) for k in model.supports[ja]) & set(int(k) for k in model.supports[jb])
+        for g in (a, b):
+            for k, rk in rates[g].items():
+                if k not in common:
+                    if k not in pos:
+                        raise ConfigurationError(
+                            f"motion certification: joint {model.names[k]!r} moves geometry {geoms[g].name!r} "
+                            "but is not a planning joint")
+                    W[p, pos[k]] += rk
+    return W
+
+
+class MotionCertifier:
+    """Certifies straight motions of one :class:`pdmp.collision.CollisionChecker` (same model, pairs
+    and obstacles, margins included). Not thread safe; the checker's ``checks`` counter counts its
+    states. ``tolerance`` (m) and ``max_checks`` come from the checker's config."""
+
+    def __init__(self, checker) -> None:
+        self.checker = checker
+        self.robot = checker.robot
+        self.space = checker.space
+        self.model = checker.model
+        self.gmodel = checker.gmodel
+        self.tolerance = float(checker.config.certify_tolerance)
+        self.max_checks = int(checker.config.certify_max_checks)
+        joint_ids = np.array([self.model.getJointId(n) for n in self.space.names], dtype=int)
+        self.W = motion_rates(self.model, self.gmodel, joint_ids)
+        self.data = self.model.createData()
+        self.gdata = pin.GeometryData(self.gmodel)
+        self._requests = list(self.gdata.collisionRequests)
+        self._mgr = None
+        if checker.config.broadphase and hasattr(pin, _BROADPHASE):
+            self._mgr = getattr(pin, _BROADPHASE)(self.model, self.gmodel, self.gdata)
+
+    def _set_margins(self, margins: np.ndarray) -> None:
+        for req, m in zip(self._requests, margins.tolist(), strict=True):
+            req.security_margin = m
+
+    def _apart(self, qp: np.ndarray) -> bool:
+        """Every pair farther apart than its current security margin at pinocchio configuration ``qp``."""
+        if self._mgr is not None:
+            return not pin.computeCollisions(self.model, self.data, self._mgr, qp, True)
+        return not pin.computeCollisions(self.model, self.data, self.gmodel, self.gdata, qp, True)
+
+    def _closest_pair(self, q: np.ndarray) -> tuple[tuple[str, str], float]:
+        """The closest active pair at ``q`` ``(dof,)`` and its distance (one full distance query)."""
+        gd = pin.GeometryData(self.gmodel)
+        pin.computeDistances(self.model, self.data, self.gmodel, gd, self.robot.to_pin(q))
+        d = np.array([r.min_distance for r in gd.distanceResults])
+        k = int(np.argmin(d))
+        cp, go = self.gmodel.collisionPairs[k], self.gmodel.geometryObjects
+        return (go[cp.first].name, go[cp.second].name), float(d[k])
+
+    def certify(self, q1: np.ndarray, q2: np.ndarray) -> Certificate:
+        """Certify the straight motion ``q1 -> q2`` (``(dof,)`` each, both valid) by bisection levels.
+
+        Level ``L`` tests intervals of length ``h = 2^-L`` with margins ``Lambda h / 2`` per pair; an
+        interval passes when both its endpoints do. Failing intervals are halved for level ``L + 1``.
+        """
+        sp = self.space
+        q1 = np.asarray(q1, dtype=float)
+        q2 = np.asarray(q2, dtype=float)
+        lam = self.W @ np.abs(sp.difference(q1, q2))
+        checks, level = 0, 0
+        if not lam.any():
+            return Certificate(CertificateStatus.CERTIFIED, 0, 0)
+        contact_checked: set[float] = set()
+        # start where no margin exceeds MAX_MARGIN: a large security margin makes coal's narrow phase
+        # walk most of two meshes' triangles, so one such query costs more than many small ones
+        level = max(0, math.ceil(math.log2(max(float(lam.max()) / (2.0 * MAX_MARGIN), 1.0))))
+        n0 = 2 ** level
+        intervals = [(i / n0, (i + 1) / n0) for i in range(n0)]
+        try:
+            while True:
+                margins = lam * (0.5 ** level / 2.0)
+                self._set_margins(margins)
+                passed: dict[float, bool] = {}
+                todo = sorted({t for iv in intervals for t in iv})
+                Qp = self.robot.to_pin(sp.interpolate(q1, q2, np.asarray(todo)))
+                for t, qp in zip(todo, Qp, strict=True):
+                    checks += 1
+                    ok = self._apart(qp)
+                    passed[t] = ok
+                    if not ok and t not in contact_checked and 0.0 < t < 1.0:
+                        contact_checked.add(t)
+                        checks += 1
+                        if self.checker._collides_pin(qp):
+                            q = sp.interpolate(q1, q2, np.asarray([t]))[0]
+                            return Certificate(CertificateStatus.COLLIDES, checks, level, t,
+                                               self.checker.first_collision(q))
+                failing = [(a, b) for a, b in intervals if not (passed[a] and passed[b])]
+                if not failing:
+                    return Certificate(CertificateStatus.CERTIFIED, checks, level)
+                if float(margins.max()) <= self.tolerance:
+                    a, b = failing[0]
+                    t = a if not passed[a] else b
+                    pair, dist = self._closest_pair(sp.interpolate(q1, q2, np.asarray([t]))[0])
+                    return Certificate(CertificateStatus.TOO_CLOSE, checks, level, t, pair, dist)
+                if checks >= self.max_checks:
+                    return Certificate(CertificateStatus.UNDECIDED, checks, level,
+                                       failing[0][0], None)
+                intervals = [iv for a, b in failing for iv in ((a, (a + b) / 2), ((a + b) / 2, b))]
+                level += 1
+        finally:
+            self.checker.checks += checks
+
+
+__all__ = ["Certificate", "CertificateStatus", "MotionCertifier", "motion_rates"]

@@ -1,0 +1,169 @@
+"""Certified motions: the per-pair motion bound holds, a collision between sampled states is caught,
+certified motions pass a much finer check, and a near miss within the tolerance is not certified."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from pdmp.certify import CertificateStatus, motion_rates
+from pdmp.collision import EXACT, CheckerConfig, CollisionChecker
+from pdmp.robots import load_robot
+from pdmp.scenes.builtin import builtin_scene
+from pdmp.scenes.model import Obstacle, Pose, Scene
+
+
+@pytest.fixture(scope="module")
+def panda():
+    return load_robot("panda")
+
+
+# the arm reaching forward; joint 1 swings it 0.3 rad: 6 steps at the search resolution 0.05
+QA = np.array([0.0, 0.5, 0.0, -1.0, 0.0, 1.5, 0.785])
+QB = QA + np.array([0.3, 0, 0, 0, 0, 0, 0])
+
+
+def _geometry_centre(robot, q, name):
+    data, gd = robot.model.createData(), pin.GeometryData(robot.collision_model)
+    pin.updateGeometryPlacements(robot.model, data, robot.collision_model, gd, robot.to_pin(q))
+    return gd.oMg[robot.collision_model.getGeometryId(name)].translation.copy()
+
+
+def _pin_scene(centre, radius):
+    return Scene("pin", (Obstacle("pin", "sphere", (float(radius),), Pose(tuple(float(x) for x in centre))),))
+
+
+def _pair_distances(checker, q):
+    gd = pin.GeometryData(checker.gmodel)
+    pin.computeDistances(checker.model, checker.model.createData(), checker.gmodel, gd, checker.robot.to_pin(q))
+    return np.array([r.min_distance for r in gd.distanceResults])
+
+
+@pytest.mark.parametrize("robot_name", ["panda", "jaco"])
+def test_motion_bound_holds_and_is_not_vacuous(robot_name):
+    robot = load_robot(robot_name)
+    checker = CollisionChecker(robot, builtin_scene("cupboard", robot_name))
+    joint_ids = np.array([robot.model.getJointId(n) for n in robot.space.names])
+    W = motion_rates(robot.model, checker.gmodel, joint_ids)
+    assert W.shape == (len(checker.gmodel.collisionPairs), robot.dof) and (W >= 0).all()
+    rng = np.random.default_rng(3)
+    worst = 0.0
+    for _ in range(6):
+        q1 = robot.space.sample_uniform(rng, 1)[0]
+        dq = rng.normal(size=robot.dof) * 0.4
+        lam = W @ np.abs(dq)
+        ts = np.linspace(0.0, 1.0, 21)
+        D = np.array([_pair_distances(checker, robot.space.normalize(q1 + t * dq)) for t in ts])
+        apart = (D > 0).all(axis=0)  # penetration depths need not follow the bound
+        for i in range(len(ts) - 1):
+            change = np.abs(D[i + 1] - D[i])[apart]
+            bound = lam[apart] * (ts[i + 1] - ts[i])
+            assert (change <= bound + 1e-9).all(), "a pair's distance changed faster than its motion bound"
+            moving = bound > 1e-6
+            if moving.any():
+                worst = max(worst, float((change[moving] / bound[moving]).max()))
+    assert worst > 0.2, f"the bound is far looser than the motion ({worst:.3f} of it at most)"
+
+
+def test_a_pin_between_sampled_states_is_caught(panda):
+    # a 2 mm pin where a finger is half-way between the first two states of the search resolution
+    centre = _geometry_centre(panda, QA + (QB - QA) / 12, "panda_leftfinger_2")
+    checker = CollisionChecker(panda, _pin_scene(centre, 0.002), CheckerConfig(resolution=0.05))
+    assert checker.is_valid(QA) and checker.is_valid(QB)
+    assert checker.motion_valid(QA, QB), "premise: the search resolution steps over the pin"
+    cert = checker.certify_motion(QA, QB)
+    assert cert.status is CertificateStatus.COLLIDES
+    assert cert.pair == ("panda_leftfinger_2", "pin") and 0 < cert.t < 1 / 6
+    assert not checker.motion_valid(QA, QB, resolution=EXACT)
+    assert not checker.is_valid(QA + cert.t * (QB - QA))  # the reported state is in contact
+
+
+def test_near_miss_within_tolerance_is_not_certified(panda):
+    # a pin 3 cm beyond the finger (radially: the arm points along x), grown until it passes 20 um from it
+    centre = _geometry_centre(panda, QA + (QB - QA) / 2, "panda_leftfinger_2") + np.array([0.03, 0.0, 0.0])
+    probe = CollisionChecker(panda, _pin_scene(centre, 0.001))
+    pin_pairs = [k for k, (a, b) in enumerate(probe.collision_pairs) if b == "pin"]
+    gap = min(_pair_distances(probe, QA + t * (QB - QA))[pin_pairs].min() for t in np.linspace(0, 1, 3001))
+    assert gap > 0.005
+    scene = _pin_scene(centre, 0.001 + gap - 2e-5)
+    default = CollisionChecker(panda, scene)
+    assert default.motion_valid(QA, QB, resolution=0.0005)  # premise: it is free
+    cert = default.certify_motion(QA, QB)
+    assert cert.status is CertificateStatus.TOO_CLOSE
+    assert cert.pair[1] == "pin" and 0 < cert.distance < default.config.certify_tolerance
+    fine = CollisionChecker(panda, scene, CheckerConfig(certify_tolerance=1e-6))
+    assert fine.certify_motion(QA, QB).ok  # a finer tolerance bisects deeper and proves it
+
+
+@pytest.mark.parametrize(("robot_name", "scene"), [("panda", "divider"), ("jaco", "lab")])
+def test_certified_motions_pass_a_much_finer_check(robot_name, scene):
+    robot = load_robot(robot_name)
+    checker = CollisionChecker(robot, builtin_scene(scene, robot_name))
+    rng = np.random.default_rng(0)
+    Q = robot.space.sample_uniform(rng, 400)
+    Q = Q[checker.is_valid_batch(Q)]
+    seen = {s: 0 for s in CertificateStatus}
+    for i in range(0, 40, 2):
+        a = Q[i]
+        b = robot.space.normalize(a + 0.3 * robot.space.difference(a, Q[i + 1]))
+        if not checker.is_valid(b):
+            continue
+        cert = checker.certify_motion(a, b)
+        seen[cert.status] += 1
+        if cert.ok:
+            assert checker.motion_valid(a, b, resolution=0.0005)
+        assert cert.ok == checker.motion_valid(a, b, resolution=EXACT)
+    assert seen[CertificateStatus.CERTIFIED] >= 5
+
+
+def test_zero_motion_and_counts(panda):
+    checker = CollisionChecker(panda, _pin_scene((0.0, 0.0, 2.0), 0.05))
+    assert checker.certify_motion(QA, QA).ok
+    before = checker.checks
+    cert = checker.certify_motion(QA, QB)
+    assert cert.ok and cert.checks > 0 and checker.checks - before == cert.checks
+    assert checker.clone().certify_motion(QA, QB) == cert
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="certify_tolerance"):
+        CheckerConfig(certify_tolerance=0.0)
+    with pytest.raises(ValueError, match="certify_max_checks"):
+        CheckerConfig(certify_max_checks=0)
+
+
+def test_fine_resolution_certifies_with_the_checker_only(panda):
+    from pdmp.planners.common import CommonConfig, fine_resolution
+
+    class Sampled:  # a validator without certificates
+        dof, resolution = 7, 0.05
+
+    checker = CollisionChecker(panda, _pin_scene((0.0, 0.0, 2.0), 0.05))
+    assert fine_resolution(checker) == EXACT == fine_resolution(checker, CommonConfig())
+    assert fine_resolution(Sampled()) == pytest.approx(0.01)
+    assert fine_resolution(checker, CommonConfig(verify_resolution=0.02)) == 0.02
+
+
+def test_verify_path_names_the_pair_the_certificate_found(panda):
+    from pdmp.planners.common import verify_path
+
+    centre = _geometry_centre(panda, QA + (QB - QA) / 12, "panda_leftfinger_2")
+    checker = CollisionChecker(panda, _pin_scene(centre, 0.002), CheckerConfig(resolution=0.05))
+    ok, msg = verify_path(checker, panda.space, np.stack([QA, QB]), 0.05)
+    assert ok  # premise: a sampled re-check at 0.05 rad steps over the pin
+    ok, msg = verify_path(checker, panda.space, np.stack([QA, QB]), EXACT)
+    assert not ok and "not certified free: collides" in msg and "pin" in msg
+
+
+def test_returned_simplified_path_is_certified():
+    # Jaco cupboard, seed 0: with the sampled re-check at 0.01 rad (the default before certificates)
+    # the simplified path's segment 6 puts a fingertip through can1_right between two checked states
+    from pdmp.inprocess import plan_once
+
+    r = plan_once("jaco", "cupboard", planner="rrtc", sampler="uniform", budget_s=20.0, seed=0, simplify=True)
+    assert r.solved and r.extra["verify_resolution"] == EXACT
+    robot = load_robot("jaco")
+    checker = CollisionChecker(robot, builtin_scene("cupboard", "jaco"))
+    P = robot.space.normalize(np.asarray(r.path))
+    certs = [checker.certify_motion(a, b) for a, b in zip(P[:-1], P[1:], strict=True)]
+    assert all(c.ok for c in certs), [c.describe() for c in certs if not c.ok]
