@@ -27,9 +27,9 @@ def register(subparsers) -> None:
     p.add_argument("--simplify", action="store_true", help="shorten the path by seeded shortcuts (reproducible for --seed)")
     p.add_argument("--margin", type=float, default=0.0,
                    help="clearance in metres kept from the scene's obstacles (primitives only; 0: contact)")
-    p.add_argument("--verify-resolution", type=float, default=0.0,
-                   help="re-check of the returned edges: 0 certifies each whole motion free (pdmp.certify); "
-                        "R > 0 tests states R rad apart instead")
+    p.add_argument("--verify-resolution", type=float, default=None,
+                   help="re-check of the returned edges (default: each whole motion certified free, pdmp.certify, "
+                        "where the robot allows it); 0 insists on certificates; R > 0 tests states R rad apart")
     from pdmp.mixture import add_defensive_argument
 
     from .query_args import add_query_arguments, add_timing_arguments
@@ -82,7 +82,8 @@ def run(args) -> int:
     except ValueError as exc:
         print(f"pdmp: error: --margin: {exc}", file=sys.stderr)
         return 2
-    if not (math.isfinite(args.verify_resolution) and args.verify_resolution >= 0):
+    if args.verify_resolution is not None and not (math.isfinite(args.verify_resolution)
+                                                   and args.verify_resolution >= 0):
         print(f"pdmp: error: --verify-resolution must be 0 (certified) or a positive number of rad, "
               f"got {args.verify_resolution}", file=sys.stderr)
         return 2

@@ -10,8 +10,9 @@ continuous joints), it proves that every pair stays apart over the whole continu
 **Motion bound.** A point ``p`` rigidly attached to link ``a`` moves, along ``q(t)``, with velocity
 ``dp/dt = sum_k dq_k w_k x (p - o_k)`` over the revolute joints ``k`` that carry ``a`` (axis ``w_k``
 through ``o_k``), so ``|p(t') - p(t)| <= |t' - t| sum_k |dq_k| r_{k,a}`` where ``r_{k,a}`` bounds the
-distance of ``a``'s points from joint ``k``'s axis: exact for ``a``'s own joint (largest distance of
-the geometry's vertices from the axis), and for an ancestor ``k`` the sum of the joint offsets from
+distance of ``a``'s points from joint ``k``'s axis: for ``a``'s own joint the largest distance of
+the geometry's hull points from the axis (a mesh's vertices: exact; a primitive's local bounding-box
+corners), and for an ancestor ``k`` the sum of the joint offsets from
 ``o_k`` down to ``a``'s joint plus ``a``'s radius about that joint (triangle inequality). A pair
 ``(a, b)`` moves relative to itself only through the joints below the two links' common ancestor
 ``C`` (a robot-obstacle pair: through all of ``a``'s joints), so its separation changes by at most
@@ -28,9 +29,13 @@ is halved (its margins halve too), so the work concentrates where the robot come
 first state that fails a margin test is also checked at margin 0); TOO_CLOSE (every margin fell
 below ``tolerance`` and an interval still fails: some pair comes within ``tolerance`` of contact
 there, which this test does not tell from touching; a pair that keeps a larger gap is proved free
-at a coarser level, so this only happens within ``tolerance``); UNDECIDED (``max_checks`` states were tested first). Only
-CERTIFIED counts as free. Endpoints are assumed valid (the caller checked them), and the joint box
-is convex, so interpolated states stay inside it.
+at a coarser level, so this only happens within ``tolerance``. Only the motion's own states count:
+where just ``q1`` or ``q2`` is that close -- a goal in near contact, valid as the caller checked it --
+the bisection goes on towards it, each level adding about one state, until the margins fall below
+its gap); UNDECIDED (``max_checks`` states were tested first). Only
+CERTIFIED counts as free. Endpoints are assumed valid (the caller checked them; they are not
+re-checked for contact), and the joint box is convex, so interpolated states stay inside it. The
+proof holds up to coal's narrow-phase precision (micrometres).
 
 The bound is conservative (measured in ``benchmarks/bench_certify.py``): it grows with the arm's
 reach, so a certificate costs more checks than a dense check where the arm swings far, and fewer
@@ -55,6 +60,8 @@ _BROADPHASE = "BroadPhaseManager_DynamicAABBTreeCollisionManager"
 # m: the largest security margin of a first level. Probe (60 random motions per pair, Panda cupboard /
 # divider, Jaco lab): 0.02 cost 2.3-3.8 ms per motion, 0.05 2.5-5.7 ms, 0.1 2.2-19 ms (mesh pairs).
 MAX_MARGIN = 0.02
+# bisection levels at most: 2^-60 of the motion is far below any distance coal resolves
+MAX_LEVEL = 60
 _REVOLUTE_AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
 
 
@@ -101,9 +108,9 @@ def _axis(joint: pin.JointModel) -> np.ndarray | None:
         if name.startswith(prefix) and name[len(prefix):] in _REVOLUTE_AXES:
             return np.array(_REVOLUTE_AXES[name[len(prefix):]])
     if name in ("JointModelRevoluteUnaligned", "JointModelRevoluteUnboundedUnaligned"):
-        a = np.asarray(joint.axis, dtype=float)
+        a = np.asarray(joint.extract().axis, dtype=float)  # the generic JointModel has no axis
         return a / np.linalg.norm(a)
-    if name.startswith("JointModelP"):
+    if name in ("JointModelPX", "JointModelPY", "JointModelPZ", "JointModelPrismaticUnaligned"):
         return None
     raise ConfigurationError(f"motion certification: cannot bound the motion of a {name} joint")
 
@@ -231,6 +238,8 @@ class MotionCertifier:
         if not lam.any():
             return Certificate(CertificateStatus.CERTIFIED, 0, 0)
         contact_checked: set[float] = set()
+        # margins only shrink from level to level, so a state that passed once passes at every later level
+        passed: dict[float, bool] = {}
         # start where no margin exceeds MAX_MARGIN: a large security margin makes coal's narrow phase
         # walk most of two meshes' triangles, so one such query costs more than many small ones
         level = max(0, math.ceil(math.log2(max(float(lam.max()) / (2.0 * MAX_MARGIN), 1.0))))
@@ -240,10 +249,11 @@ class MotionCertifier:
             while True:
                 margins = lam * (0.5 ** level / 2.0)
                 self._set_margins(margins)
-                passed: dict[float, bool] = {}
-                todo = sorted({t for iv in intervals for t in iv})
-                Qp = self.robot.to_pin(sp.interpolate(q1, q2, np.asarray(todo)))
+                todo = sorted({t for iv in intervals for t in iv if not passed.get(t, False)})
+                Qp = self.robot.to_pin(sp.interpolate(q1, q2, np.asarray(todo))) if todo else []
                 for t, qp in zip(todo, Qp, strict=True):
+                    if checks >= self.max_checks:
+                        return Certificate(CertificateStatus.UNDECIDED, checks, level, t, None)
                     checks += 1
                     ok = self._apart(qp)
                     passed[t] = ok
@@ -258,13 +268,14 @@ class MotionCertifier:
                 if not failing:
                     return Certificate(CertificateStatus.CERTIFIED, checks, level)
                 if float(margins.max()) <= self.tolerance:
-                    a, b = failing[0]
-                    t = a if not passed[a] else b
-                    pair, dist = self._closest_pair(sp.interpolate(q1, q2, np.asarray([t]))[0])
-                    return Certificate(CertificateStatus.TOO_CLOSE, checks, level, t, pair, dist)
-                if checks >= self.max_checks:
-                    return Certificate(CertificateStatus.UNDECIDED, checks, level,
-                                       failing[0][0], None)
+                    # a state of ours this close fails; the caller's endpoints (a goal in near contact)
+                    # are valid, so halving towards them proves the rest within a few levels each
+                    bad = [t for iv in failing for t in iv if not passed[t]]
+                    inner = [t for t in bad if 0.0 < t < 1.0]
+                    if inner or level >= MAX_LEVEL:
+                        t = (inner or bad)[0]
+                        pair, dist = self._closest_pair(sp.interpolate(q1, q2, np.asarray([t]))[0])
+                        return Certificate(CertificateStatus.TOO_CLOSE, checks, level, t, pair, dist)
                 intervals = [iv for a, b in failing for iv in ((a, (a + b) / 2), ((a + b) / 2, b))]
                 level += 1
         finally:

@@ -354,15 +354,35 @@ class CollisionChecker:
                 return False
         return True
 
-    def certify_motion(self, q1: np.ndarray, q2: np.ndarray):
-        """A :class:`pdmp.certify.Certificate` for the straight motion ``q1 -> q2`` (both assumed valid):
-        CERTIFIED proves that no active pair touches anywhere on it, not only at sampled states."""
-        q1, q2 = self._as_config(q1), self._as_config(q2)
+    @property
+    def certifies_motions(self) -> bool:
+        """Whether :meth:`certify_motion` works for this robot (every joint revolute or prismatic);
+        :func:`pdmp.planners.common.fine_resolution` certifies returned edges only then."""
+        try:
+            self._get_certifier()
+        except ConfigurationError as exc:
+            if not getattr(self, "_certify_warned", False):
+                self._certify_warned = True
+                log.warning("%s: returned edges are re-checked by sampling, not certified: %s", self.robot.name, exc)
+            return False
+        return True
+
+    def _get_certifier(self):
         if self._certifier is None:
             from .certify import MotionCertifier
 
             self._certifier = MotionCertifier(self)
-        return self._certifier.certify(self.space.normalize(q1), self.space.normalize(q2))
+        return self._certifier
+
+    def certify_motion(self, q1: np.ndarray, q2: np.ndarray):
+        """A :class:`pdmp.certify.Certificate` for the straight motion ``q1 -> q2`` (both assumed valid):
+        CERTIFIED proves that no active pair touches anywhere on it, not only at sampled states.
+        Raises ConfigurationError for a non-finite configuration or a robot it cannot bound
+        (:attr:`certifies_motions`)."""
+        q1, q2 = self._as_config(q1), self._as_config(q2)
+        if not (np.isfinite(q1).all() and np.isfinite(q2).all()):
+            raise ConfigurationError(f"{self.robot.name}: cannot certify a motion between non-finite configurations")
+        return self._get_certifier().certify(self.space.normalize(q1), self.space.normalize(q2))
 
     def first_invalid_state(
         self, q1: np.ndarray, q2: np.ndarray, resolution: float | None = None

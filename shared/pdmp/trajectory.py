@@ -7,12 +7,14 @@ checker validated. Two modes (:class:`TimingConfig.mode`):
   velocity, acceleration and jerk limits) times one segment at a time, **at rest at every waypoint**:
   ``q(t) = q_i + s(t) (q_{i+1} - q_i)`` with ``s`` one Ruckig degree of freedom rising from 0 to 1
   under the tightest joint's limits (:func:`_stop_at_waypoints`). The robot moves along exactly the
-  segments that were checked, so the trajectory is as collision free as the path.
+  segments that were checked (certified by default), so the trajectory is as collision free as the path.
 - ``"blend"``: through the waypoints without stopping. A cubic spline through them (clamped: at rest at
   both ends) is timed by TOPP-RA (Pham & Pham, T-RO 2018; the ``toppra`` library: time-optimal under
   velocity and acceleration limits, acceleration piecewise constant, jerk not limited). The spline
   leaves the checked segments, so before it is used it is re-checked with the exact checker at
-  ``resolution / 5`` (the planners' own re-validation step). Where it collides, midpoints are inserted
+  ``resolution / 5`` -- sampled states, not a certificate like the planners' re-check of straight
+  edges (:mod:`pdmp.certify` bounds straight motions only), so ``"stop"`` is the mode whose motion is
+  proved free. Where it collides, midpoints are inserted
   in the segments there and next to them (the spline then hugs the polyline there) and it is tried
   again, ``blend_attempts`` times in all;
   a blend that still collides, or whose sampled velocity or acceleration exceeds a limit (TOPP-RA keeps

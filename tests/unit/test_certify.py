@@ -95,6 +95,22 @@ def test_near_miss_within_tolerance_is_not_certified(panda):
     assert fine.certify_motion(QA, QB).ok  # a finer tolerance bisects deeper and proves it
 
 
+def test_a_goal_in_near_contact_is_reached(panda):
+    # a pin 2 cm ahead of the leading finger at QB (along its motion), grown until QB stops 20 um short
+    # of it: the motion's own states keep more than the tolerance, only the goal itself is closer
+    ahead = np.array([-np.sin(QB[0]), np.cos(QB[0]), 0.0])
+    centre = _geometry_centre(panda, QB, "panda_rightfinger_2") + 0.02 * ahead
+    probe = CollisionChecker(panda, _pin_scene(centre, 0.001))
+    pin_pairs = [k for k, (a, b) in enumerate(probe.collision_pairs) if b == "pin"]
+    gaps = np.array([_pair_distances(probe, QA + t * (QB - QA))[pin_pairs].min() for t in np.linspace(0, 1, 201)])
+    assert np.argmin(gaps) == len(gaps) - 1 and gaps[-1] > 0.005  # premise: it closes in until QB
+    checker = CollisionChecker(panda, _pin_scene(centre, 0.001 + gaps[-1] - 2e-5))
+    assert checker.is_valid(QB) and _pair_distances(checker, QB)[pin_pairs].min() < checker.config.certify_tolerance
+    cert = checker.certify_motion(QA, QB)
+    assert cert.ok and cert.levels > 12, cert.describe()
+    assert checker.certify_motion(QB, QA).ok  # and from it
+
+
 @pytest.mark.parametrize(("robot_name", "scene"), [("panda", "divider"), ("jaco", "lab")])
 def test_certified_motions_pass_a_much_finer_check(robot_name, scene):
     robot = load_robot(robot_name)
@@ -167,3 +183,45 @@ def test_returned_simplified_path_is_certified():
     P = robot.space.normalize(np.asarray(r.path))
     certs = [checker.certify_motion(a, b) for a, b in zip(P[:-1], P[1:], strict=True)]
     assert all(c.ok for c in certs), [c.describe() for c in certs if not c.ok]
+
+
+def test_unaligned_and_unsupported_joints():
+    import coal
+    from pdmp.errors import ConfigurationError
+
+    axis = np.array([1.0, 1.0, 0.0]) / np.sqrt(2.0)
+    model = pin.Model()
+    j = model.addJoint(0, pin.JointModelRevoluteUnaligned(axis), pin.SE3(np.eye(3), np.array([0.0, 0.0, 0.1])), "j1")
+    gm = pin.GeometryModel()
+    box = pin.GeometryObject("box", j, j, pin.SE3(np.eye(3), np.array([0.3, 0.0, 0.0])), coal.Box(0.1, 0.2, 0.4))
+    gm.addGeometryObject(box)
+    gm.addGeometryObject(pin.GeometryObject("wall", 0, 0, pin.SE3.Identity(), coal.Box(0.1, 0.1, 0.1)))
+    gm.addCollisionPair(pin.CollisionPair(0, 1))
+    corners = np.array([[x, y, z] for x in (0.25, 0.35) for y in (-0.1, 0.1) for z in (-0.2, 0.2)])
+    expected = np.sqrt((corners ** 2).sum(1) - (corners @ axis) ** 2).max()
+    assert motion_rates(model, gm, np.array([j])) == pytest.approx(np.array([[expected]]))
+    helical = pin.Model()
+    h = helical.addJoint(0, pin.JointModelHelicalUnaligned(np.array([0.0, 0.0, 1.0]), 0.01), pin.SE3.Identity(), "h")
+    gm2 = pin.GeometryModel()
+    gm2.addGeometryObject(pin.GeometryObject("box", h, h, pin.SE3.Identity(), coal.Box(0.1, 0.1, 0.1)))
+    gm2.addGeometryObject(pin.GeometryObject("wall", 0, 0, pin.SE3.Identity(), coal.Box(0.1, 0.1, 0.1)))
+    gm2.addCollisionPair(pin.CollisionPair(0, 1))
+    with pytest.raises(ConfigurationError, match="cannot bound"):
+        motion_rates(helical, gm2, np.array([h]))
+
+
+def test_bad_inputs_get_clear_errors(panda):
+    from pdmp.errors import ConfigurationError
+    from pdmp.planners.common import CommonConfig, fine_resolution
+
+    checker = CollisionChecker(panda, _pin_scene((0.0, 0.0, 2.0), 0.05))
+    assert checker.certifies_motions
+    with pytest.raises(ConfigurationError, match="non-finite"):
+        checker.certify_motion(np.full(7, np.nan), QB)
+    assert not checker.motion_valid(np.full(7, np.nan), QB, resolution=EXACT)
+
+    class Sampled:
+        dof, resolution = 7, 0.05
+
+    with pytest.raises(ConfigurationError, match="verify_resolution=0"):
+        fine_resolution(Sampled(), CommonConfig(verify_resolution=EXACT))

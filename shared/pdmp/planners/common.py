@@ -67,14 +67,18 @@ def fine_resolution(validator: StateValidator, config: CommonConfig | None = Non
     """Resolution of the re-check every returned edge passes (``motion_valid(a, b, resolution=...)``).
 
     ``config.verify_resolution`` when set; else ``EXACT`` (0: certified free over the whole motion,
-    :mod:`pdmp.certify`) for a validator that certifies motions (``certify_motion``), and the
-    validator's resolution / 5 for any other."""
+    :mod:`pdmp.certify`) for a validator that certifies motions (``certifies_motions``), and the
+    validator's resolution / 5 for any other. An explicit ``EXACT`` for a validator that cannot
+    certify raises ConfigurationError."""
     res = None if config is None else config.verify_resolution
+    can = bool(getattr(validator, "certifies_motions", False))
     if res is not None:
+        if float(res) == EXACT and not can:
+            raise ConfigurationError(
+                "verify_resolution=0 asks for certified edges, which this validator cannot give; "
+                "give a positive resolution (rad) or None")
         return float(res)
-    if callable(getattr(validator, "certify_motion", None)):
-        return EXACT
-    return validator_resolution(validator) / 5.0
+    return EXACT if can else validator_resolution(validator) / 5.0
 
 
 def checks_of(validator: StateValidator) -> int:
@@ -90,7 +94,7 @@ class NearestNeighbors:
 
     Points live in ``points`` ``(n, dof)``; indices are insertion order and never change. A point can
     be marked dead (:meth:`kill`): it keeps its index but is never returned by :meth:`nearest` /
-    :meth:`k_nearest` again (how the trees drop a subtree whose edge failed the dense re-check).
+    :meth:`k_nearest` again (how the trees drop a subtree whose edge failed the fine re-check).
     """
 
     def __init__(self, space: JointSpace, capacity: int = 1024, metric: str = "l2") -> None:
@@ -525,11 +529,13 @@ def verify_path(
     if not valid.all():
         i = int(np.flatnonzero(~valid)[0])
         return False, f"waypoint {i} of {len(path)} is invalid ({collision_message(validator, path[i], 'waypoint')})"
+    certify = resolution == EXACT and bool(getattr(validator, "certifies_motions", False))
     for i in range(len(path) - 1):
-        if not validator.motion_valid(path[i], path[i + 1], resolution=resolution):
-            if resolution == EXACT and callable(getattr(validator, "certify_motion", None)):
-                why = validator.certify_motion(path[i], path[i + 1]).describe()
-                return False, f"segment {i}->{i + 1} of {len(path)} is not certified free: {why}"
+        if certify:
+            cert = validator.certify_motion(path[i], path[i + 1])
+            if not cert.ok:
+                return False, f"segment {i}->{i + 1} of {len(path)} is not certified free: {cert.describe()}"
+        elif not validator.motion_valid(path[i], path[i + 1], resolution=resolution):
             return False, f"segment {i}->{i + 1} of {len(path)} collides at resolution {resolution:g}"
     return True, ""
 
@@ -550,7 +556,7 @@ class CommonConfig:
     the path).
     ``try_direct`` (RRT-Connect and RRT*; Lazy-PRM* links the goal itself and the OMPL planners
     and STOMP ignore it): before searching, check the straight motion start -> goal once (at the
-    search's resolution, then at the dense re-check's) and return ``[start, goal]`` when it is
+    search's resolution, then by the fine re-check) and return ``[start, goal]`` when it is
     free -- the shortest joint-space path, so even an anytime planner is done.
     """
 
@@ -570,7 +576,7 @@ def direct_path(validator: StateValidator, space: JointSpace, qs: np.ndarray, qg
     """``[qs, qg]`` ``(2, dof)`` when the straight motion between them is free, else None.
 
     Checked at the validator's own (search) resolution first -- a blocked edge, the usual case,
-    fails cheaply there -- then at ``fine``, the dense re-check every accepted path passes, so a
+    fails cheaply there -- then at ``fine``, the re-check every accepted path passes, so a
     returned edge never fails :func:`verify_path`. ``qs == qg`` (distance 0) needs no motion check.
     Both endpoints are assumed valid (:func:`check_query`)."""
     if float(space.distance(qs, qg)) > 0.0 and not (

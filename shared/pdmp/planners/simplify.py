@@ -11,7 +11,7 @@ Why not ``ompl.geometric.PathSimplifier.simplify``, used until the fifteenth ses
   resolution / 5, and :func:`pdmp.planners.common.finish` then returned the raw path.
 
 Here every random draw comes from ``numpy.random.default_rng(seed)``, every loop is bounded by a count,
-and every motion the result keeps is checked at the dense ``resolution``. The same path, seed and
+and every motion the result keeps passes the fine re-check (``resolution``; certified by default). The same path, seed and
 checker give the same simplified path on any machine and under any load:
 
 1. **Shortcutting** (the random-shortcut method of Geraerts & Overmars 2007, as OMPL's
@@ -161,9 +161,9 @@ def simplify_path(
     """Shorten an ``(N, dof)`` path, reproducibly for ``seed`` (module docstring); the endpoints are
     kept exactly.
 
-    ``resolution``: every motion the result keeps is checked at it (None: the validator's / 5, the
-    dense re-check of :func:`pdmp.planners.common.finish`, so that check does not throw the result
-    away). ``max_time``: the backstop (``Simplified.truncated``)."""
+    ``resolution``: every motion the result keeps is checked at it (None:
+    :func:`pdmp.planners.common.fine_resolution`, certified with a collision checker -- the re-check of
+    :func:`pdmp.planners.common.finish`, so that check does not throw the result away). ``max_time``: the backstop (``Simplified.truncated``)."""
     from .common import fine_resolution
     from .ompl_backend import OMPLSpace, _ompl, seed_ompl
 
