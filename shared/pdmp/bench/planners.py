@@ -528,6 +528,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--map-epochs", type=int, default=None,
                    help="override OccupancyConfig.epochs of the scene maps (fewer: faster, coarser)")
     p.add_argument("--no-cache", action="store_true", help="learn the maps afresh (no map cache)")
+    p.add_argument("--verify-resolution", type=float, default=None,
+                   help="the planners' re-check of found edges: default certified (pdmp.certify); R > 0 tests "
+                        "states R rad apart (0.01: the default before the sixteenth session)")
     p.add_argument("--report", metavar="DIR", default=None, help="write the Markdown report and PNG plots here")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -581,13 +584,18 @@ def occupancy_config_from_args(args: argparse.Namespace):
 
 def run_from_args(args: argparse.Namespace, bucket_feed: Any = None) -> dict[str, Any]:
     """``pdmp bench planners``; ``bucket_feed``: see :func:`run_planners` (the zenoh CLI passes one)."""
+    overrides: dict[str, dict[str, Any]] = {}
+    if args.metric:
+        overrides["rrtc"] = {"metric": args.metric}
+    if getattr(args, "verify_resolution", None) is not None:
+        for p in _split(args.planners):
+            overrides.setdefault(p, {})["verify_resolution"] = float(args.verify_resolution)
     result = run_planners(
         robot=args.robot, scenes=_split(args.scenes), planners=_split(args.planners), runs=args.runs,
         budget=args.budget, seed=args.seed, transport=args.transport, morph_config=morph_config_from_args(args),
         occupancy_config=occupancy_config_from_args(args), warmup_s=args.warmup, producer=args.producer,
         delivery=args.delivery, cache=not args.no_cache, progress=not args.no_progress, bucket_feed=bucket_feed,
-        planner_overrides={"rrtc": {"metric": args.metric}} if args.metric else None,
-        defensive=defensive_from_args(args),
+        planner_overrides=overrides or None, defensive=defensive_from_args(args),
     )
     if args.report:
         from .report import write_planners_report
