@@ -20,60 +20,49 @@ from collections import Counter
 
 import numpy as np
 import torch
-from pdmp.bench.planners import command_line, machine_info, write_json
+from pdmp.bench.planners import add_grid_arguments, iter_grid, save_benchmark
 
 DENSE = 0.01  # rad: resolution / 5 at the default search resolution 0.05
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--robots", nargs="+", default=["jaco", "panda"])
-    ap.add_argument("--scenes", nargs="+", default=["divider", "cupboard", "lab"])
-    ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    ap.add_argument("--budget", type=float, default=20.0)
-    ap.add_argument("--json", default="bench_certify.json")
+    add_grid_arguments(ap, "bench_certify.json", budget=20.0)
     args = ap.parse_args()
     torch.set_num_threads(1)
-    from pdmp.collision import CollisionChecker
     from pdmp.inprocess import plan_once
     from pdmp.planners.common import path_cost
-    from pdmp.robots import load_robot
-    from pdmp.scenes.builtin import get_scene
 
     rows = []
-    for rname in args.robots:
-        robot = load_robot(rname)
-        for sname in args.scenes:
-            checker = CollisionChecker(robot, get_scene(sname, robot.name))
-            for seed in args.seeds:
-                row = {"robot": rname, "scene": sname, "seed": seed}
-                for mode, res, simplify in (("dense", DENSE, True), ("certified", None, True),
-                                            ("dense_raw", DENSE, False)):
-                    r = plan_once(rname, sname, planner="rrtc", sampler="uniform", budget_s=args.budget, seed=seed,
-                                  simplify=simplify, verify_resolution=res)
-                    row[mode] = {"status": r.status.value, "planning_time": r.planning_time,
-                                 "search_time": r.extra.get("search_time"),
-                                 "post_time": r.planning_time - float(r.extra.get("search_time") or 0.0),
-                                 "post_checks": r.extra.get("post_checks"), "checks": r.checks,
-                                 "waypoints": len(r.path), "length": path_cost(robot.space, r.path) if r.solved else None,
-                                 "message": r.message if not r.solved else ""}
-                    if mode != "certified" and r.solved:
-                        P = robot.space.normalize(np.asarray(r.path, dtype=float))
-                        t0 = time.perf_counter()
-                        certs = [checker.certify_motion(a, b) for a, b in zip(P[:-1], P[1:], strict=True)]
-                        row[mode]["certify_seconds"] = time.perf_counter() - t0
-                        row[mode]["certify_checks"] = sum(c.checks for c in certs)
-                        row[mode]["segments_not_certified"] = [
-                            {"segment": i, "why": c.describe()} for i, c in enumerate(certs) if not c.ok]
-                rows.append(row)
-                d, c, w = row["dense"], row["certified"], row["dense_raw"]
-                bad = len(d.get("segments_not_certified", []))
-                bad_raw = len(w.get("segments_not_certified", []))
-                print(f"{rname:6s} {sname:9s} seed {seed}: dense {d['status']} {d['planning_time']:.2f} s "
-                      f"(post {d['post_time']:.2f} s, {d['post_checks']} checks), {bad} segments not certified"
-                      f"{' (' + d['segments_not_certified'][0]['why'] + ')' if bad else ''} | certified "
-                      f"{c['status']} {c['planning_time']:.2f} s (post {c['post_time']:.2f} s, {c['post_checks']} checks)"
-                      f" | raw (dense) {w['status']}, {bad_raw} segments not certified", flush=True)
+    for rname, robot, sname, checker, seed in iter_grid(args):
+        row = {"robot": rname, "scene": sname, "seed": seed}
+        for mode, res, simplify in (("dense", DENSE, True), ("certified", None, True),
+                                    ("dense_raw", DENSE, False)):
+            r = plan_once(rname, sname, planner="rrtc", sampler="uniform", budget_s=args.budget, seed=seed,
+                          simplify=simplify, verify_resolution=res)
+            row[mode] = {"status": r.status.value, "planning_time": r.planning_time,
+                         "search_time": r.extra.get("search_time"),
+                         "post_time": r.planning_time - float(r.extra.get("search_time") or 0.0),
+                         "post_checks": r.extra.get("post_checks"), "checks": r.checks,
+                         "waypoints": len(r.path), "length": path_cost(robot.space, r.path) if r.solved else None,
+                         "message": r.message if not r.solved else ""}
+            if mode != "certified" and r.solved:
+                P = robot.space.normalize(np.asarray(r.path, dtype=float))
+                t0 = time.perf_counter()
+                certs = [checker.certify_motion(a, b) for a, b in zip(P[:-1], P[1:], strict=True)]
+                row[mode]["certify_seconds"] = time.perf_counter() - t0
+                row[mode]["certify_checks"] = sum(c.checks for c in certs)
+                row[mode]["segments_not_certified"] = [
+                    {"segment": i, "why": c.describe()} for i, c in enumerate(certs) if not c.ok]
+        rows.append(row)
+        d, c, w = row["dense"], row["certified"], row["dense_raw"]
+        bad = len(d.get("segments_not_certified", []))
+        bad_raw = len(w.get("segments_not_certified", []))
+        print(f"{rname:6s} {sname:9s} seed {seed}: dense {d['status']} {d['planning_time']:.2f} s "
+              f"(post {d['post_time']:.2f} s, {d['post_checks']} checks), {bad} segments not certified"
+              f"{' (' + d['segments_not_certified'][0]['why'] + ')' if bad else ''} | certified "
+              f"{c['status']} {c['planning_time']:.2f} s (post {c['post_time']:.2f} s, {c['post_checks']} checks)"
+              f" | raw (dense) {w['status']}, {bad_raw} segments not certified", flush=True)
 
     def med(mode, key):
         xs = [x[mode][key] for x in rows if x[mode]["status"] == "solved"]
@@ -95,10 +84,8 @@ def main() -> int:
     summary["certify_seconds_median"] = float(np.median([x["dense"]["certify_seconds"] for x in dense_solved])) \
         if dense_solved else None
     print("summary:", summary)
-    write_json(args.json, {"benchmark": "bench_certify", "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                           "machine": machine_info(), "command": command_line(), "budget_s": args.budget,
-                           "dense_resolution": DENSE, "rows": rows, "summary": summary})
-    print(f"wrote {args.json}")
+    save_benchmark(args.json, "bench_certify", {"budget_s": args.budget, "dense_resolution": DENSE, "rows": rows,
+                                                "summary": summary})
     return 0
 
 

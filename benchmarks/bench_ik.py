@@ -15,7 +15,7 @@ import argparse
 import time
 
 import numpy as np
-from pdmp.bench.planners import command_line, machine_info, write_json
+from pdmp.bench.planners import save_benchmark
 
 
 def main() -> int:
@@ -57,10 +57,7 @@ def main() -> int:
                "seconds_max": max((x["seconds"] for x in rows), default=None),
                "unsolved": [f"{x['robot']}/{x['scene']}/{x['goal']}: {x['status']}" for x in rows if x not in solved]}
     print("summary:", summary)
-    write_json(args.json, {"benchmark": "bench_ik", "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                           "machine": machine_info(), "command": command_line(), "seed": args.seed, "rows": rows,
-                           "summary": summary})
-    print(f"wrote {args.json}")
+    save_benchmark(args.json, "bench_ik", {"seed": args.seed, "rows": rows, "summary": summary})
     return 0
 
 

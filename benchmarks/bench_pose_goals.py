@@ -13,21 +13,16 @@ budget. Prints the per-(robot, scene) medians and success counts; writes JSON.
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
 import torch
-from pdmp.bench.planners import command_line, machine_info, write_json
+from pdmp.bench.planners import add_grid_arguments, save_benchmark
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--robots", nargs="+", default=["jaco", "panda"])
-    ap.add_argument("--scenes", nargs="+", default=["divider", "cupboard", "lab"])
-    ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
-    ap.add_argument("--budget", type=float, default=20.0)
+    add_grid_arguments(ap, "bench_pose_goals.json", seeds=(0, 1, 2, 3, 4), budget=20.0)
     ap.add_argument("--planner", default="rrtc", choices=["rrtc", "rrtstar", "lazyprmstar"])
-    ap.add_argument("--json", default="bench_pose_goals.json")
     args = ap.parse_args()
     overrides = {"stop_on_first": True} if args.planner == "rrtstar" else {}
     torch.set_num_threads(1)
@@ -68,10 +63,8 @@ def main() -> int:
             else:
                 print(f"{rname:6s} {sname:9s} IK {ik.status.value}: {ik.message}")
             rows.append(row)
-    write_json(args.json, {"benchmark": "bench_pose_goals", "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                           "machine": machine_info(), "command": command_line(), "budget_s": args.budget,
-                           "planner": args.planner, "seeds": args.seeds, "rows": rows})
-    print(f"wrote {args.json}")
+    save_benchmark(args.json, "bench_pose_goals", {"budget_s": args.budget, "planner": args.planner,
+                                                   "seeds": args.seeds, "rows": rows})
     return 0
 
 

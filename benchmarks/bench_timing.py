@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 import torch
-from pdmp.bench.planners import command_line, machine_info, write_json
+from pdmp.bench.planners import add_grid_arguments, iter_grid, save_benchmark
 
 
 def _deepest(robot, checker, Q) -> float:
@@ -36,50 +36,39 @@ def _deepest(robot, checker, Q) -> float:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--robots", nargs="+", default=["jaco", "panda"])
-    ap.add_argument("--scenes", nargs="+", default=["divider", "cupboard", "lab"])
-    ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    ap.add_argument("--budget", type=float, default=30.0)
-    ap.add_argument("--json", default="bench_timing.json")
+    add_grid_arguments(ap, "bench_timing.json")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    from pdmp.collision import CollisionChecker
     from pdmp.inprocess import plan_once
-    from pdmp.robots import load_robot
-    from pdmp.scenes.builtin import get_scene
     from pdmp.trajectory import TimingConfig, time_parameterize
 
     rows = []
-    for rname in args.robots:
-        robot = load_robot(rname)
-        for sname in args.scenes:
-            checker = CollisionChecker(robot, get_scene(sname, robot.name))
-            for seed in args.seeds:
-                r = plan_once(rname, sname, planner="rrtc", sampler="uniform", budget_s=args.budget, seed=seed,
-                              simplify=True)
-                if not r.solved:
-                    print(f"{rname:6s} {sname:9s} seed {seed}: {r.status.value}, skipped")
-                    continue
-                row = {"robot": rname, "scene": sname, "seed": seed, "waypoints": len(r.path)}
-                for mode in ("stop", "blend"):
-                    t0 = time.perf_counter()
-                    tr = time_parameterize(robot, r.path, TimingConfig(mode=mode), validator=checker)
-                    el = time.perf_counter() - t0
-                    s = tr.sample(0.005)
-                    bad = ~np.asarray(checker.is_valid_batch(s["q"]), dtype=bool)
-                    row[mode] = {"mode_used": tr.mode, "note": tr.note, "duration_s": tr.duration, "timing_s": el,
-                                 "peak_velocity": float(np.max(np.abs(s["qd"]) / tr.limits.velocity)),
-                                 "peak_acceleration": float(np.max(np.abs(s["qdd"]) / tr.limits.acceleration)),
-                                 "samples_valid": bool(not bad.any()), "invalid_samples": int(bad.sum()),
-                                 "deepest_penetration_m": _deepest(robot, checker, s["q"][bad])}
-                row["ratio"] = row["blend"]["duration_s"] / row["stop"]["duration_s"]
-                rows.append(row)
-                b, st = row["blend"], row["stop"]
-                print(f"{rname:6s} {sname:9s} seed {seed}: {len(r.path):3d} waypoints  stop {st['duration_s']:6.2f} s  "
-                      f"blend {b['duration_s']:6.2f} s ({b['mode_used']}, x{row['ratio']:.2f})  timing "
-                      f"{st['timing_s'] * 1e3:.0f} / {b['timing_s'] * 1e3:.0f} ms  peak v {b['peak_velocity']:.3f} "
-                      f"a {b['peak_acceleration']:.3f}  invalid samples {st['invalid_samples']} / {b['invalid_samples']} "
-                      f"(deepest {max(st['deepest_penetration_m'], b['deepest_penetration_m']) * 1e6:.0f} um)")
+    for rname, robot, sname, checker, seed in iter_grid(args):
+        r = plan_once(rname, sname, planner="rrtc", sampler="uniform", budget_s=args.budget, seed=seed,
+                      simplify=True)
+        if not r.solved:
+            print(f"{rname:6s} {sname:9s} seed {seed}: {r.status.value}, skipped")
+            continue
+        row = {"robot": rname, "scene": sname, "seed": seed, "waypoints": len(r.path)}
+        for mode in ("stop", "blend"):
+            t0 = time.perf_counter()
+            tr = time_parameterize(robot, r.path, TimingConfig(mode=mode), validator=checker)
+            el = time.perf_counter() - t0
+            s = tr.sample(0.005)
+            bad = ~np.asarray(checker.is_valid_batch(s["q"]), dtype=bool)
+            row[mode] = {"mode_used": tr.mode, "note": tr.note, "duration_s": tr.duration, "timing_s": el,
+                         "peak_velocity": float(np.max(np.abs(s["qd"]) / tr.limits.velocity)),
+                         "peak_acceleration": float(np.max(np.abs(s["qdd"]) / tr.limits.acceleration)),
+                         "samples_valid": bool(not bad.any()), "invalid_samples": int(bad.sum()),
+                         "deepest_penetration_m": _deepest(robot, checker, s["q"][bad])}
+        row["ratio"] = row["blend"]["duration_s"] / row["stop"]["duration_s"]
+        rows.append(row)
+        b, st = row["blend"], row["stop"]
+        print(f"{rname:6s} {sname:9s} seed {seed}: {len(r.path):3d} waypoints  stop {st['duration_s']:6.2f} s  "
+              f"blend {b['duration_s']:6.2f} s ({b['mode_used']}, x{row['ratio']:.2f})  timing "
+              f"{st['timing_s'] * 1e3:.0f} / {b['timing_s'] * 1e3:.0f} ms  peak v {b['peak_velocity']:.3f} "
+              f"a {b['peak_acceleration']:.3f}  invalid samples {st['invalid_samples']} / {b['invalid_samples']} "
+              f"(deepest {max(st['deepest_penetration_m'], b['deepest_penetration_m']) * 1e6:.0f} um)")
     ratios = np.array([x["ratio"] for x in rows])
     blended = [x for x in rows if x["blend"]["mode_used"] == "blend"]
     summary = {
@@ -96,10 +85,7 @@ def main() -> int:
                                       for x in rows), default=None),
     }
     print("summary:", summary)
-    write_json(args.json, {"benchmark": "bench_timing", "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                           "machine": machine_info(), "command": command_line(), "budget_s": args.budget,
-                           "rows": rows, "summary": summary})
-    print(f"wrote {args.json}")
+    save_benchmark(args.json, "bench_timing", {"budget_s": args.budget, "rows": rows, "summary": summary})
     return 0
 
 

@@ -255,6 +255,43 @@ def write_json(path: str | os.PathLike, result: dict[str, Any]) -> Path:
     return p
 
 
+def add_grid_arguments(ap: argparse.ArgumentParser, json_default: str, robots=("jaco", "panda"),
+                       seeds=(0, 1, 2), budget: float | None = 30.0) -> None:
+    """The (robot, scene, seed) grid of the per-query scripts in ``benchmarks/``: ``--robots``,
+    ``--scenes`` (the three built-in ones), ``--seeds``, ``--budget`` (seconds; left out when None) and
+    ``--json``."""
+    ap.add_argument("--robots", nargs="+", default=list(robots))
+    ap.add_argument("--scenes", nargs="+", default=["divider", "cupboard", "lab"])
+    ap.add_argument("--seeds", nargs="+", type=int, default=list(seeds))
+    if budget is not None:
+        ap.add_argument("--budget", type=float, default=budget)
+    ap.add_argument("--json", default=json_default)
+
+
+def iter_grid(args: argparse.Namespace):
+    """``(robot name, Robot, scene name, CollisionChecker, seed)`` over ``args.robots x args.scenes x
+    args.seeds`` (:func:`add_grid_arguments`): each robot loaded and each checker built once."""
+    from ..collision import CollisionChecker
+    from ..robots import load_robot
+    from ..scenes.builtin import get_scene
+
+    for rname in args.robots:
+        robot = load_robot(rname)
+        for sname in args.scenes:
+            checker = CollisionChecker(robot, get_scene(sname, robot.name))
+            for seed in args.seeds:
+                yield rname, robot, sname, checker, seed
+
+
+def save_benchmark(path: str | os.PathLike, name: str, fields: dict[str, Any]) -> Path:
+    """Write a script benchmark's JSON: ``benchmark`` (``name``), ``date`` (UTC), ``machine``
+    (:func:`machine_info`), ``command`` (:func:`command_line`), then ``fields``; prints where."""
+    out = write_json(path, {"benchmark": name, "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                            "machine": machine_info(), "command": command_line(), **fields})
+    print(f"wrote {out}")
+    return out
+
+
 # ------------------------------------------------------------------------------- the benchmark
 
 
