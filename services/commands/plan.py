@@ -26,7 +26,7 @@ def register(subparsers) -> None:
     p.add_argument("--warmup", type=float, default=0.0, help="seconds the bucket fills before planning")
     p.add_argument("--simplify", action="store_true", help="shorten the path by seeded shortcuts (reproducible for --seed)")
     p.add_argument("--margin", type=float, default=0.0,
-                   help="clearance in metres kept from the scene's obstacles (primitives only; 0: contact)")
+                   help="clearance in metres kept from the scene's obstacles (0: contact)")
     p.add_argument("--verify-resolution", type=float, default=None,
                    help="re-check of the returned edges (default: each whole motion certified free, pdmp.certify, "
                         "where the robot allows it); 0 insists on certificates; R > 0 tests states R rad apart")

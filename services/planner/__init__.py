@@ -639,7 +639,7 @@ def register_args(p: argparse.ArgumentParser) -> None:
                         "for this long; 0 turns the warning off (default 5; env PDMP_FEED_SILENT_S)")
     p.add_argument("--margin", type=float, default=float(os.environ.get("PDMP_MARGIN", "0")),
                    help="clearance in metres every path keeps from the scene's obstacles, the least a request "
-                        "gets (its 'margin' may ask for more; primitives only; default 0: contact; env PDMP_MARGIN)")
+                        "gets (its 'margin' may ask for more; default 0: contact; env PDMP_MARGIN)")
     p.add_argument("--feed-forget-s", type=float, default=float(os.environ.get("PDMP_FEED_FORGET_S", "600")),
                    help="forget a sample feed (its bucket and gauges) silent for this long; 0 never. At the "
                         f"cap of {MAX_STREAMS} feeds the one silent longest is forgotten for a new one "

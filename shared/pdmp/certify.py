@@ -198,6 +198,7 @@ class MotionCertifier:
         self.max_checks = int(checker.config.certify_max_checks)
         joint_ids = np.array([self.model.getJointId(n) for n in self.space.names], dtype=int)
         self.W = motion_rates(self.model, self.gmodel, joint_ids)
+        self.base = np.asarray(checker.pair_margins, dtype=float)  # a mesh obstacle's clearance
         self.data = self.model.createData()
         self.gdata = pin.GeometryData(self.gmodel)
         self._requests = list(self.gdata.collisionRequests)
@@ -248,7 +249,7 @@ class MotionCertifier:
         try:
             while True:
                 margins = lam * (0.5 ** level / 2.0)
-                self._set_margins(margins)
+                self._set_margins(margins + self.base)
                 todo = sorted({t for iv in intervals for t in iv if not passed.get(t, False)})
                 Qp = self.robot.to_pin(sp.interpolate(q1, q2, np.asarray(todo))) if todo else []
                 for t, qp in zip(todo, Qp, strict=True):

@@ -67,10 +67,12 @@ class CheckerConfig:
     ``certify_tolerance`` (m) and ``certify_max_checks``: settings of the certified motion check
     (``motion_valid(..., resolution=EXACT)``, :mod:`pdmp.certify`): a motion that passes within
     ``certify_tolerance`` of contact, or needs more than ``certify_max_checks`` states, is not certified.
-    ``margin``: clearance (metres) the robot keeps from every scene obstacle: the obstacles are
-    checked grown by it (:meth:`~pdmp.scenes.model.Obstacle.inflated`; primitives only, a mesh
-    obstacle raises SceneError). 0, the default, is contact: a path may pass within micrometres of
-    an obstacle. Self-collision pairs are not padded. The broad phase sees the grown shapes too.
+    ``margin``: clearance (metres) the robot keeps from every scene obstacle: primitive obstacles
+    are checked grown by it (:meth:`~pdmp.scenes.model.Obstacle.inflated`: closed form, a box's
+    corners a little beyond the true offset), a mesh obstacle through a coal security margin on each
+    of its pairs (exact: closer than ``margin`` counts as contact). 0, the default, is contact: a
+    path may pass within micrometres of an obstacle. Self-collision pairs are not padded. The broad
+    phase sees the grown shapes and the margins too; certified motions keep the margin as well.
     """
 
     resolution: float = 0.05
@@ -138,6 +140,17 @@ def _bisection_fractions(n: int) -> np.ndarray:
     return out
 
 
+def _pair_margins(gm: pin.GeometryModel, padded: set[int], margin: float) -> np.ndarray:
+    """``(P,)`` security margin (m) per collision pair: ``margin`` where one side is a padded obstacle."""
+    return np.array([margin if (cp.first in padded or cp.second in padded) else 0.0 for cp in gm.collisionPairs])
+
+
+def _apply_margins(gd: pin.GeometryData, margins: np.ndarray) -> None:
+    if margins.any():
+        for req, m in zip(gd.collisionRequests, margins.tolist(), strict=True):
+            req.security_margin = m
+
+
 def _se3(pose) -> pin.SE3:
     T = pose.matrix()
     return pin.SE3(T[:3, :3].copy(), T[:3, 3].copy())
@@ -173,14 +186,19 @@ class CollisionChecker:
         n_robot = len(gm.geometryObjects)
         self.robot_geometry_names = tuple(g.name for g in gm.geometryObjects)
         robot_names = set(self.robot_geometry_names)
-        obstacle_ids = []
+        margin = float(self.config.margin)
+        obstacle_ids, padded = [], set()  # padded: meshes, kept apart by a security margin on their pairs
         for obs in self.scene.obstacles:
             if obs.name in robot_names:
                 raise ConfigurationError(
                     f"scene {self.scene.name!r}: obstacle name {obs.name!r} clashes with a robot geometry"
                 )
-            go = pin.GeometryObject(obs.name, 0, 0, _se3(obs.pose), obs.inflated(self.config.margin).coal_geometry())
+            as_mesh = obs.shape == "mesh"
+            shape = obs if (as_mesh or margin == 0) else obs.inflated(margin)
+            go = pin.GeometryObject(obs.name, 0, 0, _se3(obs.pose), shape.coal_geometry())
             obstacle_ids.append(gm.addGeometryObject(go))
+            if as_mesh and margin > 0:
+                padded.add(obstacle_ids[-1])
         self.obstacle_names = tuple(o.name for o in self.scene.obstacles)
 
         # Base geometry vs obstacles: configuration independent, so test once here.
@@ -193,6 +211,7 @@ class CollisionChecker:
         self.ignored_pairs: tuple[tuple[str, str], ...] = ()
         if fixed and obstacle_ids:
             pd = pin.GeometryData(probe)
+            _apply_margins(pd, _pair_margins(probe, padded, margin))
             data = self.model.createData()
             pin.computeCollisions(self.model, data, probe, pd, pin.neutral(self.model), False)
             ignored = []
@@ -213,6 +232,8 @@ class CollisionChecker:
             for j in obstacle_ids:
                 if (gi, gm.geometryObjects[j].name) not in ignored_set:
                     gm.addCollisionPair(pin.CollisionPair(i, j))
+        self.pair_margins = _pair_margins(gm, padded, margin)
+        self.pair_margins.flags.writeable = False
         log.debug(
             "checker %s/%s: %d geometries, %d pairs", self.robot.name, self.scene.name,
             len(gm.geometryObjects), len(gm.collisionPairs)
@@ -222,11 +243,13 @@ class CollisionChecker:
     def _init_data(self) -> None:
         self.data = self.model.createData()
         self.gdata = pin.GeometryData(self.gmodel)  # per-pair results for first_collision / explain
+        _apply_margins(self.gdata, self.pair_margins)
         self._pool = None  # built lazily: only batches need it
         self._certifier = None  # built lazily: only EXACT motion checks need it
         self._mgr = None
         if self.config.broadphase and hasattr(pin, _BROADPHASE):
             self._bp_gdata = pin.GeometryData(self.gmodel)
+            _apply_margins(self._bp_gdata, self.pair_margins)
             self._mgr = getattr(pin, _BROADPHASE)(self.model, self.gmodel, self._bp_gdata)
 
     def _get_pool(self):
@@ -236,6 +259,9 @@ class CollisionChecker:
                 self._pool = getattr(pin, _BROADPHASE_POOL)(self.model, self.gmodel, n)
             elif hasattr(pin, "GeometryPool"):
                 self._pool = pin.GeometryPool(self.model, self.gmodel, n)
+            if self._pool is not None and self.pair_margins.any():
+                for gd in self._pool.getGeometryDatas():
+                    _apply_margins(gd, self.pair_margins)
         return self._pool
 
     def clone(self) -> CollisionChecker:

@@ -292,16 +292,39 @@ def test_margin_keeps_that_clearance_from_obstacles(panda, broadphase):
     assert (v1[far] == v0[far]).all()
 
 
-def test_margin_on_a_mesh_obstacle_and_bad_margins_are_clear_errors(panda, tmp_path):
+@pytest.mark.parametrize("broadphase", [True, False])
+def test_margin_on_a_mesh_obstacle_is_exact_and_bad_margins_are_clear_errors(panda, tmp_path, broadphase):
     import trimesh
-    from pdmp.errors import SceneError
 
-    stl = tmp_path / "cube.stl"
-    trimesh.creation.box(extents=(0.1, 0.1, 0.1)).export(stl)
-    scene = Scene("m", (Obstacle("cube", "mesh", mesh_path=str(stl), pose=Pose((0.5, 0, 0.5))),))
-    CollisionChecker(panda, scene, CheckerConfig())  # no margin: fine
-    with pytest.raises(SceneError, match="cube.*primitive"):
-        CollisionChecker(panda, scene, CheckerConfig(margin=0.01))
+    stl = tmp_path / "wall.stl"
+    trimesh.creation.box(extents=(0.05, 1.0, 0.6)).export(stl)
+    scene = Scene("m", (Obstacle("wall", "mesh", mesh_path=str(stl), pose=Pose((0.5, 0, 0.3))),))
+    exact = CollisionChecker(panda, scene, CheckerConfig(broadphase=broadphase))
+    padded = CollisionChecker(panda, scene, CheckerConfig(margin=0.03, broadphase=broadphase, batch_min=2))
+    Q = panda.space.sample_uniform(np.random.default_rng(3), 400)
+    v0, v1 = exact.is_valid_batch(Q), padded.is_valid_batch(Q)  # the batch goes through the pool
+    assert [padded.is_valid(q) for q in Q[:60]] == v1[:60].tolist()  # and one by one the same
+    clear = np.array([_obstacle_clearance(exact, q) for q in Q])
+    free = v0 & (clear > 0)
+    # a security margin is the true offset: kept exactly when farther than the margin (self-collision aside)
+    assert (v1[free & (clear > 0.03 + 1e-6)] == v0[free & (clear > 0.03 + 1e-6)]).all()
+    near = free & (clear < 0.03 - 1e-6)
+    assert near.sum() >= 5 and not v1[near].any()
+    q = Q[np.flatnonzero(near)[0]]
+    assert "wall" in padded.explain(q)  # the pair inside the margin is named
+    # certified motions keep the margin too, all along them; some that only graze it are refused
+    kept = Q[v1]
+    swept, near_miss = 0, 0
+    for i in range(30):
+        a, b = kept[i], kept[i + 1]
+        if padded.certify_motion(a, b).ok:
+            if swept < 6:
+                swept += 1
+                along = [_obstacle_clearance(exact, q) for q in panda.space.interpolate(a, b, np.linspace(0, 1, 41))]
+                assert min(along) >= 0.03 - 1e-6
+        elif exact.certify_motion(a, b).ok:
+            near_miss += 1
+    assert swept == 6 and near_miss >= 1
     for bad in (-0.01, float("nan"), 2.0):
         with pytest.raises(ValueError, match="margin"):
             CheckerConfig(margin=bad)

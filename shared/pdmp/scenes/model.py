@@ -90,7 +90,8 @@ class Obstacle:
 
         Box sides grow by ``2 margin`` (its corners then reach ``sqrt(3) margin`` further out than a
         true offset surface: conservative); sphere, cylinder and capsule radii by ``margin``, a
-        cylinder's length by ``2 margin``. A mesh has no such closed form: SceneError."""
+        cylinder's length by ``2 margin``. A mesh has no such closed form: SceneError (the collision
+        checker keeps a mesh's margin with coal security margins instead)."""
         if margin == 0:
             return self
         if self.shape == "mesh":
