@@ -1,7 +1,7 @@
 """Benchmark: certified re-check of returned edges (pdmp.certify) against the dense check it replaced.
 
 For every (robot, scene, seed) it plans the built-in query with uniform RRT-Connect, simplified as the
-planner service does, twice: with the re-check of returned edges at resolution 0.01 rad (the dense
+planner service does, twice (and a third time unsimplified, below): with the re-check of returned edges at resolution 0.01 rad (the dense
 check, the default until the sixteenth session) and certified (``verify_resolution=None``, now the
 default: :func:`pdmp.planners.common.fine_resolution`). It records status, planning time, the time
 after the search (simplification and re-check), post-search checks and path length for both, and

@@ -476,7 +476,7 @@ class PlannerService(Service):
             if checker is None:
                 try:
                     checker = _lru_put(local_checkers, key, self._shared_checker(*key).clone(), self.checkers_cap)
-                except SceneError as exc:  # e.g. a margin with a mesh obstacle in the scene
+                except SceneError as exc:  # a scene its checker cannot be built for
                     return err(ErrorKind.UNKNOWN_SCENE, f"scene {req.scene!r} cannot be checked here with a "
                                                         f"{margin:g} m margin: {exc}")
         seed = req.seed if req.seed is not None else int.from_bytes(os.urandom(4), "little")

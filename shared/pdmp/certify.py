@@ -31,7 +31,7 @@ below ``tolerance`` and an interval still fails: some pair comes within ``tolera
 there, which this test does not tell from touching; a pair that keeps a larger gap is proved free
 at a coarser level, so this only happens within ``tolerance``. Only the motion's own states count:
 where just ``q1`` or ``q2`` is that close -- a goal in near contact, valid as the caller checked it --
-the bisection goes on towards it, each level adding about one state, until the margins fall below
+the bisection goes on towards it, each level adding about two states, until the margins fall below
 its gap); UNDECIDED (``max_checks`` states were tested first). Only
 CERTIFIED counts as free. Endpoints are assumed valid (the caller checked them; they are not
 re-checked for contact), and the joint box is convex, so interpolated states stay inside it. The
@@ -144,7 +144,8 @@ def motion_rates(model: pin.Model, gmodel: pin.GeometryModel, joint_ids: np.ndar
     for j in range(1, model.njoints):
         if _axis(model.joints[j]) is None:  # prismatic: the offset grows by up to its travel
             iq = model.idx_qs[j]
-            offset[j] += max(abs(model.lowerPositionLimit[iq]), abs(model.upperPositionLimit[iq]))
+            travel = max(abs(model.lowerPositionLimit[iq]), abs(model.upperPositionLimit[iq]))
+            offset[j] += travel if travel < 1e3 else np.inf  # pinocchio's default limits are +-1.8e308
     geoms = gmodel.geometryObjects
     rates: dict[int, dict[int, float]] = {}  # geometry -> {joint id: r_{k, g}}
     for gi, go in enumerate(geoms):
@@ -166,6 +167,10 @@ def motion_rates(model: pin.Model, gmodel: pin.GeometryModel, joint_ids: np.ndar
             else:
                 below = [m for m in support if m > k]
                 r[k] = float(offset[below].sum()) + radius
+                if not math.isfinite(r[k]):
+                    raise ConfigurationError(
+                        f"motion certification: a prismatic joint between {model.names[k]!r} and "
+                        f"{geoms[gi].name!r} has no finite position limits to bound its travel")
         rates[gi] = r
     W = np.zeros((len(gmodel.collisionPairs), len(joint_ids)))
     for p, cp in enumerate(gmodel.collisionPairs):
@@ -221,7 +226,7 @@ class MotionCertifier:
         gd = pin.GeometryData(self.gmodel)
         pin.computeDistances(self.model, self.data, self.gmodel, gd, self.robot.to_pin(q))
         d = np.array([r.min_distance for r in gd.distanceResults])
-        k = int(np.argmin(d))
+        k = int(np.argmin(d - self.base))  # nearest to its own margin (a padded mesh pair's is M)
         cp, go = self.gmodel.collisionPairs[k], self.gmodel.geometryObjects
         return (go[cp.first].name, go[cp.second].name), float(d[k])
 
@@ -244,6 +249,8 @@ class MotionCertifier:
         # start where no margin exceeds MAX_MARGIN: a large security margin makes coal's narrow phase
         # walk most of two meshes' triangles, so one such query costs more than many small ones
         level = max(0, math.ceil(math.log2(max(float(lam.max()) / (2.0 * MAX_MARGIN), 1.0))))
+        if 2 ** min(level, 62) + 1 > self.max_checks:  # a first level past the cap: nothing to test
+            return Certificate(CertificateStatus.UNDECIDED, 0, level, 0.0, None)
         n0 = 2 ** level
         intervals = [(i / n0, (i + 1) / n0) for i in range(n0)]
         try:

@@ -223,7 +223,8 @@ class CollisionChecker:
             )
             for a, b in self.ignored_pairs:
                 log.warning(
-                    "scene %s: robot base geometry %s already touches obstacle %s; that pair is ignored "
+                    "scene %s: robot base geometry %s already touches obstacle %s (or is within the margin); "
+                    "that pair is ignored "
                     "(it cannot change with the configuration)", self.scene.name, a, b
                 )
         ignored_set = {(a, b) for a, b in self.ignored_pairs}

@@ -225,3 +225,26 @@ def test_bad_inputs_get_clear_errors(panda):
 
     with pytest.raises(ConfigurationError, match="verify_resolution=0"):
         fine_resolution(Sampled(), CommonConfig(verify_resolution=EXACT))
+
+
+def test_prismatic_without_limits_and_a_first_level_past_the_cap(panda):
+    import coal
+    from pdmp.errors import ConfigurationError
+
+    model = pin.Model()  # pinocchio's default prismatic limits are +-1.8e308: no travel bound
+    j = model.addJoint(0, pin.JointModelPX(), pin.SE3.Identity(), "slide")
+    gm = pin.GeometryModel()
+    gm.addGeometryObject(pin.GeometryObject("box", j, j, pin.SE3.Identity(), coal.Box(0.1, 0.1, 0.1)))
+    gm.addGeometryObject(pin.GeometryObject("wall", 0, 0, pin.SE3.Identity(), coal.Box(0.1, 0.1, 0.1)))
+    gm.addCollisionPair(pin.CollisionPair(0, 1))
+    assert motion_rates(model, gm, np.array([j])).tolist() == [[1.0]]  # a slide alone moves its link at rate 1
+    turn = model.addJoint(0, pin.JointModelRZ(), pin.SE3.Identity(), "turn")  # a slide below a turn: how far
+    slide = model.addJoint(turn, pin.JointModelPX(), pin.SE3.Identity(), "slide2")  # out is unbounded
+    gm.addGeometryObject(pin.GeometryObject("arm", slide, slide, pin.SE3.Identity(), coal.Box(0.1, 0.1, 0.1)))
+    gm.addCollisionPair(pin.CollisionPair(2, 1))
+    with pytest.raises(ConfigurationError, match="no finite position limits"):
+        motion_rates(model, gm, np.array([j, turn, slide]))
+    capped = CollisionChecker(panda, _pin_scene((0.0, 0.0, 2.0), 0.05), CheckerConfig(certify_max_checks=4))
+    cert = capped.certify_motion(QA, QB)
+    assert cert.status is CertificateStatus.UNDECIDED and cert.checks == 0
+    assert not capped.motion_valid(QA, QB, resolution=EXACT)
