@@ -78,6 +78,7 @@ def run_mbm(
     progress: bool = False,
     delivery: str = "pull",
     defensive: DefensiveMixture = DEFAULT,
+    verify_resolution: float | None = None,
 ) -> dict[str, Any]:
     """Run the benchmark of the module docstring on the set folder(s) in ``problems``.
 
@@ -85,7 +86,8 @@ def run_mbm(
     with seed ``seed + k``. ``occupancy_config``: the map's :class:`pdmp.occupancy.OccupancyConfig`
     (None: its defaults); ``cache``: the map cache of :func:`pdmp.maps.learn_or_load_map`;
     ``delivery``: the shared process producer's (``pull`` | ``thread``); ``defensive``: the PDMP
-    queries' :class:`pdmp.mixture.DefensiveMixture`.
+    queries' :class:`pdmp.mixture.DefensiveMixture`; ``verify_resolution``: the planner's re-check of
+    found edges (None: certified, :func:`pdmp.planners.common.fine_resolution`).
     """
     import numpy as np
     import torch
@@ -107,6 +109,9 @@ def run_mbm(
         raise PlanningError(f"bench mbm: budget must be positive seconds, got {budget}")
     if limit is not None and limit < 1:
         raise PlanningError(f"bench mbm: limit must be >= 1, got {limit}")
+    overrides = dict(PLANNER_OVERRIDES.get(planner, {}))
+    if verify_resolution is not None:
+        overrides["verify_resolution"] = float(verify_resolution)
     torch.set_num_threads(1)
     robot = load_robot("panda")
     mcfg = morph_config or MorphConfig()
@@ -144,7 +149,7 @@ def run_mbm(
                     rec.update(map_seconds=time.perf_counter() - t0, map_cached=bool(meta.get("cached")),
                                map_train_seconds=meta.get("seconds"), map_accuracy=meta.get("accuracy"))
                 cfg = InProcessConfig(planner=planner, sampler=sampler, seed=seed + k, warmup_s=warmup_s,
-                                      planner_overrides=PLANNER_OVERRIDES.get(planner, {}), defensive=defensive)
+                                      planner_overrides=overrides, defensive=defensive)
                 factory = None if shared is None else (lambda b, net=net: _HotSwap(shared, b, net))
                 with InProcessPDMP(robot, prob.scene, net, cfg, checker=checker, morph_config=mcfg,
                                    producer_factory=factory) as pd:
@@ -183,6 +188,7 @@ def run_mbm(
         "limit": limit,
         "seed": seed,
         "warmup_s": warmup_s,
+        "verify_resolution": verify_resolution,
         "delivery": delivery if sampler == "pdmp" else None,
         "defensive": defensive.to_dict() if sampler == "pdmp" else None,
         "morph_config": asdict(mcfg) if sampler == "pdmp" else None,
@@ -304,6 +310,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--map-epochs", type=int, default=None,
                    help="override OccupancyConfig.epochs of each problem's map (fewer: faster, coarser)")
     p.add_argument("--no-cache", action="store_true", help="learn the maps afresh (no map cache)")
+    p.add_argument("--verify-resolution", type=float, default=None,
+                   help="the planner's re-check of found edges: default certified (pdmp.certify); R > 0 tests "
+                        "states R rad apart (0.01: the default before the sixteenth session)")
     p.add_argument("--report", metavar="FILE", default=None, help="also write a Markdown table here")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -312,7 +321,8 @@ def run_from_args(args: argparse.Namespace) -> dict[str, Any]:
     result = run_mbm(args.problems, planner=args.planner, sampler=args.sampler, budget=args.budget,
                      limit=args.limit, seed=args.seed, morph_config=morph_config_from_args(args),
                      occupancy_config=occupancy_config_from_args(args), warmup_s=args.warmup, cache=not args.no_cache,
-                     progress=not args.no_progress, delivery=args.delivery, defensive=defensive_from_args(args))
+                     progress=not args.no_progress, delivery=args.delivery, defensive=defensive_from_args(args),
+                     verify_resolution=args.verify_resolution)
     if args.report:
         from .report import write_mbm_report
 
