@@ -52,6 +52,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from .collision import set_security_margins
 from .errors import ConfigurationError
 
 log = logging.getLogger(__name__)
@@ -211,10 +212,6 @@ class MotionCertifier:
         if checker.config.broadphase and hasattr(pin, _BROADPHASE):
             self._mgr = getattr(pin, _BROADPHASE)(self.model, self.gmodel, self.gdata)
 
-    def _set_margins(self, margins: np.ndarray) -> None:
-        for req, m in zip(self._requests, margins.tolist(), strict=True):
-            req.security_margin = m
-
     def _apart(self, qp: np.ndarray) -> bool:
         """Every pair farther apart than its current security margin at pinocchio configuration ``qp``."""
         if self._mgr is not None:
@@ -256,7 +253,7 @@ class MotionCertifier:
         try:
             while True:
                 margins = lam * (0.5 ** level / 2.0)
-                self._set_margins(margins + self.base)
+                set_security_margins(self._requests, margins + self.base)
                 todo = sorted({t for iv in intervals for t in iv if not passed.get(t, False)})
                 Qp = self.robot.to_pin(sp.interpolate(q1, q2, np.asarray(todo))) if todo else []
                 for t, qp in zip(todo, Qp, strict=True):

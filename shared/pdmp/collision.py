@@ -44,7 +44,6 @@ _BROADPHASE = "BroadPhaseManager_DynamicAABBTreeCollisionManager"
 _BROADPHASE_POOL = "BroadPhaseManagerPool_DynamicAABBTreeCollisionManager"
 
 
-
 @dataclass(frozen=True)
 class CheckerConfig:
     """Settings of :class:`CollisionChecker`.
@@ -145,10 +144,15 @@ def _pair_margins(gm: pin.GeometryModel, padded: set[int], margin: float) -> np.
     return np.array([margin if (cp.first in padded or cp.second in padded) else 0.0 for cp in gm.collisionPairs])
 
 
+def set_security_margins(requests, margins: np.ndarray) -> None:
+    """Set ``margins`` ``(P,)`` (m) as the ``security_margin`` of each pair's coal collision request."""
+    for req, m in zip(requests, margins.tolist(), strict=True):
+        req.security_margin = m
+
+
 def _apply_margins(gd: pin.GeometryData, margins: np.ndarray) -> None:
     if margins.any():
-        for req, m in zip(gd.collisionRequests, margins.tolist(), strict=True):
-            req.security_margin = m
+        set_security_margins(gd.collisionRequests, margins)
 
 
 def _se3(pose) -> pin.SE3:
