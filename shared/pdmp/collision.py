@@ -28,6 +28,7 @@ from __future__ import annotations
 import functools
 import logging
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,6 +67,10 @@ class CheckerConfig:
     ``certify_tolerance`` (m) and ``certify_max_checks``: settings of the certified motion check
     (``motion_valid(..., resolution=EXACT)``, :mod:`pdmp.certify`): a motion that passes within
     ``certify_tolerance`` of contact, or needs more than ``certify_max_checks`` states, is not certified.
+    ``proof_cache``: how many certified motions the checker remembers (least recently used dropped
+    first; 0: none). A planner certifies its path's edges during the search, simplification certifies
+    its shortcuts, and the final re-check certifies the result's edges again: a proof that is
+    remembered is not recomputed (:meth:`CollisionChecker.certify_motion`, :meth:`~CollisionChecker.known_free`).
     ``margin``: clearance (metres) the robot keeps from every scene obstacle: primitive obstacles
     are checked grown by it (:meth:`~pdmp.scenes.model.Obstacle.inflated`: closed form, a box's
     corners a little beyond the true offset), a mesh obstacle through a coal security margin on each
@@ -82,8 +87,11 @@ class CheckerConfig:
     margin: float = 0.0
     certify_tolerance: float = 1e-4
     certify_max_checks: int = 20_000
+    proof_cache: int = 4096
 
     def __post_init__(self) -> None:
+        if self.proof_cache < 0:
+            raise ValueError(f"CheckerConfig.proof_cache must be >= 0 motions, got {self.proof_cache!r}")
         if not (math.isfinite(self.certify_tolerance) and 0 < self.certify_tolerance <= 0.01):
             raise ValueError(f"CheckerConfig.certify_tolerance must be in (0, 0.01] m, got {self.certify_tolerance!r}")
         if self.certify_max_checks < 1:
@@ -251,6 +259,7 @@ class CollisionChecker:
         _apply_margins(self.gdata, self.pair_margins)
         self._pool = None  # built lazily: only batches need it
         self._certifier = None  # built lazily: only EXACT motion checks need it
+        self._proofs: OrderedDict[tuple, object] = OrderedDict()  # certified motions, least recent first
         self._mgr = None
         if self.config.broadphase and hasattr(pin, _BROADPHASE):
             self._bp_gdata = pin.GeometryData(self.gmodel)
@@ -409,11 +418,45 @@ class CollisionChecker:
         """A :class:`pdmp.certify.Certificate` for the straight motion ``q1 -> q2`` (both assumed valid):
         CERTIFIED proves that no active pair touches anywhere on it, not only at sampled states.
         Raises ConfigurationError for a non-finite configuration or a robot it cannot bound
-        (:attr:`certifies_motions`)."""
+        (:attr:`certifies_motions`).
+
+        A motion certified before (either way round, among the last ``config.proof_cache``) returns
+        its remembered certificate: nothing is tested and ``checks`` does not grow (the certificate's
+        own ``checks`` are those of its proof). Only CERTIFIED outcomes are remembered."""
+        n1, n2 = self._normalized_pair(q1, q2)
+        key = self._proof_key(n1, n2)
+        cert = self._proofs.get(key)
+        if cert is not None:
+            self._proofs.move_to_end(key)
+            return cert
+        cert = self._get_certifier().certify(n1, n2)
+        if cert.ok and self.config.proof_cache:
+            self._proofs[key] = cert
+            if len(self._proofs) > self.config.proof_cache:
+                self._proofs.popitem(last=False)
+        return cert
+
+    def known_free(self, q1: np.ndarray, q2: np.ndarray) -> bool:
+        """Whether the straight motion ``q1 -> q2`` is among the remembered certified ones
+        (:meth:`certify_motion`); tests nothing. Raises ConfigurationError like it."""
+        return self._proof_key(*self._normalized_pair(q1, q2)) in self._proofs
+
+    def _normalized_pair(self, q1: np.ndarray, q2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         q1, q2 = self._as_config(q1), self._as_config(q2)
         if not (np.isfinite(q1).all() and np.isfinite(q2).all()):
             raise ConfigurationError(f"{self.robot.name}: cannot certify a motion between non-finite configurations")
-        return self._get_certifier().certify(self.space.normalize(q1), self.space.normalize(q2))
+        return self.space.normalize(q1), self.space.normalize(q2)
+
+    def _proof_key(self, n1: np.ndarray, n2: np.ndarray) -> tuple:
+        """The proof cache's key of the normalized motion ``n1 -> n2``: the same for ``n2 -> n1``,
+        which passes through the same states, unless a continuous joint turns by half a turn (the
+        short way round is a tie, and the two directions go round opposite ways)."""
+        a, b = n1.tobytes(), n2.tobytes()
+        if self._wrap:
+            d = self.space.difference(n1, n2)[self.space.continuous]
+            if (np.abs(d) >= math.pi - 1e-9).any():
+                return (a, b, "directed")
+        return (a, b) if a <= b else (b, a)
 
     def first_invalid_state(
         self, q1: np.ndarray, q2: np.ndarray, resolution: float | None = None

@@ -248,3 +248,73 @@ def test_prismatic_without_limits_and_a_first_level_past_the_cap(panda):
     cert = capped.certify_motion(QA, QB)
     assert cert.status is CertificateStatus.UNDECIDED and cert.checks == 0
     assert not capped.motion_valid(QA, QB, resolution=EXACT)
+
+
+def test_proofs_are_remembered_either_way_round(panda):
+    checker = CollisionChecker(panda, _pin_scene((0.0, 0.0, 2.0), 0.05))
+    assert not checker.known_free(QA, QB)
+    cert = checker.certify_motion(QA, QB)
+    assert cert.ok and checker.known_free(QA, QB) and checker.known_free(QB, QA)
+    before = checker.checks
+    assert checker.certify_motion(QB, QA) is cert and checker.motion_valid(QA, QB, EXACT)
+    assert checker.checks == before  # nothing tested again
+    assert not checker.clone().known_free(QA, QB)  # a clone starts with no proofs
+    # a motion that is not certified is not remembered: it is tested again
+    centre = _geometry_centre(panda, QA + (QB - QA) / 12, "panda_leftfinger_2")
+    pinned = CollisionChecker(panda, _pin_scene(centre, 0.002))
+    assert pinned.certify_motion(QA, QB).status is CertificateStatus.COLLIDES
+    before = pinned.checks
+    assert not pinned.known_free(QA, QB) and not pinned.certify_motion(QA, QB).ok and pinned.checks > before
+
+
+def test_proof_cache_size_and_off(panda):
+    scene = _pin_scene((0.0, 0.0, 2.0), 0.05)
+    qc = QA + np.array([0, 0, 0.3, 0, 0, 0, 0])
+    one = CollisionChecker(panda, scene, CheckerConfig(proof_cache=1))
+    one.certify_motion(QA, QB)
+    one.certify_motion(QA, qc)
+    assert one.known_free(QA, qc) and not one.known_free(QA, QB)  # the least recently used went
+    off = CollisionChecker(panda, scene, CheckerConfig(proof_cache=0))
+    first = off.certify_motion(QA, QB)
+    before = off.checks
+    assert not off.known_free(QA, QB) and off.certify_motion(QA, QB) == first and off.checks - before == first.checks
+    with pytest.raises(ValueError, match="proof_cache"):
+        CheckerConfig(proof_cache=-1)
+
+
+def test_a_half_turn_of_a_continuous_joint_is_remembered_one_way_only():
+    # joint 6 of the Jaco (the wrist, continuous) turning by pi: the short way round is a tie, so
+    # 0 -> -pi and -pi -> 0 go round opposite halves of the circle: different motions
+    jaco = load_robot("jaco")
+    checker = CollisionChecker(jaco, _pin_scene((0.0, 0.0, 3.0), 0.05))
+    q1 = np.array([0.0, 2.9, 1.3, -2.07, 1.4, 0.0])
+    q2 = q1.copy()
+    q2[5] = -np.pi
+    assert checker.is_valid(q1) and checker.is_valid(q2)
+    assert checker.certify_motion(q1, q2).ok and checker.known_free(q1, q2)
+    assert not checker.known_free(q2, q1)
+    q3 = q1.copy()
+    q3[5] = -3.0  # less than half a turn: one motion either way round
+    assert checker.certify_motion(q1, q3).ok and checker.known_free(q3, q1)
+
+
+def test_simplification_uses_proofs_and_gives_the_same_path(panda):
+    # pieces of a proved segment need no new certificate; the result is the one without the cache
+    from pdmp.inprocess import plan_once
+    from pdmp.planners.simplify import simplify_path
+
+    r = plan_once("panda", "lab", planner="rrtc", sampler="uniform", budget_s=20.0, seed=1, simplify=False)
+    assert r.solved
+    P = panda.space.normalize(np.asarray(r.path, dtype=float))
+    out = {}
+    for size in (0, 4096):
+        checker = CollisionChecker(panda, builtin_scene("lab", "panda"), CheckerConfig(proof_cache=size))
+        assert all(checker.certify_motion(a, b).ok for a, b in zip(P[:-1], P[1:], strict=True))  # as the search did
+        before = checker.checks
+        s = simplify_path(checker, panda.space, P, max_time=1e9, seed=1)
+        assert not s.truncated and s.shortcuts > 0
+        out[size] = (s.path, checker.checks - before, checker)
+    np.testing.assert_array_equal(out[0][0], out[4096][0])
+    assert out[4096][1] < out[0][1]
+    fresh = CollisionChecker(panda, builtin_scene("lab", "panda"))
+    assert all(fresh.certify_motion(a, b).ok for a, b in zip(out[4096][0][:-1], out[4096][0][1:], strict=True))
