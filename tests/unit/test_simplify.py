@@ -113,3 +113,37 @@ def test_repeated_waypoints_and_no_snapping_are_handled():
     assert path_cost(world.space, out.path) < path_cost(world.space, path)
     still = simplify_path(world, world.space, np.repeat(path[:1], 3, axis=0)).path  # a path that does not move
     assert len(still) >= 2 and np.array_equal(still, np.repeat(path[:1], len(still), axis=0))
+
+
+def test_a_backstop_in_a_later_round_keeps_the_completed_rounds_path(monkeypatch):
+    # a clock that advances with every motion check: the backstop ends round 2 wherever it runs, and
+    # the result is round 1's path, the same as a one-round simplification without a backstop
+    import pdmp.planners.simplify as simp
+
+    world, path = _zigzag()
+    one = simplify_path(world, world.space, path, max_time=1e9, seed=2, config=SimplifyConfig(rounds=1))
+    full = simplify_path(world, world.space, path, max_time=1e9, seed=2)
+    assert full.rounds >= 2 and not full.truncated and one.rounds == 1  # premise: a second round runs
+
+    clock = {"t": 0.0, "limit": None}
+
+    class Clocked(type(world)):
+        def motion_valid(self, q1, q2, resolution=None):
+            clock["t"] += 1.0
+            return super().motion_valid(q1, q2, resolution)
+
+    timed = Clocked.__new__(Clocked)
+    timed.__dict__.update(world.__dict__)
+    monkeypatch.setattr(simp.time, "perf_counter", lambda: clock["t"])
+    clock["t"] = 0.0
+    simplify_path(timed, world.space, path, max_time=1e9, seed=2, config=SimplifyConfig(rounds=1))
+    round1 = clock["t"]  # motion checks of round 1 (shortcuts and vertex collapsing)
+    clock["t"] = 0.0
+    out = simplify_path(timed, world.space, path, max_time=round1 + 2.0, seed=2)
+    assert out.truncated and out.rounds == 1
+    assert np.array_equal(out.path, one.path) and (out.shortcuts, out.attempts) == (one.shortcuts, one.attempts)
+    # cut short in the first round, the partial path comes back
+    clock["t"] = 0.0
+    early = simplify_path(timed, world.space, path, max_time=3.0, seed=2)
+    assert early.truncated and early.rounds == 0 and early.attempts > 0
+    assert verify_path(world, world.space, early.path, 0.002)[0]

@@ -552,8 +552,9 @@ class CommonConfig:
     certifies them with a :class:`~pdmp.collision.CollisionChecker`; a number: states that far apart).
     ``simplify``: shorten the result by seeded shortcuts (:func:`pdmp.planners.simplify.simplify_path`,
     drawing from ``seed``), reproducible like the search; ``simplify_time`` is its wall-time backstop
-    (``extra["simplify_truncated"]`` says it fired, the one case in which the seed may not reproduce
-    the path).
+    (``extra["simplify_truncated"]`` says it fired; the result is then the path of the rounds it let
+    finish, ``extra["simplify_rounds"]``, which the seed reproduces unless the backstop ends another
+    round -- or the first, whose partial path is kept).
     ``try_direct`` (RRT-Connect and RRT*; Lazy-PRM* links the goal itself and the OMPL planners
     and STOMP ignore it): before searching, check the straight motion start -> goal once (at the
     search's resolution, then by the fine re-check) and return ``[start, goal]`` when it is
@@ -630,6 +631,7 @@ def finish(
                 result.extra["cost_unsimplified"] = path_cost(space, result.path)
                 result.extra["simplify_shortcuts"] = simplified.shortcuts
                 result.extra["simplify_truncated"] = simplified.truncated
+                result.extra["simplify_rounds"] = simplified.rounds
                 result.path = simplified.path
         ok, msg = verify_path(validator, space, result.path, res)
         if not ok and result.path is not raw:

@@ -35,7 +35,9 @@ There is no B-spline smoothing: OMPL's ``smoothBSpline`` (deterministic) added a
 for under 1 % of length; :mod:`pdmp.trajectory`'s blend mode is the smoothing step. Continuous joints
 are interpolated the short way round (:meth:`pdmp.space.JointSpace.interpolate`, and OMPL's SO(2)).
 ``max_time`` is a backstop for a service, not the stopping rule: when it ends the work early the result
-says so (``truncated``), and only then may the same seed give another path. The caller re-validates
+says so (``truncated``) and is the path of the rounds completed before it (the round it cut short is
+dropped), so the same seed gives the same path again unless the backstop ends a different round (or the
+first: then the partial round's path is kept). The caller re-validates
 the result (:func:`pdmp.planners.common.verify_path`).
 """
 
@@ -76,12 +78,16 @@ class SimplifyConfig:
 @dataclass(frozen=True)
 class Simplified:
     """``path`` ``(M, dof)`` with the input's endpoints; ``shortcuts`` accepted of ``attempts`` drawn;
-    ``truncated``: ``max_time`` ended the work (the one case in which a seed may not reproduce it)."""
+    ``truncated``: ``max_time`` ended the work; ``rounds``: rounds completed (shortcuts and vertex
+    collapsing). A truncated result is the path of the completed rounds, which a seed reproduces as
+    long as the backstop ends the same round; only when it ends the first does the partial round's
+    path come back (shorter than none, but timing dependent)."""
 
     path: np.ndarray
     shortcuts: int
     attempts: int
     truncated: bool
+    rounds: int = 0
 
 
 def _locate(cum: np.ndarray, s: float, thr: float) -> tuple[int, int, float]:
@@ -183,7 +189,7 @@ def simplify_path(
     cfg = config or SimplifyConfig()
     path = np.asarray(path, dtype=float)
     if len(path) <= 2:
-        return Simplified(path.copy(), 0, 0, False)
+        return Simplified(path.copy(), 0, 0, False, 0)
     deadline = time.perf_counter() + float(max_time)
     fine = fine_resolution(validator) if resolution is None else float(resolution)
     rng = np.random.default_rng(seed)
@@ -194,6 +200,8 @@ def simplify_path(
     osp = OMPLSpace(space, validator, fine)
     ps = og.PathSimplifier(osp.si)
     P, shortcuts, attempts, truncated = path.copy(), 0, 0, False
+    done = (P, 0, 0)  # the path and counts at the end of the last completed round
+    rounds = 0
     for _ in range(cfg.rounds):
         before = float(space.distance(P[:-1], P[1:]).sum())
         P, n_ok, n_try, truncated = shortcut(validator, space, P, rng, cfg, fine, deadline)
@@ -205,9 +213,16 @@ def simplify_path(
                 p = osp.path_from_array(P)
                 ps.collapseCloseVertices(p)
                 P = osp.path_to_array(p)
-        if truncated or float(space.distance(P[:-1], P[1:]).sum()) > (1.0 - 1e-3) * before:
+        if truncated:
+            break
+        rounds += 1
+        done = (P, shortcuts, attempts)
+        if float(space.distance(P[:-1], P[1:]).sum()) > (1.0 - 1e-3) * before:
             break
     if truncated:
-        log.info("simplification stopped by its %.3g s backstop: the result may differ for the same seed", max_time)
+        if rounds:  # the completed rounds' path: it repeats whenever the backstop ends the same round
+            P, shortcuts, attempts = done
+        log.info("simplification stopped by its %.3g s backstop in round %d: %s", max_time, rounds + 1,
+                 "the completed rounds' path is kept" if rounds else "the result may differ for the same seed")
     P[0], P[-1] = path[0], path[-1]
-    return Simplified(P, shortcuts, attempts, truncated)
+    return Simplified(P, shortcuts, attempts, truncated, rounds)
