@@ -236,7 +236,19 @@ class MotionCertifier:
         sp = self.space
         q1 = np.asarray(q1, dtype=float)
         q2 = np.asarray(q2, dtype=float)
-        lam = self.W @ np.abs(sp.difference(q1, q2))
+        return self.certify_curve(lambda t: sp.interpolate(q1, q2, t), np.abs(sp.difference(q1, q2)))
+
+    def certify_curve(self, points, rates: np.ndarray) -> Certificate:
+        """Certify a curve ``q(t)``, ``t in [0, 1]``: ``points`` maps fractions ``(n,)`` to configurations
+        ``(n, dof)`` (planning coordinates; continuous joints need not be wrapped), and ``rates``
+        ``(dof,)`` bounds how fast each joint moves along it, ``|q_k(t') - q_k(t)| <= rates_k |t' - t|``
+        (a straight motion: ``|q2 - q1|``; a spline piece: ``max |dq_k/dt|``). The motion bound holds
+        for any such curve (the point velocity bound of the module docstring integrates to
+        ``|t' - t| sum_k rates_k r_{k,a}``), so the bisection of :meth:`certify` applies unchanged.
+        ``q(0)`` and ``q(1)`` are assumed valid, and every ``q(t)`` inside the joint limits: the caller
+        proves that (a straight motion stays inside the box; a spline needs its extremes checked)."""
+        sp = self.space
+        lam = self.W @ np.asarray(rates, dtype=float)
         checks, level = 0, 0
         if not lam.any():
             return Certificate(CertificateStatus.CERTIFIED, 0, 0)
@@ -255,7 +267,7 @@ class MotionCertifier:
                 margins = lam * (0.5 ** level / 2.0)
                 set_security_margins(self._requests, margins + self.base)
                 todo = sorted({t for iv in intervals for t in iv if not passed.get(t, False)})
-                Qp = self.robot.to_pin(sp.interpolate(q1, q2, np.asarray(todo))) if todo else []
+                Qp = self.robot.to_pin(points(np.asarray(todo))) if todo else []
                 for t, qp in zip(todo, Qp, strict=True):
                     if checks >= self.max_checks:
                         return Certificate(CertificateStatus.UNDECIDED, checks, level, t, None)
@@ -266,7 +278,7 @@ class MotionCertifier:
                         contact_checked.add(t)
                         checks += 1
                         if self.checker._collides_pin(qp):
-                            q = sp.interpolate(q1, q2, np.asarray([t]))[0]
+                            q = sp.normalize(points(np.asarray([t]))[0])
                             return Certificate(CertificateStatus.COLLIDES, checks, level, t,
                                                self.checker.first_collision(q))
                 failing = [(a, b) for a, b in intervals if not (passed[a] and passed[b])]
@@ -279,7 +291,7 @@ class MotionCertifier:
                     inner = [t for t in bad if 0.0 < t < 1.0]
                     if inner or level >= MAX_LEVEL:
                         t = (inner or bad)[0]
-                        pair, dist = self._closest_pair(sp.interpolate(q1, q2, np.asarray([t]))[0])
+                        pair, dist = self._closest_pair(sp.normalize(points(np.asarray([t]))[0]))
                         return Certificate(CertificateStatus.TOO_CLOSE, checks, level, t, pair, dist)
                 intervals = [iv for a, b in failing for iv in ((a, (a + b) / 2), ((a + b) / 2, b))]
                 level += 1

@@ -436,6 +436,18 @@ class CollisionChecker:
                 self._proofs.popitem(last=False)
         return cert
 
+    def certify_curve(self, points, rates: np.ndarray):
+        """A :class:`pdmp.certify.Certificate` for a curve ``t -> points(t)`` (``(n,) -> (n, dof)``,
+        ``t in [0, 1]``) whose joints move at most ``rates`` ``(dof,)`` per unit ``t``
+        (:meth:`pdmp.certify.MotionCertifier.certify_curve`: its ends valid and every state inside the
+        joint limits, the caller's to prove). Not remembered. Raises ConfigurationError like
+        :meth:`certify_motion`."""
+        rates = np.asarray(rates, dtype=float)
+        if rates.shape != (self.dof,) or not np.isfinite(rates).all() or (rates < 0).any():
+            raise ConfigurationError(f"{self.robot.name}: a curve's rates must be {self.dof} finite bounds >= 0, "
+                                     f"got {rates!r}")
+        return self._get_certifier().certify_curve(points, rates)
+
     def known_free(self, q1: np.ndarray, q2: np.ndarray) -> bool:
         """Whether the straight motion ``q1 -> q2`` is among the remembered certified ones
         (:meth:`certify_motion`); tests nothing. Raises ConfigurationError like it."""

@@ -138,8 +138,9 @@ class Trajectory:
     evaluates it, :meth:`sample` samples it every ``dt``; ``note`` says how it was made."""
 
     def __init__(self, waypoints: np.ndarray, waypoint_times: np.ndarray, limits: JointLimits, dt: float,
-                 mode: str, segments: list | None = None, spline=None, note: str = "") -> None:
+                 mode: str, segments: list | None = None, spline=None, note: str = "", geometric=None) -> None:
         self.waypoints, self.waypoint_times, self.limits, self.dt = waypoints, waypoint_times, limits, dt
+        self.geometric = geometric  # blend: the path q(s), s in [0, 1], a scipy CubicSpline (None: straight segments)
         self.duration = float(waypoint_times[-1])
         self.dof = waypoints.shape[1]
         self.mode, self.note = mode, note
@@ -234,6 +235,7 @@ def _blend(P: np.ndarray, lim: JointLimits, cfg: TimingConfig, validator: StateV
     if len(W) < 2:
         return None, "a path of one configuration has nothing to blend"
     fine = validator_resolution(validator) / 5.0
+    certify = bool(getattr(validator, "certifies_motions", False)) and callable(getattr(validator, "certify_curve", None))
     why = ""
     for attempt in range(int(cfg.blend_attempts)):
         seg = np.linalg.norm(np.diff(W, axis=0), axis=1)
@@ -250,7 +252,12 @@ def _blend(P: np.ndarray, lim: JointLimits, cfg: TimingConfig, validator: StateV
             u = np.linspace(0.0, 1.0, int(len(Q) * step / fine) + 2)
             Q = spline(u)
         ok = np.asarray(validator.is_valid_batch(Q), dtype=bool)
-        if ok.all():
+        bad: list[int] = []
+        if ok.all() and certify:
+            bad, why_not = _certify_spline(spline.cspl, validator, validator.space)
+            if bad:
+                why = f"the blended path is not certified free ({why_not}; round {attempt + 1})"
+        if ok.all() and not bad:
             k = 1.0 - cfg.blend_limit_margin
             cons = [toppra.constraint.JointVelocityConstraint(np.c_[-lim.velocity, lim.velocity] * k),
                     toppra.constraint.JointAccelerationConstraint(np.c_[-lim.acceleration, lim.acceleration] * k)]
@@ -263,21 +270,112 @@ def _blend(P: np.ndarray, lim: JointLimits, cfg: TimingConfig, validator: StateV
                 return None, "TOPP-RA found no parameterisation of the blended path"
             times = np.interp(s[original], timed._ss, timed._ts)[of_path]  # _ss/_ts: the grid and its times
             note = f"blended through {len(P)} waypoints" + (
-                f" ({len(W) - len(original.nonzero()[0])} midpoints inserted in {attempt} round(s))" if attempt else "")
-            traj = Trajectory(P.copy(), times, lim, cfg.dt, mode="blend", spline=timed, note=note)
+                f" ({len(W) - len(original.nonzero()[0])} midpoints inserted in {attempt} round(s))" if attempt else "") + (
+                ", certified free" if certify else ", re-checked at sampled states")
+            traj = Trajectory(P.copy(), times, lim, cfg.dt, mode="blend", spline=timed, note=note,
+                              geometric=spline.cspl)
             smp = traj.sample(max(traj.duration / BLEND_CHECK_SAMPLES, BLEND_CHECK_DT))
             over = max(float(np.max(np.abs(smp["qd"]) / lim.velocity)), float(np.max(np.abs(smp["qdd"]) / lim.acceleration)))
             if over > 1.0 + 1e-6:  # between TOPP-RA's grid points, past the margin: not what was asked
                 return None, f"the blended timing exceeds a limit by {over - 1.0:.1%} between grid points"
             return traj, note
-        why = f"the blended path collides ({int((~ok).sum())} of {len(Q)} states, round {attempt + 1})"
+        if not bad:
+            why = f"the blended path collides ({int((~ok).sum())} of {len(Q)} states, round {attempt + 1})"
         # where it collided, the spline hugs the polyline closer with midpoints in those segments and
-        # their neighbours; elsewhere it keeps its pace
-        hit = np.clip(np.searchsorted(s, u[~ok], side="right") - 1, 0, len(W) - 2)
+        # their neighbours; elsewhere it keeps its pace (the spline's pieces are the segments)
+        hit = np.asarray(bad, dtype=int) if bad else np.clip(np.searchsorted(s, u[~ok], side="right") - 1, 0, len(W) - 2)
         segs = np.unique(np.clip(np.concatenate([hit - 1, hit, hit + 1]), 0, len(W) - 2))
         W = np.insert(W, segs + 1, 0.5 * (W[segs] + W[segs + 1]), axis=0)
         original = np.insert(original, segs + 1, False)
     return None, why
+
+
+def _piece_bounds(cspl) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact bounds on each piece ``i`` of a cubic spline ``q(x) = sum_m c[m, i] (x - x_i)^(3 - m)``
+    (scipy's ``CubicSpline``: ``c`` ``(4, n, dof)``), with ``u = x - x_i in [0, h_i]``:
+
+    - ``rates`` ``(n, dof)``: ``h_i max_u |q'(u)|``, so ``|q(t') - q(t)| <= rates |t' - t|`` for the
+      piece traversed as ``t = u / h_i in [0, 1]``. ``q'`` is a quadratic: its largest magnitude is at
+      an end or at its vertex ``u = -c_1 / (3 c_0)``;
+    - ``lo``, ``hi`` ``(n, dof)``: the smallest and largest ``q`` on the piece, at an end or at a root
+      of ``q'``.
+    """
+    c0, c1, c2, c3 = np.asarray(cspl.c, dtype=float)
+    h = np.diff(np.asarray(cspl.x, dtype=float))[:, None] + np.zeros_like(c0)
+
+    def q_at(u):
+        return ((c0 * u + c1) * u + c2) * u + c3
+
+    def dq_at(u):
+        return (3.0 * c0 * u + 2.0 * c1) * u + c2
+
+    zero = np.zeros_like(c0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        vertex = np.where(c0 != 0, -c1 / (3.0 * c0), -1.0)
+        inside = (vertex > 0) & (vertex < h)
+        vmax = np.maximum(np.maximum(np.abs(dq_at(zero)), np.abs(dq_at(h))),
+                          np.where(inside, np.abs(dq_at(np.where(inside, vertex, 0.0))), 0.0))
+        A, B, C = 3.0 * c0, 2.0 * c1, c2
+        disc = B * B - 4.0 * A * C
+        root = np.sqrt(np.maximum(disc, 0.0))
+        cands = [q_at(zero), q_at(h)]
+        for sign in (1.0, -1.0):
+            r = np.where(A != 0, (-B + sign * root) / (2.0 * A), np.where(B != 0, -C / B, -1.0))
+            ok = (disc >= 0) & (r > 0) & (r < h)
+            cands.append(np.where(ok, q_at(np.where(ok, r, 0.0)), np.nan))
+    cands = np.stack(cands)
+    # a little slack for rounding in the bound (rates only grow, so the proof stays sound)
+    return h * vmax * (1.0 + 1e-9) + 1e-12, np.nanmin(cands, axis=0), np.nanmax(cands, axis=0)
+
+
+def _certify_spline(cspl, validator, space) -> tuple[list[int], str]:
+    """Certify each piece of the blend's geometric path ``q(s)`` (a ``CubicSpline`` through valid
+    knots: path waypoints and midpoints of its certified segments): its exact extremes inside the
+    limits of every bounded joint, then :meth:`~pdmp.collision.CollisionChecker.certify_curve` with the
+    piece's exact rate bound (:func:`_piece_bounds`). Returns ``(pieces not certified, why the
+    first failed)``."""
+    rates, lo, hi = _piece_bounds(cspl)
+    bounded = ~np.asarray(space.continuous, dtype=bool)
+    knots = np.asarray(cspl(cspl.x), dtype=float)
+    valid = np.asarray(validator.is_valid_batch(knots), dtype=bool)
+    bad, why = [], ""
+    for i in range(len(cspl.x) - 1):
+        if not (valid[i] and valid[i + 1]):
+            bad.append(i)
+            why = why or f"knot {i if not valid[i] else i + 1} is invalid"
+            continue
+        out = ((lo[i] < space.lower - 1e-9) | (hi[i] > space.upper + 1e-9)) & bounded
+        if out.any():
+            bad.append(i)
+            why = why or f"piece {i} leaves the limits of joint {space.names[int(np.flatnonzero(out)[0])]}"
+            continue
+        x0, h = float(cspl.x[i]), float(cspl.x[i + 1] - cspl.x[i])
+        cert = validator.certify_curve(lambda t, x0=x0, h=h: np.asarray(cspl(x0 + t * h), dtype=float), rates[i])
+        if not cert.ok:
+            bad.append(i)
+            why = why or f"piece {i}: {cert.describe()}"
+    return bad, why
+
+
+def certify_trajectory(traj: Trajectory, validator) -> tuple[bool, str]:
+    """Prove that ``traj`` moves through free space only: every straight segment certified
+    (:meth:`~pdmp.collision.CollisionChecker.certify_motion`) in ``"stop"`` mode, every piece of the
+    spline in ``"blend"`` (:func:`_certify_spline`). Returns ``(ok, why not)``. ``validator``: a
+    :class:`~pdmp.collision.CollisionChecker` that certifies motions; ConfigurationError otherwise."""
+    if not (getattr(validator, "certifies_motions", False) and callable(getattr(validator, "certify_curve", None))):
+        raise ConfigurationError("certifying a trajectory needs a collision checker that certifies motions")
+    if traj.geometric is not None:
+        bad, why = _certify_spline(traj.geometric, validator, validator.space)
+        return not bad, why
+    P = np.asarray(traj.waypoints, dtype=float)
+    valid = np.asarray(validator.is_valid_batch(P), dtype=bool)
+    if not valid.all():
+        return False, f"waypoint {int(np.flatnonzero(~valid)[0])} is invalid"
+    for i in range(len(P) - 1):
+        cert = validator.certify_motion(P[i], P[i + 1])
+        if not cert.ok:
+            return False, f"segment {i}: {cert.describe()}"
+    return True, ""
 
 
 def _stop_at_waypoints(P: np.ndarray, lim: JointLimits, cfg: TimingConfig, note: str = "") -> Trajectory:
@@ -318,4 +416,4 @@ def _stop_at_waypoints(P: np.ndarray, lim: JointLimits, cfg: TimingConfig, note:
     return Trajectory(P.copy(), np.asarray(times), lim, cfg.dt, mode="stop", segments=segments, note=note)
 
 
-__all__ = ["JointLimits", "TimingConfig", "Trajectory", "joint_limits", "time_parameterize"]
+__all__ = ["JointLimits", "TimingConfig", "Trajectory", "certify_trajectory", "joint_limits", "time_parameterize"]
