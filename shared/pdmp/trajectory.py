@@ -11,10 +11,15 @@ checker validated. Two modes (:class:`TimingConfig.mode`):
 - ``"blend"``: through the waypoints without stopping. A cubic spline through them (clamped: at rest at
   both ends) is timed by TOPP-RA (Pham & Pham, T-RO 2018; the ``toppra`` library: time-optimal under
   velocity and acceleration limits, acceleration piecewise constant, jerk not limited). The spline
-  leaves the checked segments, so before it is used it is re-checked with the exact checker at
-  ``resolution / 5`` -- sampled states, not a certificate like the planners' re-check of straight
-  edges (:mod:`pdmp.certify` bounds straight motions only), so ``"stop"`` is the mode whose motion is
-  proved free. Where it collides, midpoints are inserted
+  leaves the checked segments, so before it is used it is re-checked with the exact checker: at
+  ``resolution / 5`` first (sampled states, cheap, where most collisions show), then, with a
+  :class:`~pdmp.collision.CollisionChecker`, **certified piece by piece** (:func:`_certify_spline`):
+  each cubic piece's exact extremes inside the joint limits, and conservative advancement along the
+  curve (:meth:`pdmp.certify.MotionCertifier.certify_curve`) with the piece's exact bound on
+  ``|dq/ds|`` (:func:`_piece_bounds`), so a blend is proved free like the planners' straight edges
+  (a validator without certificates keeps the sampled re-check only; ``note`` says which). The
+  geometric path is what is certified: the timing does not change which states the robot passes.
+  Where it collides or is not certified, midpoints are inserted
   in the segments there and next to them (the spline then hugs the polyline there) and it is tried
   again, ``blend_attempts`` times in all;
   a blend that still collides, or whose sampled velocity or acceleration exceeds a limit (TOPP-RA keeps

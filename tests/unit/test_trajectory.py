@@ -152,3 +152,67 @@ def test_bad_paths_and_settings_raise_typed_errors(panda):
         joint_limits(panda, TimingConfig(max_acceleration=(1.0, 2.0)))
     lim = joint_limits(panda, TimingConfig(max_acceleration=3.0, max_jerk=30.0))
     assert np.all(lim.acceleration == 3.0) and np.all(lim.jerk == 30.0)
+
+
+def test_spline_piece_bounds_are_exact():
+    from pdmp.trajectory import _piece_bounds
+    from scipy.interpolate import CubicSpline
+
+    rng = np.random.default_rng(7)
+    x = np.r_[0.0, np.sort(rng.uniform(0.0, 1.0, 5)), 1.0]
+    cs = CubicSpline(x, rng.normal(size=(len(x), 3)), bc_type="clamped")
+    rates, lo, hi = _piece_bounds(cs)
+    d = cs.derivative()
+    for i in range(len(x) - 1):
+        u = np.linspace(x[i], x[i + 1], 20001)
+        h = x[i + 1] - x[i]
+        speed = np.abs(d(u)).max(axis=0) * h
+        assert np.all(rates[i] >= speed) and np.allclose(rates[i], speed, rtol=1e-6, atol=1e-9)  # a bound, and tight
+        q = cs(u)
+        assert np.all(lo[i] <= q.min(axis=0) + 1e-12) and np.allclose(lo[i], q.min(axis=0), atol=1e-7)
+        assert np.all(hi[i] >= q.max(axis=0) - 1e-12) and np.allclose(hi[i], q.max(axis=0), atol=1e-7)
+
+
+class _SampledOnly:
+    """The checker without certificates: a blend re-checked at sampled states only."""
+
+    certifies_motions = False
+
+    def __init__(self, checker):
+        self.config, self.space, self._checker = checker.config, checker.space, checker
+
+    def is_valid_batch(self, Q):
+        return self._checker.is_valid_batch(Q)
+
+
+def test_a_blend_through_an_obstacle_between_its_sampled_states_is_caught(panda):
+    # a 1 mm pin where link 7 is at a state of the blend that cuts the corner of a two-segment path;
+    # the straight segments are certified free, the sampled states of the blend miss the pin
+    import pinocchio as pin
+    from pdmp.collision import CheckerConfig
+    from pdmp.scenes.model import Obstacle, Pose
+    from pdmp.trajectory import certify_trajectory
+
+    qa = np.array([0.0, 0.5, 0.0, -1.0, 0.0, 1.5, 0.785])
+    path = np.stack([qa, qa + [1.6, 0, 0, 0, 0, 0, 0], qa + [1.6, 0, 0, -1.0, 0, 0, 0]])
+    cfg = CheckerConfig(resolution=0.5)  # blend samples 0.1 rad apart
+    empty = CollisionChecker(panda, Scene("empty", ()), cfg)
+    spline = time_parameterize(panda, path, TimingConfig(mode="blend"), _SampledOnly(empty)).geometric
+    data, gd = panda.model.createData(), pin.GeometryData(panda.collision_model)
+    pin.updateGeometryPlacements(panda.model, data, panda.collision_model, gd, panda.to_pin(spline(0.35)))
+    centre = gd.oMg[panda.collision_model.getGeometryId("panda_link7_0")].translation
+    pinned = CollisionChecker(panda, Scene("pin", (Obstacle("pin", "sphere", (0.001,), Pose(tuple(map(float, centre)))),)), cfg)
+    assert all(pinned.certify_motion(a, b).ok for a, b in zip(path[:-1], path[1:], strict=True))  # premise
+    sampled = time_parameterize(panda, path, TimingConfig(mode="blend"), _SampledOnly(pinned))
+    assert sampled.mode == "blend" and "sampled" in sampled.note  # premise: sampling finds nothing
+    ok, why = certify_trajectory(sampled, pinned)
+    assert not ok and "collides" in why and "pin" in why
+    proved = time_parameterize(panda, path, TimingConfig(mode="blend"), pinned)
+    assert proved.mode == "blend" and "midpoints inserted" in proved.note and "certified free" in proved.note
+    assert certify_trajectory(proved, pinned) == (True, "")
+    stop = time_parameterize(panda, path)
+    assert certify_trajectory(stop, pinned) == (True, "")  # stop mode: the certified segments themselves
+    with pytest.raises(ConfigurationError, match="certifies motions"):
+        certify_trajectory(stop, _SampledOnly(pinned))
+    with pytest.raises(ConfigurationError, match="rates"):
+        pinned.certify_curve(lambda t: np.tile(qa, (len(t), 1)), np.ones(3))
