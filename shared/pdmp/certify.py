@@ -218,6 +218,14 @@ class MotionCertifier:
             return not pin.computeCollisions(self.model, self.data, self._mgr, qp, True)
         return not pin.computeCollisions(self.model, self.data, self.gmodel, self.gdata, qp, True)
 
+    def _states(self, points, ts) -> np.ndarray:
+        """``points(ts)`` as finite ``(len(ts), dof)`` configurations, else ConfigurationError."""
+        Q = np.asarray(points(np.asarray(ts, dtype=float)), dtype=float)
+        if Q.shape != (len(ts), self.space.dof) or not np.isfinite(Q).all():
+            raise ConfigurationError(f"{self.robot.name}: a curve to certify must give finite ({len(ts)}, "
+                                     f"{self.space.dof}) configurations, got shape {Q.shape}")
+        return Q
+
     def _closest_pair(self, q: np.ndarray) -> tuple[tuple[str, str], float]:
         """The closest active pair at ``q`` ``(dof,)`` and its distance (one full distance query)."""
         gd = pin.GeometryData(self.gmodel)
@@ -246,7 +254,9 @@ class MotionCertifier:
         for any such curve (the point velocity bound of the module docstring integrates to
         ``|t' - t| sum_k rates_k r_{k,a}``), so the bisection of :meth:`certify` applies unchanged.
         ``q(0)`` and ``q(1)`` are assumed valid, and every ``q(t)`` inside the joint limits: the caller
-        proves that (a straight motion stays inside the box; a spline needs its extremes checked)."""
+        proves that (a straight motion stays inside the box; a spline needs its extremes checked). The
+        rates ``W`` of a prismatic joint's descendants hold within its limits only, so that is needed
+        for the bound too. Raises ConfigurationError when ``points`` gives non-finite or misshapen states."""
         sp = self.space
         lam = self.W @ np.asarray(rates, dtype=float)
         checks, level = 0, 0
@@ -267,7 +277,7 @@ class MotionCertifier:
                 margins = lam * (0.5 ** level / 2.0)
                 set_security_margins(self._requests, margins + self.base)
                 todo = sorted({t for iv in intervals for t in iv if not passed.get(t, False)})
-                Qp = self.robot.to_pin(points(np.asarray(todo))) if todo else []
+                Qp = self.robot.to_pin(self._states(points, todo)) if todo else []
                 for t, qp in zip(todo, Qp, strict=True):
                     if checks >= self.max_checks:
                         return Certificate(CertificateStatus.UNDECIDED, checks, level, t, None)
@@ -278,7 +288,7 @@ class MotionCertifier:
                         contact_checked.add(t)
                         checks += 1
                         if self.checker._collides_pin(qp):
-                            q = sp.normalize(points(np.asarray([t]))[0])
+                            q = sp.normalize(self._states(points, [t])[0])
                             return Certificate(CertificateStatus.COLLIDES, checks, level, t,
                                                self.checker.first_collision(q))
                 failing = [(a, b) for a, b in intervals if not (passed[a] and passed[b])]
@@ -291,7 +301,7 @@ class MotionCertifier:
                     inner = [t for t in bad if 0.0 < t < 1.0]
                     if inner or level >= MAX_LEVEL:
                         t = (inner or bad)[0]
-                        pair, dist = self._closest_pair(sp.normalize(points(np.asarray([t]))[0]))
+                        pair, dist = self._closest_pair(sp.normalize(self._states(points, [t])[0]))
                         return Certificate(CertificateStatus.TOO_CLOSE, checks, level, t, pair, dist)
                 intervals = [iv for a, b in failing for iv in ((a, (a + b) / 2), ((a + b) / 2, b))]
                 level += 1

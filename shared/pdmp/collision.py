@@ -71,6 +71,8 @@ class CheckerConfig:
     first; 0: none). A planner certifies its path's edges during the search, simplification certifies
     its shortcuts, and the final re-check certifies the result's edges again: a proof that is
     remembered is not recomputed (:meth:`CollisionChecker.certify_motion`, :meth:`~CollisionChecker.known_free`).
+    The planners forget them at the start of each query (:meth:`~CollisionChecker.clear_proofs`), so
+    a query's checks and time do not depend on the queries before it.
     ``margin``: clearance (metres) the robot keeps from every scene obstacle: primitive obstacles
     are checked grown by it (:meth:`~pdmp.scenes.model.Obstacle.inflated`: closed form, a box's
     corners a little beyond the true offset), a mesh obstacle through a coal security margin on each
@@ -447,6 +449,43 @@ class CollisionChecker:
             raise ConfigurationError(f"{self.robot.name}: a curve's rates must be {self.dof} finite bounds >= 0, "
                                      f"got {rates!r}")
         return self._get_certifier().certify_curve(points, rates)
+
+    def clear_proofs(self) -> None:
+        """Forget every remembered certified motion."""
+        self._proofs.clear()
+
+    def remember_piece(self, p1: np.ndarray, p2: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:
+        """Remember the motion ``a -> b`` as certified when it is a piece of the remembered certified
+        straight motion ``p1 -> p2``: ``a`` and ``b`` on it (within 1e-9 rad of the points at their
+        fractions), in its direction. A piece of a motion proved free is free; nothing is tested.
+        Returns whether it was remembered (False: ``p1 -> p2`` not remembered, or ``a -> b`` not a piece
+        of it)."""
+        if not self.config.proof_cache:
+            return False
+        n1, n2 = self._normalized_pair(p1, p2)
+        parent = self._proofs.get(self._proof_key(n1, n2))
+        if parent is None:
+            return False
+        d = self.space.difference(n1, n2)
+        dd = float(d @ d)
+        if not dd > 0.0:
+            return False
+        na, nb = self._normalized_pair(a, b)
+        ta = float(self.space.difference(n1, na) @ d) / dd
+        tb = float(self.space.difference(n1, nb) @ d) / dd
+        if not (-1e-12 <= ta <= tb <= 1.0 + 1e-12):
+            return False
+        on = self.space.interpolate(n1, n2, np.clip(np.array([ta, tb]), 0.0, 1.0))
+        if np.abs(self.space.difference(on, np.stack([na, nb]))).max() > 1e-9:
+            return False
+        from .certify import Certificate, CertificateStatus
+
+        key = self._proof_key(na, nb)
+        if key not in self._proofs:
+            self._proofs[key] = Certificate(CertificateStatus.CERTIFIED, 0, parent.levels)
+            if len(self._proofs) > self.config.proof_cache:
+                self._proofs.popitem(last=False)
+        return True
 
     def known_free(self, q1: np.ndarray, q2: np.ndarray) -> bool:
         """Whether the straight motion ``q1 -> q2`` is among the remembered certified ones

@@ -322,11 +322,14 @@ def _piece_bounds(cspl) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
                           np.where(inside, np.abs(dq_at(np.where(inside, vertex, 0.0))), 0.0))
         A, B, C = 3.0 * c0, 2.0 * c1, c2
         disc = B * B - 4.0 * A * C
-        root = np.sqrt(np.maximum(disc, 0.0))
+        # the roots of A u^2 + B u + C without cancellation: qq = -(B + sign(B) sqrt(disc)) / 2,
+        # u = qq / A and C / qq (a linear q' when A = 0: u = -C / B)
+        qq = -0.5 * (B + np.where(B >= 0, 1.0, -1.0) * np.sqrt(np.maximum(disc, 0.0)))
+        roots = (np.where(A != 0, qq / A, np.where(B != 0, -C / B, -1.0)),
+                 np.where(qq != 0, C / qq, -1.0))
         cands = [q_at(zero), q_at(h)]
-        for sign in (1.0, -1.0):
-            r = np.where(A != 0, (-B + sign * root) / (2.0 * A), np.where(B != 0, -C / B, -1.0))
-            ok = (disc >= 0) & (r > 0) & (r < h)
+        for r in roots:
+            ok = (disc >= 0) & np.isfinite(r) & (r > 0) & (r < h)
             cands.append(np.where(ok, q_at(np.where(ok, r, 0.0)), np.nan))
     cands = np.stack(cands)
     # a little slack for rounding in the bound (rates only grow, so the proof stays sound)
@@ -377,7 +380,10 @@ def certify_trajectory(traj: Trajectory, validator) -> tuple[bool, str]:
     if not valid.all():
         return False, f"waypoint {int(np.flatnonzero(~valid)[0])} is invalid"
     for i in range(len(P) - 1):
-        cert = validator.certify_motion(P[i], P[i + 1])
+        # the motion stop mode executes: q_i + s (q_{i+1} - q_i) in plain numbers, which on a continuous
+        # joint is the long way round when a step exceeds pi (certify_motion would prove the short way)
+        a, d = P[i], P[i + 1] - P[i]
+        cert = validator.certify_curve(lambda t, a=a, d=d: a + np.multiply.outer(t, d), np.abs(d))
         if not cert.ok:
             return False, f"segment {i}: {cert.describe()}"
     return True, ""

@@ -318,3 +318,40 @@ def test_simplification_uses_proofs_and_gives_the_same_path(panda):
     assert out[4096][1] < out[0][1]
     fresh = CollisionChecker(panda, builtin_scene("lab", "panda"))
     assert all(fresh.certify_motion(a, b).ok for a, b in zip(out[4096][0][:-1], out[4096][0][1:], strict=True))
+
+
+def test_pieces_of_a_proved_motion_are_remembered_only_when_they_lie_on_it(panda):
+    checker = CollisionChecker(panda, _pin_scene((0.0, 0.0, 2.0), 0.05))
+    mid, quarter = QA + 0.5 * (QB - QA), QA + 0.25 * (QB - QA)
+    assert not checker.remember_piece(QA, QB, QA, mid)  # the parent is not proved yet
+    checker.certify_motion(QA, QB)
+    before = checker.checks
+    assert checker.remember_piece(QA, QB, QA, mid) and checker.remember_piece(QA, QB, quarter, QB)
+    assert checker.known_free(QA, mid) and checker.known_free(quarter, QB) and checker.checks == before
+    assert not checker.remember_piece(QA, QB, mid, quarter)  # against the parent's direction
+    off = mid + np.array([0, 1e-6, 0, 0, 0, 0, 0])
+    assert not checker.remember_piece(QA, QB, QA, off) and not checker.known_free(QA, off)
+    beyond = QA + 1.5 * (QB - QA)
+    assert not checker.remember_piece(QA, QB, QA, beyond)
+    checker.clear_proofs()
+    assert not checker.known_free(QA, QB) and not checker.known_free(QA, mid)
+
+
+def test_each_query_starts_without_remembered_proofs(panda):
+    from pdmp.planners.common import check_query
+
+    checker = CollisionChecker(panda, _pin_scene((0.0, 0.0, 2.0), 0.05))
+    checker.certify_motion(QA, QB)
+    assert checker.known_free(QA, QB)
+    assert not isinstance(check_query(panda.space, checker, QA, QB), type(None))
+    assert not checker.known_free(QA, QB)
+
+
+def test_a_curve_that_gives_bad_states_is_refused(panda):
+    from pdmp.errors import ConfigurationError
+
+    checker = CollisionChecker(panda, _pin_scene((0.0, 0.0, 2.0), 0.05))
+    with pytest.raises(ConfigurationError, match="finite"):
+        checker.certify_curve(lambda t: np.full((len(t), 7), np.nan), np.ones(7))
+    with pytest.raises(ConfigurationError, match="finite"):
+        checker.certify_curve(lambda t: np.zeros((len(t), 3)), np.ones(7))

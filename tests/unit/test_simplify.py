@@ -118,6 +118,8 @@ def test_repeated_waypoints_and_no_snapping_are_handled():
 def test_a_backstop_in_a_later_round_keeps_the_completed_rounds_path(monkeypatch):
     # a clock that advances with every motion check: the backstop ends round 2 wherever it runs, and
     # the result is round 1's path, the same as a one-round simplification without a backstop
+    from types import SimpleNamespace
+
     import pdmp.planners.simplify as simp
 
     world, path = _zigzag()
@@ -134,7 +136,7 @@ def test_a_backstop_in_a_later_round_keeps_the_completed_rounds_path(monkeypatch
 
     timed = Clocked.__new__(Clocked)
     timed.__dict__.update(world.__dict__)
-    monkeypatch.setattr(simp.time, "perf_counter", lambda: clock["t"])
+    monkeypatch.setattr(simp, "time", SimpleNamespace(perf_counter=lambda: clock["t"]))  # this module's clock only
     clock["t"] = 0.0
     simplify_path(timed, world.space, path, max_time=1e9, seed=2, config=SimplifyConfig(rounds=1))
     round1 = clock["t"]  # motion checks of round 1 (shortcuts and vertex collapsing)

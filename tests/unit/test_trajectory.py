@@ -216,3 +216,37 @@ def test_a_blend_through_an_obstacle_between_its_sampled_states_is_caught(panda)
         certify_trajectory(stop, _SampledOnly(pinned))
     with pytest.raises(ConfigurationError, match="rates"):
         pinned.certify_curve(lambda t: np.tile(qa, (len(t), 1)), np.ones(3))
+
+
+def test_spline_piece_extremes_survive_ill_conditioned_coefficients():
+    # q(u) = 1e-17 u^3 + u^2 - u on [0, 2]: the textbook quadratic formula loses the root u = 0.5
+    from pdmp.trajectory import _piece_bounds
+    from scipy.interpolate import PPoly
+
+    spline = PPoly(np.array([1e-17, 1.0, -1.0, 0.0]).reshape(4, 1, 1), np.array([0.0, 2.0]))
+    rates, lo, hi = _piece_bounds(spline)
+    assert lo[0, 0] == pytest.approx(-0.25, abs=1e-12) and hi[0, 0] == pytest.approx(2.0, abs=1e-12)
+    assert rates[0, 0] >= 2.0 * 3.0  # |q'| is largest at u = 2: 3, times the piece's length
+
+
+def test_stop_mode_is_certified_along_the_motion_it_executes():
+    # the Jaco's wrist (continuous) turning 4 rad as plain numbers: stop mode goes the long way round,
+    # through a pin that the short way (2.28 rad the other way) misses; the pin sits where finger 1 is at
+    # +3.6 rad, so finger 2 (half a turn round) meets it at +0.46 rad, on the long way too
+    import pinocchio as pin
+    from pdmp.scenes.model import Obstacle, Pose
+    from pdmp.trajectory import certify_trajectory
+
+    jaco = load_robot("jaco")
+    q1 = np.array([0.0, 2.9, 1.3, -2.07, 1.4, 0.0])
+    q2 = q1 + np.array([0, 0, 0, 0, 0, 4.0])
+    via = q1 + np.array([0, 0, 0, 0, 0, 3.6])
+    data, gd = jaco.model.createData(), pin.GeometryData(jaco.collision_model)
+    pin.updateGeometryPlacements(jaco.model, data, jaco.collision_model, gd, jaco.to_pin(via))
+    tip = gd.oMg[jaco.collision_model.getGeometryId("j2s6s200_link_finger_tip_1_0")].translation
+    checker = CollisionChecker(jaco, Scene("pin", (Obstacle("pin", "sphere", (0.002,), Pose(tuple(map(float, tip)))),)))
+    assert checker.is_valid(q1) and checker.is_valid(q2) and checker.certify_motion(q1, q2).ok  # the short way
+    traj = time_parameterize(jaco, np.stack([q1, q2]))
+    assert traj.at(traj.duration / 2)[0][5] == pytest.approx(2.0, abs=1e-6)  # premise: the long way
+    ok, why = certify_trajectory(traj, checker)
+    assert not ok and "pin" in why

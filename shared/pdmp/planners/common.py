@@ -301,6 +301,7 @@ def check_query(
     INVALID_START / INVALID_GOAL. With ``planner`` given, the failure carries that planner's name and
     the validity checks this query check spent.
     """
+    _new_query(validator)
     checks0 = checks_of(validator)
     out = []
     for what, q, status in (("start", start, PlanStatus.INVALID_START), ("goal", goal, PlanStatus.INVALID_GOAL)):
@@ -309,6 +310,14 @@ def check_query(
             return arr
         out.append(arr)
     return out[0], out[1]
+
+
+def _new_query(validator: StateValidator) -> None:
+    """A query starts with no remembered proofs (:meth:`pdmp.collision.CollisionChecker.clear_proofs`),
+    so its checks and its time do not depend on the queries the validator served before."""
+    clear = getattr(validator, "clear_proofs", None)
+    if callable(clear):
+        clear()
 
 
 def _check_state(space: JointSpace, validator: StateValidator, q: object, what: str, status: PlanStatus,
@@ -334,6 +343,7 @@ def check_goal_set(
     """:func:`check_query` for a goal set ``(G, dof)``, G >= 1: ``(start, valid goals (G', dof), their
     indices (G',))`` with the invalid goals dropped (logged), or the failed result: the start's, or
     ``INVALID_GOAL`` naming every goal's fault when none is valid."""
+    _new_query(validator)
     checks0 = checks_of(validator)
     qs = _check_state(space, validator, start, "start", PlanStatus.INVALID_START, planner, checks0)
     if isinstance(qs, PlanResult):

@@ -24,8 +24,9 @@ checker give the same simplified path on any machine and under any load:
    ``resolution`` (a piece is checked at other states than the whole was) -- unless the segment is
    certified (``resolution`` ``EXACT``): a piece of a straight motion proved free is proved free, so a
    segment that the validator remembers proving (``known_free``: the search's re-check of its path)
-   or that this round certified splits without a new check. That skipped 23 of 24 piece
-   certificates on Jaco lab seed 0 (1.4 s of its 3.4 s, sixteenth-session code). A round makes
+   or that this round certified splits without a new check, and the validator remembers the pieces
+   (``remember_piece``, which checks that they lie on the proved motion). On Jaco lab seed 0 that
+   left 1 of 24 piece certificates (they had taken 1.4 s of its 3.4 s, sixteenth-session code). A round makes
    ``max(min_steps, steps_per_waypoint x N)`` draws for a path of ``N`` waypoints.
 2. **OMPL ``collapseCloseVertices``**: the closest pair of non-adjacent waypoints is joined when the
    motion between them is valid. It draws nothing, so it is deterministic.
@@ -81,7 +82,7 @@ class Simplified:
     ``truncated``: ``max_time`` ended the work; ``rounds``: rounds completed (shortcuts and vertex
     collapsing). A truncated result is the path of the completed rounds, which a seed reproduces as
     long as the backstop ends the same round; only when it ends the first does the partial round's
-    path come back (shorter than none, but timing dependent)."""
+    path come back (shorter than the input, but timing dependent)."""
 
     path: np.ndarray
     shortcuts: int
@@ -119,10 +120,11 @@ def shortcut(validator: StateValidator, space: JointSpace, path: np.ndarray, rng
     max_steps = max(config.min_steps, config.steps_per_waypoint * len(P))
     accepted = attempts = 0
     # proved[k]: segment k is certified free, so each piece of it is too (a sub-motion of a proved
-    # straight motion) and a split needs no new check; the pieces stay unknown to the validator, so the
-    # caller's re-check certifies the ones the result keeps on its own
+    # straight motion) and a split needs no new check; the validator remembers such a piece when it
+    # can check the claim itself (remember_piece), so the caller's re-check does not prove it again
     exact = resolution == EXACT
     known = getattr(validator, "known_free", None) if exact else None
+    remember = getattr(validator, "remember_piece", None) if exact else None
     proved = [bool(known(P[i], P[i + 1])) for i in range(len(P) - 1)] if known else [False] * (len(P) - 1)
     cum = np.concatenate([[0.0], np.cumsum(space.distance(P[:-1], P[1:]))])  # arc length at each waypoint
     while attempts < max_steps and len(P) > 2:
@@ -158,6 +160,11 @@ def shortcut(validator: StateValidator, space: JointSpace, path: np.ndarray, rng
         if (v0 < 0 and not proved[k0] and not validator.motion_valid(P[k0], a, resolution)) or (
                 v1 < 0 and not proved[k1] and not validator.motion_valid(b, P[k1 + 1], resolution)):
             continue
+        if remember is not None:  # inherited pieces keep their proof for the caller's re-check
+            if v0 < 0 and proved[k0]:
+                remember(P[k0], P[k0 + 1], P[k0], a)
+            if v1 < 0 and proved[k1]:
+                remember(P[k1], P[k1 + 1], b, P[k1 + 1])
         head = P[:v0 + 1] if v0 >= 0 else np.vstack([P[:k0 + 1], a[None]])
         tail = P[v1:] if v1 >= 0 else np.vstack([b[None], P[k1 + 1:]])
         proved = ((proved[:v0] if v0 >= 0 else proved[:k0] + [exact]) + [exact]
