@@ -432,10 +432,8 @@ class CollisionChecker:
             self._proofs.move_to_end(key)
             return cert
         cert = self._get_certifier().certify(n1, n2)
-        if cert.ok and self.config.proof_cache:
-            self._proofs[key] = cert
-            if len(self._proofs) > self.config.proof_cache:
-                self._proofs.popitem(last=False)
+        if cert.ok:
+            self._remember(key, cert)
         return cert
 
     def certify_curve(self, points, rates: np.ndarray):
@@ -482,10 +480,15 @@ class CollisionChecker:
 
         key = self._proof_key(na, nb)
         if key not in self._proofs:
-            self._proofs[key] = Certificate(CertificateStatus.CERTIFIED, 0, parent.levels)
+            self._remember(key, Certificate(CertificateStatus.CERTIFIED, 0, parent.levels))
+        return True
+
+    def _remember(self, key: tuple, cert) -> None:
+        """Keep ``cert`` under ``key``, dropping the least recently used past ``config.proof_cache``."""
+        if self.config.proof_cache:
+            self._proofs[key] = cert
             if len(self._proofs) > self.config.proof_cache:
                 self._proofs.popitem(last=False)
-        return True
 
     def known_free(self, q1: np.ndarray, q2: np.ndarray) -> bool:
         """Whether the straight motion ``q1 -> q2`` is among the remembered certified ones

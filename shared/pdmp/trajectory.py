@@ -240,7 +240,7 @@ def _blend(P: np.ndarray, lim: JointLimits, cfg: TimingConfig, validator: StateV
     if len(W) < 2:
         return None, "a path of one configuration has nothing to blend"
     fine = validator_resolution(validator) / 5.0
-    certify = bool(getattr(validator, "certifies_motions", False)) and callable(getattr(validator, "certify_curve", None))
+    certify = _certifies(validator)
     why = ""
     for attempt in range(int(cfg.blend_attempts)):
         seg = np.linalg.norm(np.diff(W, axis=0), axis=1)
@@ -259,7 +259,7 @@ def _blend(P: np.ndarray, lim: JointLimits, cfg: TimingConfig, validator: StateV
         ok = np.asarray(validator.is_valid_batch(Q), dtype=bool)
         bad: list[int] = []
         if ok.all() and certify:
-            bad, why_not = _certify_spline(spline.cspl, validator, validator.space)
+            bad, why_not = _certify_spline(spline.cspl, validator)
             if bad:
                 why = f"the blended path is not certified free ({why_not}; round {attempt + 1})"
         if ok.all() and not bad:
@@ -336,12 +336,19 @@ def _piece_bounds(cspl) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return h * vmax * (1.0 + 1e-9) + 1e-12, np.nanmin(cands, axis=0), np.nanmax(cands, axis=0)
 
 
-def _certify_spline(cspl, validator, space) -> tuple[list[int], str]:
+def _certifies(validator) -> bool:
+    """Whether ``validator`` proves curves free (a :class:`~pdmp.collision.CollisionChecker` whose robot
+    the certifier can bound)."""
+    return bool(getattr(validator, "certifies_motions", False)) and callable(getattr(validator, "certify_curve", None))
+
+
+def _certify_spline(cspl, validator) -> tuple[list[int], str]:
     """Certify each piece of the blend's geometric path ``q(s)`` (a ``CubicSpline`` through valid
     knots: path waypoints and midpoints of its certified segments): its exact extremes inside the
     limits of every bounded joint, then :meth:`~pdmp.collision.CollisionChecker.certify_curve` with the
     piece's exact rate bound (:func:`_piece_bounds`). Returns ``(pieces not certified, why the
     first failed)``."""
+    space = validator.space
     rates, lo, hi = _piece_bounds(cspl)
     bounded = ~np.asarray(space.continuous, dtype=bool)
     knots = np.asarray(cspl(cspl.x), dtype=float)
@@ -370,10 +377,10 @@ def certify_trajectory(traj: Trajectory, validator) -> tuple[bool, str]:
     (:meth:`~pdmp.collision.CollisionChecker.certify_motion`) in ``"stop"`` mode, every piece of the
     spline in ``"blend"`` (:func:`_certify_spline`). Returns ``(ok, why not)``. ``validator``: a
     :class:`~pdmp.collision.CollisionChecker` that certifies motions; ConfigurationError otherwise."""
-    if not (getattr(validator, "certifies_motions", False) and callable(getattr(validator, "certify_curve", None))):
+    if not _certifies(validator):
         raise ConfigurationError("certifying a trajectory needs a collision checker that certifies motions")
     if traj.geometric is not None:
-        bad, why = _certify_spline(traj.geometric, validator, validator.space)
+        bad, why = _certify_spline(traj.geometric, validator)
         return not bad, why
     P = np.asarray(traj.waypoints, dtype=float)
     valid = np.asarray(validator.is_valid_batch(P), dtype=bool)
