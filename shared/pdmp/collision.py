@@ -319,11 +319,11 @@ class CollisionChecker:
         self.checks += 1
         # comparisons with NaN are False, so NaN fails here too; continuous joints span [-pi, pi], so
         # an unwrapped angle fails the box and is wrapped only then (planners pass wrapped states)
-        if not ((q >= self._lo).all() and (q <= self._hi).all()):
+        if not self._inside(q):
             if not self._wrap:
                 return False
             q = self.space.normalize(q)
-            if not ((q >= self._lo).all() and (q <= self._hi).all()):
+            if not self._inside(q):
                 return False
         return not self._collides(q)
 
@@ -369,8 +369,13 @@ class CollisionChecker:
             raise ValueError(f"motion resolution must be a positive number of rad (or EXACT for motion_valid), "
                              f"got {resolution!r}")
         d = self.space.difference(q1, q2)
-        n = max(1, int(math.ceil(float(np.max(np.abs(d))) / res - 1e-12)))
-        return self.space.interpolate(q1, q2, _bisection_fractions(n))
+        n = max(1, int(math.ceil(float(np.abs(d).max()) / res - 1e-12)))
+        # JointSpace.interpolate(q1, q2, fractions), with the difference computed once
+        return self.space.normalize(np.asarray(q1, dtype=float) + np.multiply.outer(_bisection_fractions(n), d))
+
+    def _inside(self, q: np.ndarray) -> bool:
+        """``(dof,)`` finite and inside the joint box as given (continuous joints not wrapped)."""
+        return bool((q >= self._lo).all() and (q <= self._hi).all())
 
     def motion_valid(self, q1: np.ndarray, q2: np.ndarray, resolution: float | None = None) -> bool:
         """Whether every intermediate state of the straight motion ``q1 -> q2`` is valid.
@@ -388,11 +393,13 @@ class CollisionChecker:
         states = self.motion_states(q1, q2, resolution)
         if len(states) == 0:
             return True
-        inside = self.space.within_limits(states)
+        # the box is convex: between two endpoints inside it every state is inside (wrapped ones too),
+        # so the states are tested against it only when an endpoint is not
+        inside = None if (self._inside(q1) and self._inside(q2)) else self.space.within_limits(states)
         Qp = self.robot.to_pin(states)  # one conversion for the whole edge
         for k in range(len(states)):
             self.checks += 1
-            if not inside[k] or self._collides_pin(Qp[k]):
+            if (inside is not None and not inside[k]) or self._collides_pin(Qp[k]):
                 return False
         return True
 

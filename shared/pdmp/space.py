@@ -38,6 +38,10 @@ class JointSpace:
     upper: np.ndarray
     continuous: np.ndarray
 
+    def __post_init__(self) -> None:
+        # asked on every difference / normalize of the planners' inner loops: a plain bool, not a numpy call
+        object.__setattr__(self, "_any_continuous", bool(np.any(self.continuous)))
+
     @property
     def dof(self) -> int:
         return len(self.names)
@@ -53,7 +57,7 @@ class JointSpace:
     def difference(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """``b - a`` with continuous joints taking the short way round. Broadcasts over leading dims."""
         d = np.asarray(b, dtype=float) - np.asarray(a, dtype=float)
-        if self.continuous.any():
+        if self._any_continuous:
             d = np.where(self.continuous, wrap_angle(d), d)
         return d
 
@@ -69,7 +73,7 @@ class JointSpace:
 
     def normalize(self, q: np.ndarray) -> np.ndarray:
         """Wrap continuous joints into [-pi, pi)."""
-        if not self.continuous.any():
+        if not self._any_continuous:
             return q
         return np.where(self.continuous, wrap_angle(q), q)
 
@@ -78,7 +82,7 @@ class JointSpace:
         is the angle -2.78, not the limit pi)."""
         q = np.asarray(q, dtype=float)
         clamped = np.clip(q, self.lower, self.upper)
-        if not self.continuous.any():
+        if not self._any_continuous:
             return clamped
         return np.where(self.continuous, wrap_angle(q), clamped)
 

@@ -185,6 +185,18 @@ def test_motion_resolution_and_count(panda):
     np.testing.assert_allclose(states[:, 0], q1[0] + np.array([0.5, 0.25, 0.75]))
 
 
+def test_motion_to_a_state_out_of_the_limits_is_invalid(panda):
+    # the states of a motion are tested against the box only when an endpoint is outside it
+    c = CollisionChecker(panda, Scene("empty", ()))
+    q1 = np.array([0.0, -1.0, 0.0, -2.5, 0.0, 1.5, 0.8])
+    q2 = q1.copy()
+    q2[3] = 0.5  # panda_joint4's upper limit is about -0.07
+    assert not c.motion_valid(q1, q2) and not c.motion_valid(q2, q1)
+    q3 = q1.copy()
+    q3[3] = -0.5
+    assert c.motion_valid(q1, q3) and c.motion_valid(q3, q1)
+
+
 def test_motion_through_ball_is_found_early(panda):
     # the ball sits at the hand at the midpoint of the motion: bisection order finds it first
     qa = np.array([-0.8, 0.3, 0.0, -1.8, 0.0, 2.0, 0.8])

@@ -47,5 +47,7 @@ def test_without_statistics_the_search_is_the_same_with_fewer_checks():
     assert on.solved and off.solved
     np.testing.assert_array_equal(on.path, off.path)
     assert on.iterations == off.iterations
-    assert off.checks < on.checks  # one check per drawn sample saved (less the reached ones)
+    # the drawn samples are checked after the search (defer_sample_checks), so the search's checks are
+    # the same; the statistics cost one check per sample there
+    assert off.checks == on.checks and on.extra["sample_checks"] > 0 and "sample_checks" not in off.extra
     assert off.samples_prior_valid == 0 and on.samples_prior_valid > 0

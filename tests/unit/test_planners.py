@@ -62,6 +62,47 @@ def test_nearest_neighbours_match_brute_force_with_wrapping():
     assert sp.distance(np.array([0, 3.1, 1.0]), np.array([0, -3.1, 1.0])) == pytest.approx(2 * np.pi - 6.2)
 
 
+@pytest.mark.parametrize("metric", ["l2", "l1"])
+def test_nearest_neighbours_tree_answers_as_the_scan(metric):
+    # small thresholds, so the kd-tree (periodic on the continuous joints) holds most points, is rebuilt
+    # as they come in and after kills, and answers next to a scanned tail
+    sp = JointSpace(("a", "b", "c", "d"), np.array([-1.0, -np.pi, 0.0, -np.pi]), np.array([1.0, np.pi, 2.0, np.pi]),
+                    np.array([False, True, False, True]))
+    rng = np.random.default_rng(7)
+
+    class Counted(NearestNeighbors):
+        TREE_MIN, TAIL, K_TREE_MIN = 64, 16, 64
+        builds = 0
+
+        def _build(self):
+            self.builds += 1
+            super()._build()
+
+    nn = Counted(sp, metric=metric)
+    for step in range(40):
+        if step % 7 == 3:
+            nn.add_batch(sp.sample_uniform(rng, 25))
+        else:
+            for q in sp.sample_uniform(rng, 6):
+                nn.add(q)
+        if step % 11 == 5:
+            nn.kill(rng.integers(0, nn.n, 4))
+        queries = sp.sample_uniform(rng, 3)
+        queries[0, 1], queries[1, 3] = np.pi - 1e-17, -np.pi  # at the seam
+        for q in queries:
+            d = nn.distances(q)  # the scan, checked against the space's own metric
+            D = np.abs(sp.difference(nn.points, q))
+            ref_d = D.sum(1) if metric == "l1" else np.linalg.norm(D, axis=1)
+            alive = np.array([nn.alive(i) for i in range(nn.n)])
+            assert np.allclose(d[alive], ref_d[alive]) and np.isinf(d[~alive]).all()
+            i, di = nn.nearest(q)
+            assert i == int(np.argmin(d)) and di == d.min() and nn.alive(i)
+            idx, dd = nn.k_nearest(q, 9)
+            ref = np.argsort(d, kind="stable")[:9]
+            assert idx.tolist() == ref.tolist() and np.array_equal(dd, d[ref])
+    assert nn.builds > 3 and nn._tree is not None  # built, rebuilt as the set grew and after kills
+
+
 def test_nearest_neighbours_l1_metric_matches_brute_force_with_wrapping():
     sp = JointSpace(("a", "b", "c"), np.array([-1.0, -np.pi, 0]), np.array([1.0, np.pi, 2]),
                     np.array([False, True, False]))
@@ -512,6 +553,40 @@ def test_planning_time_includes_simplification(name, monkeypatch):
     assert r.time_to_solution <= r.extra["search_time"]
 
 
+@pytest.mark.parametrize("name", ("rrtc", "ompl-rrtc"))
+def test_simplification_gets_what_the_budget_has_left(name, monkeypatch):
+    import pdmp.planners.simplify as simp
+
+    given = []
+    real = simp.simplify_path
+
+    def recording(validator, space, path, max_time, **kw):
+        given.append(max_time)
+        return real(validator, space, path, max_time=max_time, **kw)
+
+    monkeypatch.setattr(simp, "simplify_path", recording)
+    world, s, g = wall_world(2)
+    r = _plan(name, world, s, g, budget=1.5, simplify=True, simplify_time=5.0)
+    assert r.status is PlanStatus.SOLVED, r.message
+    # at most the budget's rest (1.5 s less the search), below the 5 s backstop
+    assert len(given) == 1 and 0 < given[0] <= 1.5 - r.extra["search_time"] + 1e-6
+    given.clear()
+    r = _plan(name, world, s, g, budget=1.5, simplify=True, simplify_time=5.0, simplify_within_budget=False)
+    assert given == [5.0]
+
+
+def test_an_anytime_search_that_spends_the_budget_or_is_stopped_is_not_simplified():
+    world, s, g = wall_world(2)
+    r = _plan("rrtstar", world, s, g, budget=0.5, simplify=True, max_iterations=None)
+    assert r.status is PlanStatus.SOLVED, r.message
+    assert r.extra["simplify_skipped"] == "the search spent the budget" and "cost_unsimplified" not in r.extra
+    assert _dense_ok(world, r.path)
+    r = _plan("rrtstar", world, s, g, budget=0.5, simplify=True, max_iterations=None, simplify_within_budget=False)
+    assert "simplify_skipped" not in r.extra and r.cost <= r.extra["cost_unsimplified"] + 1e-9
+    r = _plan("rrtstar", world, s, g, budget=600.0, simplify=True, max_iterations=None, stop=StopAfter(3000))
+    assert r.status is PlanStatus.SOLVED and r.extra["simplify_skipped"] == "the stop signal was set"
+
+
 @pytest.mark.parametrize("name", OURS)
 def test_a_goal_set_is_planned_to_through_whichever_goal_is_reached(name):
     """A goal set ``(G, dof)`` (a pose goal's IK solutions): invalid goals are dropped, the direct edge to
@@ -555,3 +630,22 @@ def test_single_tree_rrtstar_plans_to_the_goal_of_a_set_nearest_the_start():
     assert r.status is PlanStatus.SOLVED, r.message
     np.testing.assert_allclose(r.path[-1], near)
     assert r.extra["goal_index"] == 1 and r.extra["goals"] == 2  # the nearer of the two valid goals
+
+
+@pytest.mark.parametrize("name", ["rrtc", "rrtstar"])
+def test_sample_checks_after_the_search_leave_the_search_and_the_counts_alone(name):
+    runs = {}
+    for defer in (True, False):
+        world, s, g = wall_world(2)
+        runs[defer] = _plan(name, world, s, g, seed=2, defer_sample_checks=defer)
+    after, inline = runs[True], runs[False]
+    assert after.solved and inline.solved
+    np.testing.assert_array_equal(after.path, inline.path)
+    assert after.iterations == inline.iterations
+    assert (after.samples_morphed, after.samples_prior) == (inline.samples_morphed, inline.samples_prior)
+    assert after.samples_morphed_valid == inline.samples_morphed_valid
+    assert after.samples_prior_valid == inline.samples_prior_valid > 0
+    # every drawn sample checked once, after the search, and not counted as the search's
+    assert after.extra["sample_checks"] == after.samples_morphed + after.samples_prior
+    assert "sample_checks" not in inline.extra
+    assert after.checks < inline.checks

@@ -87,7 +87,7 @@ def checks_of(validator: StateValidator) -> int:
 
 
 class NearestNeighbors:
-    """Growing set of configurations with vectorised (wrapped) nearest-neighbour queries.
+    """Growing set of configurations with (wrapped) nearest-neighbour queries.
 
     ``metric``: ``"l2"`` (Euclidean, :meth:`pdmp.space.JointSpace.distance`) or ``"l1"`` (sum of the
     per-joint distances ``sum_j |d_j|``, OMPL's compound-space metric).
@@ -95,7 +95,24 @@ class NearestNeighbors:
     Points live in ``points`` ``(n, dof)``; indices are insertion order and never change. A point can
     be marked dead (:meth:`kill`): it keeps its index but is never returned by :meth:`nearest` /
     :meth:`k_nearest` again (how the trees drop a subtree whose edge failed the fine re-check).
+
+    **Structure.** A scan costs ``O(n)`` per query (measured on this 2-core VM, 6 joints: 25 us at 300
+    points, 50 us at 1,000, 110 us at 3,000, 300-390 us at 10,000), so the long anytime searches (RRT*
+    over a 20 s budget grows past 10^4 nodes) slow down as they grow. From ``TREE_MIN`` points, the
+    points ``[0, built)`` are held in one static kd-tree (scipy's ``cKDTree``, periodic on continuous
+    joints: its ``boxsize`` gives the short way round, and the points are shifted from ``[-pi, pi)``
+    to ``[0, 2 pi)``), the newer ones ``[built, n)`` in a tail that is scanned. The tree is rebuilt
+    over all points when the tail outgrows ``max(TAIL, n / 8)`` (``O(log n)`` amortised per point)
+    and after a :meth:`kill` (rare: a repair). A query takes the nearer of the tree's answer and the
+    tail's, and the distance it returns is computed by the formula of :meth:`distances` (the tree
+    only picks the candidate), so the answer does not depend on where a point is held, up to ties
+    within rounding (~1e-15). Below ``TREE_MIN`` every query is a scan: a ``cKDTree`` query costs
+    30-60 us in 6-7 dimensions at any size, so the tree only pays for thousands of points.
     """
+
+    TAIL = 512  # the tail's least size before a rebuild
+    TREE_MIN = 4096  # points before the first tree: below, a scan is faster (scipy's query costs ~30 us in 6-7 D)
+    K_TREE_MIN = 8192  # k_nearest uses the tree from here (k candidates cost more to merge)
 
     def __init__(self, space: JointSpace, capacity: int = 1024, metric: str = "l2") -> None:
         self.space = space
@@ -105,6 +122,12 @@ class NearestNeighbors:
         self.n = 0
         self.n_dead = 0
         self._cont = np.flatnonzero(space.continuous)
+        self._p = 1 if self.metric == "l1" else 2
+        self._box = np.where(space.continuous, TWO_PI, 0.0)  # cKDTree: 0 = not periodic
+        self._period = np.where(space.continuous, TWO_PI, np.inf)
+        self._tree = None  # cKDTree over the alive points of [0, _built)
+        self._tree_idx = np.zeros(0, dtype=int)  # tree row -> point index
+        self._built = 0
 
     def _grow_to(self, need: int) -> None:
         cap = self._Q.shape[0]
@@ -124,6 +147,8 @@ class NearestNeighbors:
         fresh = idx[~self._dead[idx]]
         self._dead[fresh] = True
         self.n_dead += len(np.unique(fresh))
+        if self._tree is not None and (fresh < self._built).any():
+            self._build()
 
     def alive(self, i: int) -> bool:
         return not bool(self._dead[i])
@@ -139,6 +164,8 @@ class NearestNeighbors:
         self._grow_to(self.n + 1)
         self._Q[self.n] = self.space.normalize(q) if len(self._cont) else q
         self.n += 1
+        if self.n >= self.TREE_MIN and self.n - self._built > max(self.TAIL, self.n // 8):
+            self._build()
         return self.n - 1
 
     def add_batch(self, Q: np.ndarray) -> np.ndarray:
@@ -149,44 +176,94 @@ class NearestNeighbors:
         self._Q[self.n : need] = self.space.normalize(Q) if len(self._cont) else Q
         idx = np.arange(self.n, need)
         self.n = need
+        if self.n >= self.TREE_MIN and self.n - self._built > max(self.TAIL, self.n // 8):
+            self._build()
         return idx
 
-    def distances(self, q: np.ndarray, upto: int | None = None) -> np.ndarray:
-        """``(n,)`` distances from ``q`` to the first ``upto`` (default all) points; inf for dead ones."""
+    def _kd(self, Q: np.ndarray) -> np.ndarray:
+        """Points ``(..., dof)`` (wrapped) in the tree's coordinates: continuous joints in ``[0, 2 pi)``."""
+        K = np.array(Q, dtype=float)
+        if len(self._cont):
+            c = K[..., self._cont] + np.pi
+            c[c >= TWO_PI] = 0.0  # pi - tiny + pi rounds to 2 pi, which cKDTree rejects; 0 is the same angle
+            c[c < 0.0] = 0.0
+            K[..., self._cont] = c
+        return K
+
+    def _build(self) -> None:
+        """(Re)build the tree over every alive point: the tail becomes empty."""
+        from scipy.spatial import cKDTree
+
+        self._built = self.n
+        alive = np.flatnonzero(~self._dead[: self.n])
+        self._tree_idx = alive
+        self._tree = cKDTree(self._kd(self._Q[alive]), boxsize=self._box) if len(alive) else None
+
+    def distances(self, q: np.ndarray, upto: int | None = None, start: int = 0) -> np.ndarray:
+        """``(m - start,)`` distances from ``q`` to the points ``[start, m)``, ``m = upto`` (default all);
+        inf for dead ones. A scan (what every query is measured against)."""
         m = self.n if upto is None else upto
+        return self._scan(self.space.normalize(q) if len(self._cont) else q, self._Q[start:m], self._dead[start:m])
+
+    def _scan(self, q: np.ndarray, Q: np.ndarray, dead: np.ndarray) -> np.ndarray:
+        """Distances ``(len(Q),)`` from the wrapped ``q`` to the stored rows ``Q``; inf where ``dead``."""
+        A = np.abs(Q - q)
         if len(self._cont):
-            q = self.space.normalize(q)
-        D = self._Q[:m] - q
-        if len(self._cont):
-            # stored points and q are wrapped, so |difference| <= 2 pi: the short way is min(a, 2 pi - a)
-            a = np.abs(D[:, self._cont])
-            D[:, self._cont] = np.minimum(a, TWO_PI - a)
-        if self.metric == "l1":
-            d = np.abs(D).sum(axis=1)
-        else:
-            d = np.sqrt(np.einsum("ij,ij->i", D, D))
+            # stored points and q are wrapped, so |difference| <= 2 pi: the short way is min(a, 2 pi - a);
+            # the period is inf on bounded joints, where this keeps a
+            A = np.minimum(A, self._period - A)
+        d = A.sum(axis=1) if self.metric == "l1" else np.sqrt(np.einsum("ij,ij->i", A, A))
         if self.n_dead:
-            d[self._dead[:m]] = np.inf
+            d[dead] = np.inf
         return d
 
     def nearest(self, q: np.ndarray) -> tuple[int, float]:
-        d = self.distances(q)
-        i = int(np.argmin(d))
-        return i, float(d[i])
+        """The nearest alive point: ``(index, distance)``."""
+        qn = self.space.normalize(q) if len(self._cont) else q
+        if self._tree is None:
+            d = self._scan(qn, self._Q[: self.n], self._dead[: self.n])
+            i = int(np.argmin(d))
+            return i, float(d[i])
+        row = int(self._tree.query(self._kd(qn), k=1, p=self._p)[1])
+        i = int(self._tree_idx[row])
+        di = float(self._scan(qn, self._Q[i : i + 1], self._dead[i : i + 1])[0])
+        if self.n > self._built:
+            d = self._scan(qn, self._Q[self._built : self.n], self._dead[self._built : self.n])
+            j = int(np.argmin(d))
+            if d[j] < di or (d[j] == di and self._built + j < i):
+                return self._built + j, float(d[j])
+        return i, di
 
     def k_nearest(self, q: np.ndarray, k: int, upto: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """The ``k`` nearest points (ascending distance): ``(idx (k,), dist (k,))``."""
-        d = self.distances(q, upto)
-        k = min(k, len(d) - (int(self._dead[: len(d)].sum()) if self.n_dead else 0))
+        """The ``k`` nearest alive points among the first ``upto`` (default all), ascending distance:
+        ``(idx (k,), dist (k,))``."""
+        if self._tree is None or self.n < self.K_TREE_MIN or (upto is not None and upto < self.n):
+            d = self.distances(q, upto)
+            k = min(k, len(d) - (int(self._dead[: len(d)].sum()) if self.n_dead else 0))
+            if k <= 0:
+                return np.zeros(0, dtype=int), np.zeros(0)
+            if k < len(d):
+                idx = np.argpartition(d, k - 1)[:k]
+            else:
+                idx = np.arange(len(d))
+            idx = idx[np.argsort(d[idx], kind="stable")]
+            return idx, d[idx]
+        k = min(int(k), self.n - self.n_dead)
         if k <= 0:
             return np.zeros(0, dtype=int), np.zeros(0)
-        if k < len(d):
-            idx = np.argpartition(d, k - 1)[:k]
-        else:
-            idx = np.arange(len(d))
-        idx = idx[np.argsort(d[idx], kind="stable")]
-        return idx, d[idx]
-
+        kt = min(k, self._tree.n)
+        rows = np.atleast_1d(self._tree.query(self._kd(self.space.normalize(q)), k=kt, p=self._p)[1])
+        cand = [self._tree_idx[rows]]
+        if self.n > self._built:
+            d = self.distances(q, start=self._built)
+            kk = min(k, len(d))
+            cand.append(self._built + (np.argpartition(d, kk - 1)[:kk] if kk < len(d) else np.arange(len(d))))
+        cand = np.unique(np.concatenate(cand))
+        qn = self.space.normalize(q) if len(self._cont) else q
+        dist = self._scan(qn, self._Q[cand], self._dead[cand])
+        order = np.lexsort((cand, dist))[:k]  # ascending distance, ties to the lower index
+        order = order[np.isfinite(dist[order])]
+        return cand[order], dist[order]
 
 
 class SearchTree:
@@ -470,6 +547,10 @@ class SampleLog:
 
     The trace gets a point every ``every_s`` seconds of wall time or every ``every_n`` samples,
     whichever comes first (the trace is observation only: it never changes the search).
+
+    A sample recorded with ``valid=None`` and its configuration ``q`` is *deferred*: its validity
+    is checked in :meth:`fill`, after the search, in one batch (``is_valid_batch`` of the validator),
+    so the feasibility statistics of the paper's Table 1 cost the timed search nothing.
     """
 
     def __init__(self, t0: float, every_s: float = 0.01, every_n: int = 256) -> None:
@@ -480,13 +561,21 @@ class SampleLog:
         self.trace: list[tuple[float, int, int]] = []
         self._last_t = t0
         self._last_n = 0
+        self._deferred: list[np.ndarray] = []
+        self._deferred_src: list[bool] = []  # morphed?
 
-    def record(self, source: SampleSource, valid: bool | None) -> None:
-        if source == SampleSource.MORPHED:
+    def record(self, source: SampleSource, valid: bool | None, q: np.ndarray | None = None) -> None:
+        morphed = source == SampleSource.MORPHED
+        if morphed:
             self.morphed += 1
-            self.morphed_valid += bool(valid)
         else:
             self.prior += 1
+        if valid is None and q is not None:
+            self._deferred.append(np.array(q, dtype=float))
+            self._deferred_src.append(morphed)
+        elif morphed:
+            self.morphed_valid += bool(valid)
+        else:
             self.prior_valid += bool(valid)
         n = self.morphed + self.prior
         if n - self._last_n >= self.every_n:
@@ -502,15 +591,34 @@ class SampleLog:
         self._last_t = now
         self._last_n = self.morphed + self.prior
 
-    def fill(self, result: PlanResult) -> PlanResult:
+    def fill(self, result: PlanResult, validator: StateValidator | None = None) -> PlanResult:
+        """Write the counts into ``result``; deferred samples are checked here by ``validator`` (their
+        count goes to ``extra['sample_checks']``, not to ``checks``)."""
         if not self.trace or self.trace[-1][1:] != (self.morphed, self.prior):
             self._point()
+        if self._deferred and validator is not None:
+            Q = np.stack(self._deferred)
+            batch = getattr(validator, "is_valid_batch", None)
+            ok = np.asarray(batch(Q) if callable(batch) else [validator.is_valid(q) for q in Q], dtype=bool)
+            src = np.asarray(self._deferred_src, dtype=bool)
+            self.morphed_valid += int(ok[src].sum())
+            self.prior_valid += int(ok[~src].sum())
+            result.extra["sample_checks"] = len(Q)
+            self._deferred, self._deferred_src = [], []
         result.samples_morphed = self.morphed
         result.samples_prior = self.prior
         result.samples_morphed_valid = self.morphed_valid
         result.samples_prior_valid = self.prior_valid
         result.sample_trace = list(self.trace)
         return result
+
+
+def sample_validity(config: CommonConfig, validator: StateValidator, q: np.ndarray) -> bool | None:
+    """A drawn sample's validity for :class:`SampleLog` when checked now, else None: not recorded
+    (``record_sample_validity`` off) or deferred to after the search (``defer_sample_checks``)."""
+    if not config.record_sample_validity or config.defer_sample_checks:
+        return None
+    return validator.is_valid(q)
 
 
 def draw(sampler, space: JointSpace) -> tuple[np.ndarray, SampleSource]:
@@ -556,15 +664,26 @@ class CommonConfig:
 
     ``seed``: the planner's own ``numpy.random.Generator`` (goal-bias coin; samples come from the
     Sampler). ``max_iterations``: cap (None: budget only) -- deterministic runs stop on it.
-    ``record_sample_validity``: check each drawn sample once (one state check, reused when the
-    extension reaches it) so results carry feasible shares by source (paper, Table 1).
+    ``record_sample_validity``: check each drawn sample once so results carry feasible shares by
+    source (paper, Table 1). ``defer_sample_checks`` (RRT-Connect and RRT*, whose search only reuses
+    a sample's validity when an extension reaches it): check them after the search, in one batch,
+    outside ``time_to_solution``, ``planning_time`` and ``checks`` (``extra['sample_checks']``); the
+    search is the same. Off: each sample is checked when drawn, on the planner's clock (before
+    the eighteenth session, always). Lazy-PRM* inserts only samples found valid, so it checks them
+    when drawn either way.
     ``verify_resolution``: re-check of the returned path's edges (None: :func:`fine_resolution`, which
     certifies them with a :class:`~pdmp.collision.CollisionChecker`; a number: states that far apart).
     ``simplify``: shorten the result by seeded shortcuts (:func:`pdmp.planners.simplify.simplify_path`,
     drawing from ``seed``), reproducible like the search; ``simplify_time`` is its wall-time backstop
     (``extra["simplify_truncated"]`` says it fired; the result is then the path of the rounds it let
     finish, ``extra["simplify_rounds"]``, which the seed reproduces unless the backstop ends another
-    round -- or the first, whose partial path is kept).
+    round -- or the first, whose partial path is kept). With ``simplify_within_budget`` (default) the
+    backstop is also what the budget has left after the search, so the answer comes within the
+    budget, as MoveIt's ``allowed_planning_time`` bounds a whole request (plus the final re-check,
+    whose certificates the search and the shortcuts mostly proved already); a search that spent the
+    budget, or was stopped, returns its path unsimplified (``extra["simplify_skipped"]`` says why).
+    Off: simplification may take ``simplify_time`` after the budget (before the eighteenth session,
+    always).
     ``try_direct`` (RRT-Connect and RRT*; Lazy-PRM* links the goal itself and the OMPL planners
     and STOMP ignore it): before searching, check the straight motion start -> goal once (at the
     search's resolution, then by the fine re-check) and return ``[start, goal]`` when it is
@@ -574,9 +693,11 @@ class CommonConfig:
     seed: int = 0
     max_iterations: int | None = None
     record_sample_validity: bool = True
+    defer_sample_checks: bool = True
     verify_resolution: float | None = None
     simplify: bool = False
     simplify_time: float = 2.0
+    simplify_within_budget: bool = True
     trace_every_s: float = 0.01
     trace_every_n: int = 256
     try_direct: bool = True
@@ -594,6 +715,18 @@ def direct_path(validator: StateValidator, space: JointSpace, qs: np.ndarray, qg
             validator.motion_valid(qs, qg) and validator.motion_valid(qs, qg, resolution=fine)):
         return None
     return np.stack([qs, qg]).astype(float)
+
+
+def simplify_allowance(config: CommonConfig, deadline: Deadline | None) -> float:
+    """Seconds simplification may take after the search: ``config.simplify_time``, and with
+    ``simplify_within_budget`` at most what the query's budget has left (0 once the stop signal is
+    set: a cancelled query answers with the path it has)."""
+    t = float(config.simplify_time)
+    if deadline is None or not config.simplify_within_budget:
+        return t
+    if deadline.cancelled:
+        return 0.0
+    return min(t, deadline.remaining())
 
 
 def finish(
@@ -629,11 +762,15 @@ def finish(
         raw = result.path
         res = fine_resolution(validator, config)
         result.extra["verify_resolution"] = res
-        if config.simplify and len(result.path) > 2:
+        max_time = simplify_allowance(config, deadline)
+        if config.simplify and len(result.path) > 2 and max_time <= 0:
+            result.extra["simplify_skipped"] = ("the stop signal was set" if deadline is not None and deadline.cancelled
+                                                else "the search spent the budget")
+        elif config.simplify and len(result.path) > 2:
             from .simplify import simplify_path
 
             try:
-                simplified = simplify_path(validator, space, result.path, max_time=config.simplify_time,
+                simplified = simplify_path(validator, space, result.path, max_time=max_time,
                                            seed=config.seed, resolution=res)
             except Exception as exc:
                 log.warning("simplification failed (%s); keeping the raw path", exc)
@@ -663,9 +800,9 @@ def finish(
             result.path = np.zeros((0, space.dof))
             result.cost = float("inf")
     result.extra["post_checks"] = checks_of(validator) - checks0 - result.checks
-    if slog is not None:
-        slog.fill(result)
     if t0 is not None:
         result.extra["search_time"] = result.planning_time
         result.planning_time = time.perf_counter() - t0
+    if slog is not None:  # after the clock: deferred sample checks are statistics, not planning
+        slog.fill(result, validator)
     return result

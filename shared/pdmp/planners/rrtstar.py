@@ -69,6 +69,7 @@ from .common import (
     draw,
     fine_resolution,
     finish,
+    sample_validity,
     space_of,
     steer,
     step_range,
@@ -169,8 +170,8 @@ class RRTStar:
                 goal_samples += 1
             else:
                 q_rand, src = draw(self.sampler, sp)
-                q_valid = val.is_valid(q_rand) if cfg.record_sample_validity else None
-                slog.record(src, q_valid)
+                q_valid = sample_validity(cfg, val, q_rand)
+                slog.record(src, q_valid, q_rand if cfg.record_sample_validity else None)
             # One range step (a uniform sample) or successive steps up to the goal (goal bias).
             for _ in range(cfg.max_goal_steps if to_goal else 1):
                 new, reached = self._extend(tr, q_rand, q_valid, qg)
@@ -228,8 +229,8 @@ class RRTStar:
                 goal_samples += 1
             else:
                 q_rand, src = draw(self.sampler, sp)
-                q_valid = val.is_valid(q_rand) if cfg.record_sample_validity else None
-                slog.record(src, q_valid)
+                q_valid = sample_validity(cfg, val, q_rand)
+                slog.record(src, q_valid, q_rand if cfg.record_sample_validity else None)
             new, _ = self._extend(a, q_rand, q_valid, None)
             if new < 0:
                 continue
