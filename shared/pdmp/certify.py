@@ -32,7 +32,8 @@ there, which this test does not tell from touching; a pair that keeps a larger g
 at a coarser level, so this only happens within ``tolerance``. Only the motion's own states count:
 where just ``q1`` or ``q2`` is that close -- a goal in near contact, valid as the caller checked it --
 the bisection goes on towards it, each level adding about two states, until the margins fall below
-its gap); UNDECIDED (``max_checks`` states were tested first). Only
+its gap); UNDECIDED (``max_checks`` states were tested first, or the certifier's ``deadline``, a
+``time.perf_counter()`` value set by :meth:`pdmp.collision.CollisionChecker.time_limit`, passed). Only
 CERTIFIED counts as free. Endpoints are assumed valid (the caller checked them; they are not
 re-checked for contact), and the joint box is convex, so interpolated states stay inside it. The
 proof holds up to coal's narrow-phase precision (micrometres).
@@ -47,6 +48,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -202,6 +204,7 @@ class MotionCertifier:
         self.gmodel = checker.gmodel
         self.tolerance = float(checker.config.certify_tolerance)
         self.max_checks = int(checker.config.certify_max_checks)
+        self.deadline: float | None = None  # time.perf_counter() past which a proof ends UNDECIDED
         joint_ids = np.array([self.model.getJointId(n) for n in self.space.names], dtype=int)
         self.W = motion_rates(self.model, self.gmodel, joint_ids)
         self.base = np.asarray(checker.pair_margins, dtype=float)  # a mesh obstacle's clearance
@@ -279,7 +282,8 @@ class MotionCertifier:
                 todo = sorted({t for iv in intervals for t in iv if not passed.get(t, False)})
                 Qp = self.robot.to_pin(self._states(points, todo)) if todo else []
                 for t, qp in zip(todo, Qp, strict=True):
-                    if checks >= self.max_checks:
+                    if checks >= self.max_checks or (self.deadline is not None and checks % 16 == 0
+                                                     and time.perf_counter() >= self.deadline):
                         return Certificate(CertificateStatus.UNDECIDED, checks, level, t, None)
                     checks += 1
                     ok = self._apart(qp)

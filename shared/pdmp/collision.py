@@ -25,6 +25,7 @@ checks. Every state tested, joint-limit failures included, increments ``checks``
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import logging
 import math
@@ -442,6 +443,19 @@ class CollisionChecker:
         if cert.ok:
             self._remember(key, cert)
         return cert
+
+    @contextlib.contextmanager
+    def time_limit(self, deadline: float | None):
+        """Within the block, a certificate still unproved at ``deadline`` (a ``time.perf_counter()``
+        value; None: no limit) ends UNDECIDED -- not free -- within a few state checks. What
+        simplification's backstop uses, so that a slow proof near an obstacle (a Jaco hand near a can:
+        up to 0.4 s) cannot carry an answer past its budget; the planners' own re-checks run without it."""
+        cert = self._get_certifier()
+        before, cert.deadline = cert.deadline, deadline
+        try:
+            yield self
+        finally:
+            cert.deadline = before
 
     def certify_curve(self, points, rates: np.ndarray):
         """A :class:`pdmp.certify.Certificate` for a curve ``t -> points(t)`` (``(n,) -> (n, dof)``,

@@ -141,6 +141,35 @@ def test_zero_motion_and_counts(panda):
     assert checker.clone().certify_motion(QA, QB) == cert
 
 
+def test_a_time_limit_ends_a_proof_undecided_and_forgets_it(panda):
+    import time
+
+    checker = CollisionChecker(panda, _pin_scene((0.0, 0.0, 2.0), 0.05))
+    with checker.time_limit(time.perf_counter() - 1.0):  # already past: the proof gives up at once
+        cert = checker.certify_motion(QA, QB)
+        assert cert.status is CertificateStatus.UNDECIDED and cert.checks == 0
+        assert not checker.motion_valid(QA, QB, resolution=EXACT)  # undecided is not free
+    assert not checker.known_free(QA, QB)  # and not remembered
+    with checker.time_limit(time.perf_counter() + 600.0):
+        assert checker.certify_motion(QA, QB).ok
+    checker.clear_proofs()
+    assert checker.certify_motion(QA, QB).ok  # after the block, no limit
+
+
+def test_simplification_proofs_give_up_at_its_backstop(panda):
+    from pdmp.planners.simplify import simplify_path
+
+    checker = CollisionChecker(panda, _pin_scene((0.0, 0.0, 2.0), 0.05))
+    path = np.stack([QA, QA + [0.1, 0.2, 0, 0, 0, 0, 0], QB, QB + [0, 0.2, 0, 0, 0, 0, 0]])
+    before = checker.checks
+    out = simplify_path(checker, panda.space, path, max_time=0.0, seed=0, resolution=EXACT)
+    assert out.truncated and out.rounds == 0
+    assert checker.checks == before  # nothing tested after the backstop
+    assert checker._get_certifier().deadline is None  # the limit is lifted after simplification
+    out = simplify_path(checker, panda.space, path, max_time=30.0, seed=0, resolution=EXACT)
+    assert not out.truncated and len(out.path) < len(path)
+
+
 def test_config_validation():
     with pytest.raises(ValueError, match="certify_tolerance"):
         CheckerConfig(certify_tolerance=0.0)

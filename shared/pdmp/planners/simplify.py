@@ -44,6 +44,7 @@ the result (:func:`pdmp.planners.common.verify_path`).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 from dataclasses import dataclass
@@ -209,23 +210,28 @@ def simplify_path(
     P, shortcuts, attempts, truncated = path.copy(), 0, 0, False
     done = (P, 0, 0)  # the path and counts at the end of the last completed round
     rounds = 0
-    for _ in range(cfg.rounds):
-        before = float(space.distance(P[:-1], P[1:]).sum())
-        P, n_ok, n_try, truncated = shortcut(validator, space, P, rng, cfg, fine, deadline)
-        shortcuts, attempts = shortcuts + n_ok, attempts + n_try
-        if len(P) > 2 and not truncated:
-            if time.perf_counter() >= deadline:
-                truncated = True
-            else:
-                p = osp.path_from_array(P)
-                ps.collapseCloseVertices(p)
-                P = osp.path_to_array(p)
-        if truncated:
-            break
-        rounds += 1
-        done = (P, shortcuts, attempts)
-        if float(space.distance(P[:-1], P[1:]).sum()) > (1.0 - 1e-3) * before:
-            break
+    # certificates give up at the backstop (UNDECIDED: the shortcut is not taken), so one slow proof
+    # cannot hold the answer past it
+    limit = getattr(validator, "time_limit", None) if fine == EXACT else None
+    with limit(deadline) if callable(limit) else contextlib.nullcontext():
+        for _ in range(cfg.rounds):
+            before = float(space.distance(P[:-1], P[1:]).sum())
+            P, n_ok, n_try, truncated = shortcut(validator, space, P, rng, cfg, fine, deadline)
+            shortcuts, attempts = shortcuts + n_ok, attempts + n_try
+            if len(P) > 2 and not truncated:
+                if time.perf_counter() >= deadline:
+                    truncated = True
+                else:
+                    p = osp.path_from_array(P)
+                    ps.collapseCloseVertices(p)
+                    P = osp.path_to_array(p)
+                    truncated = time.perf_counter() >= deadline  # its proofs may have given up: not a full round
+            if truncated:
+                break
+            rounds += 1
+            done = (P, shortcuts, attempts)
+            if float(space.distance(P[:-1], P[1:]).sum()) > (1.0 - 1e-3) * before:
+                break
     if truncated:
         if rounds:  # the completed rounds' path: it repeats whenever the backstop ends the same round
             P, shortcuts, attempts = done
