@@ -1,7 +1,8 @@
 """Benchmark: does a simplified answer come within its budget? (``simplify_within_budget``)
 
 For every (robot, scene, seed) it plans the built-in query with uniform RRT-Connect and
-simplification, on a tight budget (``--budget``, default 1 s), twice: with simplification bounded by
+simplification, on a tight budget (``--budget``, default 1 s), as the planner service plans it (no
+sample statistics), twice: with simplification bounded by
 what the budget has left after the search (``simplify_within_budget=True``, the default) and
 without (simplification may take its 2 s backstop after the budget). It records the search time,
 the whole planning time (search, simplification and the final certified re-check), how far that
@@ -34,7 +35,8 @@ def main() -> int:
         row = {"robot": rname, "scene": sname, "seed": seed}
         for mode, within in (("within", True), ("after", False)):
             cfg = InProcessConfig(planner="rrtc", sampler="uniform", seed=seed,
-                                  planner_overrides={"simplify": True, "simplify_within_budget": within})
+                                  planner_overrides={"simplify": True, "simplify_within_budget": within,
+                                                     "record_sample_validity": False})  # as the service plans
             with InProcessPDMP(robot, checker.scene, None, cfg,
                                checker=CollisionChecker(robot, checker.scene, checker.config)) as pd:
                 r = pd.plan(budget_s=args.budget)

@@ -8,9 +8,14 @@ versions that compute the same thing give the same status, iterations and path d
 may differ: a version that checks drawn samples after the search counts fewer): ``--compare
 FILE`` (an earlier run's JSON) then reports, query by query, whether the searches are identical and
 the ratio of their times -- an exact paired comparison of the code's speed, on the same searches.
-RRT* and Lazy-PRM* are anytime planners that search until the budget ends; they run with an
-iteration cap (``--iterations``) so their work is fixed too, and their time is that of the capped
-search.
+RRT* is an anytime planner that searches until its budget ends, so it runs with an iteration cap
+(``--iterations``) to fix its work; Lazy-PRM* stops at its first solution and gets the same cap. A
+capped search that meets the budget first is cut by time and shows as not identical.
+
+The planners run as the planner service runs them: without sample statistics
+(``record_sample_validity=False``; ``--sample-statistics`` turns them on, as ``pdmp bench planners``
+does), so both versions do the same work. ``planning_time`` is the whole ``plan()`` call;
+``iterations_per_s`` divides by the search's own time (``extra['search_time']``).
 
     .venv/bin/python benchmarks/bench_search.py --seeds 0 1 2 3 4 --json results/search/base.json
     .venv/bin/python benchmarks/bench_search.py --seeds 0 1 2 3 4 --json results/search/new.json \
@@ -40,6 +45,8 @@ def main() -> int:
     ap.add_argument("--iterations", type=int, default=3000,
                     help="iteration cap of the anytime planners (RRT*, Lazy-PRM*)")
     ap.add_argument("--compare", default=None, help="an earlier run's JSON: identical searches and time ratios")
+    ap.add_argument("--sample-statistics", action="store_true",
+                    help="check every drawn sample for the feasible shares (as pdmp bench planners does)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     from pdmp.collision import CollisionChecker
@@ -48,7 +55,7 @@ def main() -> int:
     rows = []
     for rname, robot, sname, checker, seed in iter_grid(args):
         for planner in args.planners:
-            over = {"simplify": False}
+            over = {"simplify": False, "record_sample_validity": bool(args.sample_statistics)}
             if planner != "rrtc":
                 over["max_iterations"] = args.iterations
             cfg = InProcessConfig(planner=planner, sampler="uniform", seed=seed, planner_overrides=over)
@@ -62,7 +69,7 @@ def main() -> int:
                    "planning_time": r.planning_time, "wall": wall, "iterations": r.iterations, "checks": r.checks,
                    "sample_checks": r.extra.get("sample_checks", 0),
                    "feasible": [r.samples_morphed_valid, r.samples_prior_valid],
-                   "iterations_per_s": r.iterations / max(r.planning_time, 1e-9),
+                   "iterations_per_s": r.iterations / max(float(r.extra.get("search_time") or r.planning_time), 1e-9),
                    "digest": _digest(r.path) if r.solved else None}
             rows.append(row)
             print(f"{rname:6s} {sname:9s} {planner:11s} seed {seed}: {row['status']} {r.planning_time:.3f} s, "
@@ -85,7 +92,8 @@ def main() -> int:
         summary["compare"] = {
             "against": args.compare, "pairs": len(pairs), "identical": len(ident),
             "time_ratio_median": float(np.median([p[1] for p in ident])) if ident else None,
-            "checks_ratio_median": float(np.median([x["compare"]["checks_ratio"] for x in rows if "compare" in x])),
+            "checks_ratio_median": float(np.median([x["compare"]["checks_ratio"] for x in rows
+                                                    if x.get("compare", {}).get("identical")])) if ident else None,
             "time_ratio_range": [float(min(p[1] for p in ident)), float(max(p[1] for p in ident))] if ident else None,
             "total_time_ratio": (sum(p[3] for p in ident) / sum(p[2] for p in ident)) if ident else None}
         c = summary["compare"]

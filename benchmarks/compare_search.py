@@ -7,8 +7,9 @@ every query (robot, scene, seed, planner) it checks that every run made the same
 iterations, path digest), takes each version's fastest planning time over its N runs, and reports the
 ratio new / base per query and in total, per robot and planner. Prints and writes JSON.
 
+    # BASE: a worktree of the older commit, with this bench_search.py copied into its benchmarks/
     for r in 1 2 3; do
-        (cd BASE_WORKTREE && PYTHONPATH=shared:. python benchmarks/bench_search.py --json base_$r.json)
+        (cd $BASE && PYTHONPATH=$BASE/shared:$BASE $REPO/.venv/bin/python benchmarks/bench_search.py --json $REPO/base_$r.json)
         .venv/bin/python benchmarks/bench_search.py --json new_$r.json
     done
     .venv/bin/python benchmarks/compare_search.py --base base_*.json --new new_*.json --json compare.json

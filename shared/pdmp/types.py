@@ -113,9 +113,10 @@ class PlanResult:
     [-pi, pi), and ``path[-1]`` equals the goal modulo 2 pi there; bounded joints are as planned.
     Compare waypoints with ``space.distance`` (or ``space.normalize`` them first), not ``==``.
 
-    ``planning_time`` is the wall time of the whole ``plan()`` call, simplification and the dense
-    re-check included (0 for a query refused before the search: invalid start or goal);
-    ``time_to_solution`` is when the search first had a solution.
+    ``planning_time`` is the wall time of the whole ``plan()`` call, simplification, the dense
+    re-check and the sample-statistics checks deferred to after the search included (0 for a query
+    refused before the search: invalid start or goal); ``time_to_solution`` is when the search first
+    had a solution.
     """
 
     status: PlanStatus

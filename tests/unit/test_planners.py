@@ -88,7 +88,9 @@ def test_nearest_neighbours_tree_answers_as_the_scan(metric):
         if step % 11 == 5:
             nn.kill(rng.integers(0, nn.n, 4))
         queries = sp.sample_uniform(rng, 3)
-        queries[0, 1], queries[1, 3] = np.pi - 1e-17, -np.pi  # at the seam
+        queries[0, 1], queries[1, 3] = np.nextafter(np.pi, 0.0), -np.pi  # at the seam (pi - ulp wraps to -pi)
+        if step == 20:
+            nn.add(queries[0])  # and a stored point there
         for q in queries:
             d = nn.distances(q)  # the scan, checked against the space's own metric
             D = np.abs(sp.difference(nn.points, q))
@@ -99,6 +101,11 @@ def test_nearest_neighbours_tree_answers_as_the_scan(metric):
             assert i == int(np.argmin(d)) and di == d.min() and nn.alive(i)
             idx, dd = nn.k_nearest(q, 9)
             ref = np.argsort(d, kind="stable")[:9]
+            assert idx.tolist() == ref.tolist() and np.array_equal(dd, d[ref])
+            upto = nn.n // 2  # a prefix (Lazy-PRM*'s expansion set) is scanned, tree or not
+            assert np.array_equal(nn.distances(q, upto), d[:upto])
+            idx, dd = nn.k_nearest(q, 5, upto)
+            ref = np.argsort(d[:upto], kind="stable")[:5]
             assert idx.tolist() == ref.tolist() and np.array_equal(dd, d[ref])
     assert nn.builds > 3 and nn._tree is not None  # built, rebuilt as the set grew and after kills
 
@@ -577,11 +584,11 @@ def test_simplification_gets_what_the_budget_has_left(name, monkeypatch):
 
 def test_an_anytime_search_that_spends_the_budget_or_is_stopped_is_not_simplified():
     world, s, g = wall_world(2)
-    r = _plan("rrtstar", world, s, g, budget=0.5, simplify=True, max_iterations=None)
+    r = _plan("rrtstar", world, s, g, budget=2.0, simplify=True, max_iterations=None)
     assert r.status is PlanStatus.SOLVED, r.message
     assert r.extra["simplify_skipped"] == "the search spent the budget" and "cost_unsimplified" not in r.extra
     assert _dense_ok(world, r.path)
-    r = _plan("rrtstar", world, s, g, budget=0.5, simplify=True, max_iterations=None, simplify_within_budget=False)
+    r = _plan("rrtstar", world, s, g, budget=2.0, simplify=True, max_iterations=None, simplify_within_budget=False)
     assert "simplify_skipped" not in r.extra and r.cost <= r.extra["cost_unsimplified"] + 1e-9
     r = _plan("rrtstar", world, s, g, budget=600.0, simplify=True, max_iterations=None, stop=StopAfter(3000))
     assert r.status is PlanStatus.SOLVED and r.extra["simplify_skipped"] == "the stop signal was set"

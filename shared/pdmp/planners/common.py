@@ -185,7 +185,7 @@ class NearestNeighbors:
         K = np.array(Q, dtype=float)
         if len(self._cont):
             c = K[..., self._cont] + np.pi
-            c[c >= TWO_PI] = 0.0  # pi - tiny + pi rounds to 2 pi, which cKDTree rejects; 0 is the same angle
+            c[c >= TWO_PI] = 0.0  # a guard: cKDTree rejects 2 pi (wrapped angles + pi stay below it); 0 is the same angle
             c[c < 0.0] = 0.0
             K[..., self._cont] = c
         return K
@@ -593,13 +593,16 @@ class SampleLog:
 
     def fill(self, result: PlanResult, validator: StateValidator | None = None) -> PlanResult:
         """Write the counts into ``result``; deferred samples are checked here by ``validator`` (their
-        count goes to ``extra['sample_checks']``, not to ``checks``)."""
+        count goes to ``extra['sample_checks']``, not to ``checks``; their time to ``extra['sample_check_s']``,
+        inside ``planning_time``, outside ``time_to_solution``)."""
         if not self.trace or self.trace[-1][1:] != (self.morphed, self.prior):
             self._point()
         if self._deferred and validator is not None:
             Q = np.stack(self._deferred)
             batch = getattr(validator, "is_valid_batch", None)
+            t = time.perf_counter()
             ok = np.asarray(batch(Q) if callable(batch) else [validator.is_valid(q) for q in Q], dtype=bool)
+            result.extra["sample_check_s"] = time.perf_counter() - t
             src = np.asarray(self._deferred_src, dtype=bool)
             self.morphed_valid += int(ok[src].sum())
             self.prior_valid += int(ok[~src].sum())
@@ -666,10 +669,11 @@ class CommonConfig:
     Sampler). ``max_iterations``: cap (None: budget only) -- deterministic runs stop on it.
     ``record_sample_validity``: check each drawn sample once so results carry feasible shares by
     source (paper, Table 1). ``defer_sample_checks`` (RRT-Connect and RRT*, whose search only reuses
-    a sample's validity when an extension reaches it): check them after the search, in one batch,
-    outside ``time_to_solution``, ``planning_time`` and ``checks`` (``extra['sample_checks']``); the
-    search is the same. Off: each sample is checked when drawn, on the planner's clock (before
-    the eighteenth session, always). Lazy-PRM* inserts only samples found valid, so it checks them
+    a sample's validity when an extension reaches it): check them after the search, in one batch
+    (``extra['sample_checks']``, ``extra['sample_check_s']``), so they are outside ``time_to_solution``
+    and ``checks`` (``planning_time``, the whole call, includes them); the search is the same. Off:
+    each sample is checked when drawn, during the search (before the eighteenth session, always).
+    Lazy-PRM*'s search uses that check (a sample found invalid is not inserted), so it checks them
     when drawn either way.
     ``verify_resolution``: re-check of the returned path's edges (None: :func:`fine_resolution`, which
     certifies them with a :class:`~pdmp.collision.CollisionChecker`; a number: states that far apart).
@@ -682,6 +686,8 @@ class CommonConfig:
     budget, as MoveIt's ``allowed_planning_time`` bounds a whole request (plus the final re-check,
     whose certificates the search and the shortcuts mostly proved already); a search that spent the
     budget, or was stopped, returns its path unsimplified (``extra["simplify_skipped"]`` says why).
+    The simplified path then depends on how long the search took whenever the backstop fires: it is
+    reproducible for a seed only where the budget leaves simplification its time.
     Off: simplification may take ``simplify_time`` after the budget (before the eighteenth session,
     always).
     ``try_direct`` (RRT-Connect and RRT*; Lazy-PRM* links the goal itself and the OMPL planners
@@ -764,8 +770,12 @@ def finish(
         result.extra["verify_resolution"] = res
         max_time = simplify_allowance(config, deadline)
         if config.simplify and len(result.path) > 2 and max_time <= 0:
-            result.extra["simplify_skipped"] = ("the stop signal was set" if deadline is not None and deadline.cancelled
-                                                else "the search spent the budget")
+            if deadline is not None and deadline.cancelled:
+                result.extra["simplify_skipped"] = "the stop signal was set"
+            elif config.simplify_time <= 0:
+                result.extra["simplify_skipped"] = "simplify_time is 0"
+            else:
+                result.extra["simplify_skipped"] = "the search spent the budget"
         elif config.simplify and len(result.path) > 2:
             from .simplify import simplify_path
 
@@ -800,9 +810,9 @@ def finish(
             result.path = np.zeros((0, space.dof))
             result.cost = float("inf")
     result.extra["post_checks"] = checks_of(validator) - checks0 - result.checks
+    if slog is not None:
+        slog.fill(result, validator)
     if t0 is not None:
         result.extra["search_time"] = result.planning_time
         result.planning_time = time.perf_counter() - t0
-    if slog is not None:  # after the clock: deferred sample checks are statistics, not planning
-        slog.fill(result, validator)
     return result
