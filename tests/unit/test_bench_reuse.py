@@ -6,6 +6,8 @@ learns one; the process producer, which spawns real workers, is in an integratio
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 import torch
@@ -85,6 +87,12 @@ def test_run_planners_builds_one_wiring_per_variant_with_per_run_seeds(jaco_cupb
     assert warmed == ["pdmp"]
     assert seeds == [("uniform", 7), ("uniform", 8), ("uniform", 9), ("pdmp", 7), ("pdmp", 8), ("pdmp", 9)]
     assert r["transport"] == "inproc" and r["producer"] == "process"
+    # the host's stolen CPU time over the run, where the platform reports it (Linux guests do)
+    from pdmp.bench.planners import cpu_steal_seconds
+    if cpu_steal_seconds() is None:
+        assert r["cpu_steal_seconds"] is None
+    else:
+        assert 0.0 <= r["cpu_steal_seconds"] <= r["wall_seconds"] * (os.cpu_count() or 1)
     pd = {e["sampler"]: e for e in r["results"]}
     assert pd["pdmp"]["producer_warm_up"]["ok"] is True
     for e in r["results"]:

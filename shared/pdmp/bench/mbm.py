@@ -48,11 +48,13 @@ from .planners import (
     add_delivery_argument,
     add_morph_arguments,
     command_line,
+    cpu_steal_seconds,
     defensive_from_args,
     machine_info,
     morph_config_from_args,
     occupancy_config_from_args,
     stats,
+    steal_since,
     write_json,
 )
 
@@ -120,6 +122,7 @@ def run_mbm(
     bar = tqdm(total=sum(len(p) for _, p in sets), unit="problem", disable=not progress, file=sys.stderr,
                dynamic_ncols=True, desc=f"bench mbm {sampler}-{planner}")
     t_start = time.perf_counter()
+    steal0 = cpu_steal_seconds()
     out_sets = []
     shared = None
     if sampler == "pdmp":  # each query's _HotSwap points it at that query's bucket and map
@@ -194,6 +197,7 @@ def run_mbm(
         "morph_config": asdict(mcfg) if sampler == "pdmp" else None,
         "occupancy_config": asdict(ocfg) if sampler == "pdmp" else None,
         "machine": machine_info(),
+        "cpu_steal_seconds": steal_since(steal0),
         "command": command_line(),
         "wall_seconds": time.perf_counter() - t_start,
         "sets": out_sets,

@@ -227,6 +227,24 @@ def machine_info() -> dict[str, Any]:
     return info
 
 
+def cpu_steal_seconds() -> float | None:
+    """CPU time the hypervisor gave other guests since boot (``psutil.cpu_times().steal``, all cores;
+    None where the platform does not report it). A benchmark records the difference over its run
+    (``cpu_steal_seconds``): this VM's speed drifts, and stolen time is one cause it can see."""
+    try:
+        import psutil
+
+        return float(psutil.cpu_times().steal)
+    except (ImportError, AttributeError, OSError):
+        return None
+
+
+def steal_since(start: float | None) -> float | None:
+    """Stolen CPU seconds since the :func:`cpu_steal_seconds` reading ``start`` (None if either is)."""
+    now = cpu_steal_seconds()
+    return None if start is None or now is None else now - start
+
+
 def command_line() -> str:
     """The command that is running, as a shell line (``pdmp ...`` for the console script)."""
     argv = list(sys.argv)
@@ -383,6 +401,7 @@ def run_planners(
     results: list[dict[str, Any]] = []
     maps: dict[str, Any] = {}
     t_start = time.perf_counter()
+    steal0 = cpu_steal_seconds()
     try:
         for scene_name in scenes:
             sc = get_scene(scene_name, rob.name)
@@ -460,6 +479,7 @@ def run_planners(
         "machine": machine_info(),
         "command": command_line(),
         "wall_seconds": time.perf_counter() - t_start,
+        "cpu_steal_seconds": steal_since(steal0),
         "results": results,
     }
     if bucket_feed is not None and hasattr(bucket_feed, "describe"):
