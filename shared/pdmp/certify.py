@@ -205,8 +205,7 @@ class MotionCertifier:
         self.tolerance = float(checker.config.certify_tolerance)
         self.max_checks = int(checker.config.certify_max_checks)
         self.deadline: float | None = None  # time.perf_counter() past which a proof ends UNDECIDED
-        joint_ids = np.array([self.model.getJointId(n) for n in self.space.names], dtype=int)
-        self.W = motion_rates(self.model, self.gmodel, joint_ids)
+        self.W = checker.motion_rates()
         self.base = np.asarray(checker.pair_margins, dtype=float)  # a mesh obstacle's clearance
         self.data = self.model.createData()
         self.gdata = pin.GeometryData(self.gmodel)

@@ -191,7 +191,14 @@ class CollisionChecker:
         self._wrap = bool(self.space.continuous.any())
         self.model = robot.model
         self.gmodel = self._build_geometry()
+        self._rates = None  # motion_rates(): computed once, shared by clones (same geometry model)
         self._init_data()
+        try:
+            # part of the model, like its BVHs: built with the checker (about 10 ms on the Jaco), not
+            # inside the first query's first certificate
+            self._get_certifier()
+        except ConfigurationError:
+            pass  # a robot it cannot bound: certifies_motions says so (with a warning) when asked
 
     # ------------------------------------------------------------------ construction
     def _build_geometry(self) -> pin.GeometryModel:
@@ -282,7 +289,8 @@ class CollisionChecker:
         return self._pool
 
     def clone(self) -> CollisionChecker:
-        """An independent checker (own pinocchio data and counter) sharing the same geometry model."""
+        """An independent checker (own pinocchio data and counter) sharing the same geometry model (and
+        its motion bound; the clone's certifier is built when it first certifies)."""
         other = object.__new__(CollisionChecker)
         other.__dict__.update(self.__dict__)
         other.checks = 0
@@ -416,6 +424,19 @@ class CollisionChecker:
                 log.warning("%s: returned edges are re-checked by sampling, not certified: %s", self.robot.name, exc)
             return False
         return True
+
+    def motion_rates(self) -> np.ndarray:
+        """``(P, dof)`` per-pair motion bound of :func:`pdmp.certify.motion_rates` for this checker's pairs
+        (read-only; computed once and shared with every :meth:`clone`). Raises ConfigurationError for a
+        robot whose motion it cannot bound."""
+        if self._rates is None:
+            from .certify import motion_rates
+
+            ids = np.array([self.model.getJointId(n) for n in self.space.names], dtype=int)
+            W = motion_rates(self.model, self.gmodel, ids)
+            W.flags.writeable = False
+            self._rates = W
+        return self._rates
 
     def _get_certifier(self):
         if self._certifier is None:

@@ -139,6 +139,12 @@ def test_zero_motion_and_counts(panda):
     cert = checker.certify_motion(QA, QB)
     assert cert.ok and cert.checks > 0 and checker.checks - before == cert.checks
     assert checker.clone().certify_motion(QA, QB) == cert
+    # the certifier is built with the checker, not in a query's first certificate; clones share the bound
+    fresh = CollisionChecker(panda, _pin_scene((0.0, 0.0, 2.0), 0.05))
+    assert fresh._certifier is not None
+    twin = fresh.clone()
+    assert twin.motion_rates() is fresh.motion_rates() and not twin.motion_rates().flags.writeable
+    assert twin.certify_motion(QA, QB) == cert
 
 
 def test_a_time_limit_ends_a_proof_undecided_and_forgets_it(panda):
