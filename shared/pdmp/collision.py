@@ -379,8 +379,7 @@ class CollisionChecker:
                              f"got {resolution!r}")
         d = self.space.difference(q1, q2)
         n = max(1, int(math.ceil(float(np.abs(d).max()) / res - 1e-12)))
-        # JointSpace.interpolate(q1, q2, fractions), with the difference computed once
-        return self.space.normalize(np.asarray(q1, dtype=float) + np.multiply.outer(_bisection_fractions(n), d))
+        return self.space.interpolate(q1, q2, _bisection_fractions(n), difference=d)
 
     def _inside(self, q: np.ndarray) -> bool:
         """``(dof,)`` finite and inside the joint box as given (continuous joints not wrapped)."""

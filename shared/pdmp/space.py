@@ -65,10 +65,13 @@ class JointSpace:
         """Euclidean joint-space distance (wrapped on continuous joints); broadcasts, reduces the last axis."""
         return np.linalg.norm(self.difference(a, b), axis=-1)
 
-    def interpolate(self, a: np.ndarray, b: np.ndarray, t: np.ndarray | float) -> np.ndarray:
-        """Points ``a + t (b - a)`` along the short way; ``t`` of shape ``(K,)`` gives ``(K, dof)``."""
+    def interpolate(self, a: np.ndarray, b: np.ndarray, t: np.ndarray | float,
+                    difference: np.ndarray | None = None) -> np.ndarray:
+        """Points ``a + t (b - a)`` along the short way; ``t`` of shape ``(K,)`` gives ``(K, dof)``.
+        ``difference``: ``self.difference(a, b)`` when the caller has it already."""
         t = np.asarray(t, dtype=float)
-        q = np.asarray(a, dtype=float) + np.multiply.outer(t, self.difference(a, b))
+        d = self.difference(a, b) if difference is None else difference
+        q = np.asarray(a, dtype=float) + np.multiply.outer(t, d)
         return self.normalize(q)
 
     def normalize(self, q: np.ndarray) -> np.ndarray:

@@ -251,15 +251,15 @@ class NearestNeighbors:
         k = min(int(k), self.n - self.n_dead)
         if k <= 0:
             return np.zeros(0, dtype=int), np.zeros(0)
+        qn = self.space.normalize(q) if len(self._cont) else q
         kt = min(k, self._tree.n)
-        rows = np.atleast_1d(self._tree.query(self._kd(self.space.normalize(q)), k=kt, p=self._p)[1])
+        rows = np.atleast_1d(self._tree.query(self._kd(qn), k=kt, p=self._p)[1])
         cand = [self._tree_idx[rows]]
         if self.n > self._built:
-            d = self.distances(q, start=self._built)
+            d = self._scan(qn, self._Q[self._built : self.n], self._dead[self._built : self.n])
             kk = min(k, len(d))
             cand.append(self._built + (np.argpartition(d, kk - 1)[:kk] if kk < len(d) else np.arange(len(d))))
         cand = np.unique(np.concatenate(cand))
-        qn = self.space.normalize(q) if len(self._cont) else q
         dist = self._scan(qn, self._Q[cand], self._dead[cand])
         order = np.lexsort((cand, dist))[:k]  # ascending distance, ties to the lower index
         order = order[np.isfinite(dist[order])]
@@ -616,12 +616,20 @@ class SampleLog:
         return result
 
 
-def sample_validity(config: CommonConfig, validator: StateValidator, q: np.ndarray) -> bool | None:
-    """A drawn sample's validity for :class:`SampleLog` when checked now, else None: not recorded
-    (``record_sample_validity`` off) or deferred to after the search (``defer_sample_checks``)."""
-    if not config.record_sample_validity or config.defer_sample_checks:
+def record_sample(slog: SampleLog, config: CommonConfig, validator: StateValidator, source: SampleSource,
+                  q: np.ndarray) -> bool | None:
+    """Record the drawn sample ``q`` in ``slog``; returns its validity when checked now, else None:
+    not recorded (``record_sample_validity`` off) or deferred to after the search
+    (``defer_sample_checks``: ``slog`` keeps ``q`` for :meth:`SampleLog.fill`)."""
+    if not config.record_sample_validity:
+        slog.record(source, None)
         return None
-    return validator.is_valid(q)
+    if config.defer_sample_checks:
+        slog.record(source, None, q)
+        return None
+    valid = validator.is_valid(q)
+    slog.record(source, valid)
+    return valid
 
 
 def draw(sampler, space: JointSpace) -> tuple[np.ndarray, SampleSource]:
@@ -723,16 +731,20 @@ def direct_path(validator: StateValidator, space: JointSpace, qs: np.ndarray, qg
     return np.stack([qs, qg]).astype(float)
 
 
-def simplify_allowance(config: CommonConfig, deadline: Deadline | None) -> float:
-    """Seconds simplification may take after the search: ``config.simplify_time``, and with
-    ``simplify_within_budget`` at most what the query's budget has left (0 once the stop signal is
-    set: a cancelled query answers with the path it has)."""
+def simplify_allowance(config: CommonConfig, deadline: Deadline | None) -> tuple[float, str]:
+    """``(seconds, why none)``: how long simplification may take after the search --
+    ``config.simplify_time``, and with ``simplify_within_budget`` at most what the query's budget has
+    left (0 once the stop signal is set: a cancelled query answers with the path it has) -- and, when
+    that is no time at all, why (for ``extra['simplify_skipped']``)."""
     t = float(config.simplify_time)
-    if deadline is None or not config.simplify_within_budget:
-        return t
-    if deadline.cancelled:
-        return 0.0
-    return min(t, deadline.remaining())
+    cancelled = deadline is not None and deadline.cancelled
+    if deadline is not None and config.simplify_within_budget:
+        t = 0.0 if cancelled else min(t, deadline.remaining())
+    if t > 0:
+        return t, ""
+    if cancelled:
+        return t, "the stop signal was set"
+    return t, "simplify_time is 0" if config.simplify_time <= 0 else "the search spent the budget"
 
 
 def finish(
@@ -768,14 +780,9 @@ def finish(
         raw = result.path
         res = fine_resolution(validator, config)
         result.extra["verify_resolution"] = res
-        max_time = simplify_allowance(config, deadline)
+        max_time, skipped = simplify_allowance(config, deadline)
         if config.simplify and len(result.path) > 2 and max_time <= 0:
-            if deadline is not None and deadline.cancelled:
-                result.extra["simplify_skipped"] = "the stop signal was set"
-            elif config.simplify_time <= 0:
-                result.extra["simplify_skipped"] = "simplify_time is 0"
-            else:
-                result.extra["simplify_skipped"] = "the search spent the budget"
+            result.extra["simplify_skipped"] = skipped
         elif config.simplify and len(result.path) > 2:
             from .simplify import simplify_path
 

@@ -60,7 +60,7 @@ from .common import (
     draw,
     fine_resolution,
     finish,
-    sample_validity,
+    record_sample,
     space_of,
     steer,
     step_range,
@@ -159,8 +159,7 @@ class RRTConnect:
             tree_is_start = start_tree
             start_tree = not start_tree
             q_rand, src = draw(self.sampler, self.space)
-            q_valid = sample_validity(cfg, self.validator, q_rand)
-            slog.record(src, q_valid, q_rand if cfg.record_sample_validity else None)
+            q_valid = record_sample(slog, cfg, self.validator, src, q_rand)
             gs, j = self._grow(tree, q_rand, q_valid)
             if gs == TRAPPED:
                 continue

@@ -69,7 +69,7 @@ from .common import (
     draw,
     fine_resolution,
     finish,
-    sample_validity,
+    record_sample,
     space_of,
     steer,
     step_range,
@@ -170,8 +170,7 @@ class RRTStar:
                 goal_samples += 1
             else:
                 q_rand, src = draw(self.sampler, sp)
-                q_valid = sample_validity(cfg, val, q_rand)
-                slog.record(src, q_valid, q_rand if cfg.record_sample_validity else None)
+                q_valid = record_sample(slog, cfg, val, src, q_rand)
             # One range step (a uniform sample) or successive steps up to the goal (goal bias).
             for _ in range(cfg.max_goal_steps if to_goal else 1):
                 new, reached = self._extend(tr, q_rand, q_valid, qg)
@@ -229,8 +228,7 @@ class RRTStar:
                 goal_samples += 1
             else:
                 q_rand, src = draw(self.sampler, sp)
-                q_valid = sample_validity(cfg, val, q_rand)
-                slog.record(src, q_valid, q_rand if cfg.record_sample_validity else None)
+                q_valid = record_sample(slog, cfg, val, src, q_rand)
             new, _ = self._extend(a, q_rand, q_valid, None)
             if new < 0:
                 continue
